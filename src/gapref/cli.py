@@ -1,0 +1,92 @@
+"""The ``gapref`` command: ``gapref train`` and ``gapref eval``.
+
+Bad values a user can give are caught here, at the edge, and answered with one sentence on
+stderr and exit status 2; nothing is written for a rejected command.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import tyro
+
+from gapref.config import ConfigError, EvalConfig, TrainConfig, validate_train
+
+
+def _fail(message: str) -> int:
+    print(f"gapref: error: {message}", file=sys.stderr)
+    return 2
+
+
+def train(cfg: TrainConfig) -> int:
+    from gapref.train import run  # heavy imports (torch, mujoco) only once the flags are good
+
+    summary = run(cfg)
+    labels = ", ".join(f"{k} {v}" for k, v in summary.labels.items()) or "none"
+    print(
+        f"final true return {summary.final_return:.1f}; labels: {labels}; "
+        f"human time billed {summary.human_seconds / 60:.1f} min; "
+        f"wall time {summary.wall_seconds / 60:.1f} min"
+    )
+    print(f"report: {summary.report}")
+    return 0
+
+
+def evaluate(cfg: EvalConfig) -> int:
+    ckpt = cfg.run / "checkpoints" / f"{cfg.checkpoint}.pt"
+    if not cfg.run.is_dir():
+        return _fail(
+            f"run directory {cfg.run} does not exist; pass the --out of a gapref train run."
+        )
+    if not ckpt.is_file():
+        return _fail(
+            f"{ckpt} does not exist; the run has no checkpoint named {cfg.checkpoint!r} "
+            f"(has it finished?)."
+        )
+    if cfg.episodes <= 0:
+        return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
+    import json
+
+    from gapref.envs import make_env
+    from gapref.train import evaluate as run_episodes
+    from gapref.train import load_policy
+
+    env_id = json.loads((cfg.run / "config.json").read_text())["env"]
+    sac = load_policy(cfg.run, cfg.checkpoint)
+    env = make_env(env_id)
+    metrics = run_episodes(sac, env, cfg.episodes, cfg.seed)
+    env.close()
+    print(
+        f"{env_id}: true return {metrics['eval/return_mean']:.1f} ± "
+        f"{metrics['eval/return_std']:.1f} over {cfg.episodes} episodes "
+        f"(mean length {metrics['eval/length_mean']:.0f})"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = tyro.extras.subcommand_cli_from_dict(
+        {"train": TrainConfig, "eval": EvalConfig},
+        args=argv,
+        prog="gapref",
+        description="Teach a simulated robot from pairwise preferences (GAN-assisted PbRL).",
+    )
+    try:
+        if isinstance(cfg, TrainConfig):
+            validate_train(cfg)
+            return train(cfg)
+        return evaluate(cfg)
+    except ConfigError as err:
+        return _fail(str(err))
+    except KeyboardInterrupt:
+        print(
+            "gapref: interrupted; every stored label is kept in the run's prefs.sqlite.",
+            file=sys.stderr,
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,369 @@
+"""Configuration: one frozen dataclass per command, and the named presets as data.
+
+The docstring under each field is its ``--help`` line (read by tyro). Values that follow from
+a config (the label schedule a method implies, a run's directory) are computed by functions
+here, never by mutating a config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import gymnasium as gym
+import tyro
+
+
+class ConfigError(ValueError):
+    """A value a user gave is not accepted; the message is one sentence saying which and why."""
+
+
+@dataclass(frozen=True)
+class EnvPreset:
+    """What gapref knows about an env beyond its Gymnasium id."""
+
+    task: str
+    """The behaviour in words, shown to a person who labels (the paper's C1 criterion)."""
+
+
+#: The paper's four robots and Walker2d. Any other Gymnasium MuJoCo id works as well.
+ENV_PRESETS: dict[str, EnvPreset] = {
+    "Swimmer-v5": EnvPreset(task="swim forward (to the right) as fast as possible"),
+    "Hopper-v5": EnvPreset(task="hop forward (to the right) fast without falling"),
+    "HalfCheetah-v5": EnvPreset(task="run forward (to the right) as fast as possible"),
+    "Ant-v5": EnvPreset(task="walk forward (along +x) fast without flipping over"),
+    "Walker2d-v5": EnvPreset(task="walk forward (to the right) fast without falling"),
+}
+
+
+@dataclass(frozen=True)
+class MethodPreset:
+    """A row of the paper's Table 1 as data: who labels, how many, how often.
+
+    ``teacher is None`` means the learner trains on the true reward (no preferences at all).
+    The paper schedules rounds "every 100 episodes" or "per episode"; episodes of a learning
+    hopper grow from ~20 to 1000 steps, so rounds are placed every ``every`` env steps instead.
+    """
+
+    teacher: str | None
+    initial: int = 0
+    per_round: int = 0
+    every: int = 10_000
+    budget: int = 0
+    query_selection: str = "uniform"
+    ensemble_size: int = 3
+
+
+METHODS: dict[str, MethodPreset] = {
+    # SAC on the environment's reward: the upper reference line.
+    "real-reward": MethodPreset(teacher=None),
+    # A synthetic oracle: 175 labels first, then 175 per round (paper: per 100 episodes).
+    "synthetic-175": MethodPreset(
+        teacher="oracle", initial=175, per_round=175, every=20_000, budget=1750
+    ),
+    # A (simulated) person: 175 or 345 labels first, then 6 online clips per round; the
+    # budget keeps the bill under the paper's "less than 1 hour" at 5 s a label.
+    "human-175": MethodPreset(
+        teacher="simulated_human", initial=175, per_round=6, every=1_000, budget=700
+    ),
+    "human-345": MethodPreset(
+        teacher="simulated_human", initial=345, per_round=6, every=1_000, budget=700
+    ),
+    # Christiano et al. 2017: reward ensemble, queries chosen by its disagreement, 700 labels.
+    "christiano": MethodPreset(
+        teacher="simulated_human",
+        initial=100,
+        per_round=50,
+        every=10_000,
+        budget=700,
+        query_selection="disagreement",
+    ),
+}
+
+TEACHER_NAMES = ("oracle", "simulated_human")
+QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train a policy from preferences (or from the true reward with --method real-reward)."""
+
+    env: str = "Hopper-v5"
+    """Gymnasium MuJoCo env id; presets: Swimmer-v5, Hopper-v5, HalfCheetah-v5, Ant-v5, Walker2d-v5."""
+    method: str = "synthetic-175"
+    """Method (the paper's Table 1): real-reward, synthetic-175, human-175, human-345, christiano."""
+    steps: int = 200_000
+    """Env steps to train for, summed over all env copies."""
+    seed: int = 0
+    """Seed of envs, networks, segment sampling and simulated teachers."""
+    out: Path | None = None
+    """Run directory (default: runs/<env>-<method>-s<seed>). It must not hold another run."""
+
+    # --- feedback (None: the method's preset) ---
+    teacher: str | None = None
+    """Who answers queries: oracle or simulated_human (default: the method's)."""
+    labels_initial: int | None = None
+    """Labels asked in the first round (default: the method's)."""
+    labels_per_round: int | None = None
+    """Labels asked in every later round (default: the method's)."""
+    feedback_every: int | None = None
+    """Env steps between feedback rounds (default: the method's)."""
+    label_budget: int | None = None
+    """Most labels asked over the whole run (default: the method's)."""
+    query_selection: str | None = None
+    """How queries are picked: uniform, disagreement, entropy (default: the method's)."""
+    candidates_per_query: int = 10
+    """Candidate pairs drawn per query for disagreement/entropy selection."""
+    segment_length: int = 50
+    """Steps per segment (H); 50 Hopper steps are 0.4 s of simulated time."""
+    query_window: int = 50_000
+    """Candidate segments come from the most recent this many env steps."""
+
+    # --- B-Pref teacher knobs (None: the teacher's default) ---
+    teacher_beta: float | None = None
+    """Rationality: P(first preferred) = sigmoid(beta * (R1 - R2)); inf is deterministic."""
+    teacher_gamma: float | None = None
+    """Myopia: step t of H is weighted gamma^(H-1-t) (1.0: not myopic)."""
+    teacher_eps_mistake: float | None = None
+    """Probability of flipping an answer."""
+    teacher_eps_skip: float | None = None
+    """Skip a query when both segments' returns are below eps_skip x the mean segment return."""
+    teacher_eps_equal: float | None = None
+    """Answer 'equal' when the returns differ by less than eps_equal x the mean segment return."""
+    seconds_per_label: float | None = None
+    """Human time billed for each simulated-human label (paper: 5 s)."""
+
+    # --- reward model ---
+    reward_ensemble: int | None = None
+    """Members of the reward-model ensemble (default: the method's, 3)."""
+    reward_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of each reward-model member (the paper: 2 x 64)."""
+    reward_lr: float = 3e-4
+    """Adam learning rate of the reward model."""
+    reward_epochs: int = 100
+    """Most epochs per reward fit (early stopping on held-out labels usually ends sooner)."""
+    reward_batch: int = 64
+    """Labeled pairs per reward-model minibatch."""
+
+    # --- SAC ---
+    actor_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor (the paper: 2 x 64; the usual SAC: 256 256)."""
+    critic_hidden: tuple[int, ...] = (64,)
+    """Hidden layer sizes of each critic (the paper: one layer of 64; the usual SAC: 256 256)."""
+    batch_size: int = 256
+    """SAC minibatch size."""
+    lr: float = 3e-4
+    """SAC learning rate (the paper's)."""
+    gamma: float = 0.99
+    """Discount factor (the paper's)."""
+    tau: float = 0.005
+    """Polyak step of the target critics."""
+    learning_starts: int = 5_000
+    """Env steps of uniformly random actions before learning (and the first feedback round)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (capped at --steps)."""
+    num_envs: int = 6
+    """Env copies stepped together (the paper: 6)."""
+
+    # --- evaluation, logging, machinery ---
+    eval_every: int = 10_000
+    """Env steps between evaluations of the deterministic policy on the true reward."""
+    eval_episodes: int = 5
+    """Episodes per evaluation."""
+    log_every: int = 1_000
+    """Env steps between rows of metrics.jsonl."""
+    torch_threads: int = 1
+    """Torch intra-op threads (small nets run fastest on one)."""
+    device: str = "cpu"
+    """Torch device."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """When and how many labels a run asks for: resolved from a method and overrides."""
+
+    teacher: str | None
+    initial: int
+    per_round: int
+    every: int
+    budget: int
+    query_selection: str
+    ensemble_size: int
+
+    @property
+    def uses_preferences(self) -> bool:
+        return self.teacher is not None
+
+
+def resolve_schedule(cfg: TrainConfig) -> Schedule:
+    """The label schedule a config implies: its method's preset with the overrides applied."""
+    m = METHODS[cfg.method]
+
+    def pick(override: object, default: object) -> object:
+        return default if override is None else override
+
+    teacher = m.teacher if m.teacher is None else pick(cfg.teacher, m.teacher)
+    return Schedule(
+        teacher=teacher,  # type: ignore[arg-type]
+        initial=pick(cfg.labels_initial, m.initial),  # type: ignore[arg-type]
+        per_round=pick(cfg.labels_per_round, m.per_round),  # type: ignore[arg-type]
+        every=pick(cfg.feedback_every, m.every),  # type: ignore[arg-type]
+        budget=pick(cfg.label_budget, m.budget),  # type: ignore[arg-type]
+        query_selection=pick(cfg.query_selection, m.query_selection),  # type: ignore[arg-type]
+        ensemble_size=pick(cfg.reward_ensemble, m.ensemble_size),  # type: ignore[arg-type]
+    )
+
+
+def run_dir(cfg: TrainConfig) -> Path:
+    """Where a run writes: ``--out`` or ``runs/<env>-<method>-s<seed>``."""
+    return cfg.out if cfg.out is not None else Path("runs") / f"{cfg.env}-{cfg.method}-s{cfg.seed}"
+
+
+def _names(options: object) -> str:
+    return ", ".join(sorted(options))  # type: ignore[call-overload]
+
+
+def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The spec of a Gymnasium MuJoCo env id, or a ConfigError naming the accepted ones."""
+    spec = gym.envs.registry.get(env_id)
+    mujoco_ids = [k for k, s in gym.envs.registry.items() if "mujoco" in str(s.entry_point)]
+    if spec is None or "mujoco" not in str(spec.entry_point):
+        hint = _names(ENV_PRESETS)
+        raise ConfigError(
+            f"--env {env_id!r} is not a Gymnasium MuJoCo env; use one of the presets ({hint}) "
+            f"or another of the {len(mujoco_ids)} registered MuJoCo ids, e.g. InvertedPendulum-v5."
+        )
+    return spec
+
+
+def validate_train(cfg: TrainConfig) -> None:
+    """Raise ConfigError (one sentence) for the first value of ``cfg`` that is not accepted."""
+    spec = check_env_id(cfg.env)
+    if cfg.method not in METHODS:
+        raise ConfigError(f"--method {cfg.method!r} is unknown; accepted: {_names(METHODS)}.")
+    if cfg.teacher is not None and cfg.teacher not in TEACHER_NAMES:
+        raise ConfigError(
+            f"--teacher {cfg.teacher!r} is unknown; accepted: {_names(TEACHER_NAMES)}."
+        )
+    if cfg.query_selection is not None and cfg.query_selection not in QUERY_SELECTIONS:
+        raise ConfigError(
+            f"--query-selection {cfg.query_selection!r} is unknown; "
+            f"accepted: {_names(QUERY_SELECTIONS)}."
+        )
+    positive = {
+        "--steps": cfg.steps,
+        "--segment-length": cfg.segment_length,
+        "--num-envs": cfg.num_envs,
+        "--batch-size": cfg.batch_size,
+        "--eval-every": cfg.eval_every,
+        "--eval-episodes": cfg.eval_episodes,
+        "--log-every": cfg.log_every,
+        "--reward-epochs": cfg.reward_epochs,
+        "--reward-batch": cfg.reward_batch,
+        "--buffer-size": cfg.buffer_size,
+        "--candidates-per-query": cfg.candidates_per_query,
+        "--query-window": cfg.query_window,
+        "--torch-threads": cfg.torch_threads,
+        "--labels-initial": cfg.labels_initial,
+        "--labels-per-round": cfg.labels_per_round,
+        "--feedback-every": cfg.feedback_every,
+        "--label-budget": cfg.label_budget,
+        "--reward-ensemble": cfg.reward_ensemble,
+    }
+    for flag, value in positive.items():
+        if value is not None and value <= 0:
+            raise ConfigError(f"{flag} {value} is not accepted; it must be a positive integer.")
+    if cfg.seed < 0:
+        raise ConfigError(f"--seed {cfg.seed} is not accepted; it must be 0 or more.")
+    if cfg.learning_starts < 0:
+        raise ConfigError(f"--learning-starts {cfg.learning_starts} must be 0 or more.")
+    for flag, rate in {
+        "--lr": cfg.lr,
+        "--reward-lr": cfg.reward_lr,
+    }.items():
+        if not (math.isfinite(rate) and rate > 0):
+            raise ConfigError(f"{flag} {rate} is not accepted; it must be a positive number.")
+    if not 0.0 < cfg.gamma <= 1.0:
+        raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
+    if not 0.0 < cfg.tau <= 1.0:
+        raise ConfigError(f"--tau {cfg.tau} is not accepted; it must lie in (0, 1].")
+    for flag, sizes in {
+        "--actor-hidden": cfg.actor_hidden,
+        "--critic-hidden": cfg.critic_hidden,
+        "--reward-hidden": cfg.reward_hidden,
+    }.items():
+        if not sizes or any(s <= 0 for s in sizes):
+            raise ConfigError(f"{flag} {list(sizes)} is not accepted; give positive layer sizes.")
+    for flag, prob in {
+        "--teacher-eps-mistake": cfg.teacher_eps_mistake,
+        "--teacher-eps-skip": cfg.teacher_eps_skip,
+        "--teacher-eps-equal": cfg.teacher_eps_equal,
+    }.items():
+        if prob is not None and not 0.0 <= prob <= 1.0:
+            raise ConfigError(f"{flag} {prob} is not accepted; it must lie in [0, 1].")
+    if cfg.teacher_beta is not None and not cfg.teacher_beta > 0:
+        raise ConfigError(
+            f"--teacher-beta {cfg.teacher_beta} must be positive (inf: deterministic)."
+        )
+    if cfg.teacher_gamma is not None and not 0.0 < cfg.teacher_gamma <= 1.0:
+        raise ConfigError(f"--teacher-gamma {cfg.teacher_gamma} must lie in (0, 1].")
+    if cfg.seconds_per_label is not None and not (
+        math.isfinite(cfg.seconds_per_label) and cfg.seconds_per_label >= 0
+    ):
+        raise ConfigError(f"--seconds-per-label {cfg.seconds_per_label} must be 0 or more seconds.")
+    max_len = spec.max_episode_steps
+    if max_len is not None and cfg.segment_length > max_len:
+        raise ConfigError(
+            f"--segment-length {cfg.segment_length} is longer than an episode of {cfg.env} can "
+            f"be ({max_len} steps); use at most {max_len}."
+        )
+    if cfg.device != "cpu" and not cfg.device.startswith(("cuda", "mps")):
+        raise ConfigError(f"--device {cfg.device!r} is not accepted; use cpu, cuda or cuda:N.")
+    out = run_dir(cfg)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a directory; choose another path.")
+    if out.is_dir() and any((out / name).exists() for name in RUN_FILES):
+        raise ConfigError(
+            f"--out {out} holds another run; choose a new directory (resuming a run is not "
+            f"supported yet)."
+        )
+
+
+#: Files whose presence marks a directory as a gapref run.
+RUN_FILES = ("config.json", "metrics.jsonl", "prefs.sqlite", "checkpoints")
+
+
+def to_json(cfg: object) -> dict[str, object]:
+    """A dataclass as JSON-ready data (paths as strings, inf as the string 'inf')."""
+
+    def clean(v: object) -> object:
+        if isinstance(v, Path):
+            return str(v)
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)
+        if isinstance(v, tuple | list):
+            return [clean(x) for x in v]
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        return v
+
+    return clean(dataclasses.asdict(cfg))  # type: ignore[call-overload, return-value]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluate a saved policy on the true reward."""
+
+    run: Annotated[Path, tyro.conf.Positional]
+    """Run directory of a finished (or checkpointed) training run."""
+    episodes: int = 10
+    """Episodes to run with the deterministic policy."""
+    seed: int = 12345
+    """Seed of the evaluation episodes."""
+    checkpoint: str = "final"
+    """Checkpoint name under RUN/checkpoints (without .pt)."""

@@ -1,0 +1,47 @@
+"""Gymnasium MuJoCo envs: vector copies for training, MuJoCo state capture for re-rendering.
+
+The true reward that ``step`` returns goes into the replay buffer's ``true_reward`` column,
+which only the oracle teacher and evaluation read; the learner trains on the reward model's
+output (see :mod:`gapref.replay`).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+
+def make_env(env_id: str, render_mode: str | None = None, **kwargs: object) -> gym.Env:
+    """One env copy."""
+    return gym.make(env_id, render_mode=render_mode, **kwargs)
+
+
+def make_vec_env(env_id: str, num_envs: int) -> SyncVectorEnv:
+    """``num_envs`` copies stepped in this process.
+
+    Small MuJoCo envs step in tens of microseconds, so a subprocess per copy
+    (``AsyncVectorEnv``) costs more in pickling than it saves on two cores. Resets happen in
+    the same step as the termination, with the terminal observation in ``info["final_obs"]``.
+    """
+    return SyncVectorEnv(
+        [lambda: make_env(env_id) for _ in range(num_envs)],
+        autoreset_mode=AutoresetMode.SAME_STEP,
+    )
+
+
+def sim_state(env: gym.Env) -> np.ndarray:
+    """MuJoCo ``qpos`` then ``qvel`` of an env copy, ``[nq + nv]`` float64."""
+    data = env.unwrapped.data  # type: ignore[attr-defined]
+    return np.concatenate([data.qpos, data.qvel])
+
+
+def vec_sim_states(envs: SyncVectorEnv) -> np.ndarray:
+    """``[num_envs, nq + nv]`` MuJoCo states of every copy."""
+    return np.stack([sim_state(e) for e in envs.envs])
+
+
+def set_sim_state(env: gym.Env, state: np.ndarray) -> None:
+    """Put an env copy into a saved MuJoCo state (for re-rendering a segment)."""
+    model = env.unwrapped.model  # type: ignore[attr-defined]
+    env.unwrapped.set_state(state[: model.nq], state[model.nq :])  # type: ignore[attr-defined]

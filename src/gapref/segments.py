@@ -1,0 +1,96 @@
+"""Candidate segment pairs and query selection.
+
+A selector is a small class behind :class:`QuerySelector`, picked by name from
+:data:`SELECTORS`: ``uniform`` (random pairs), ``disagreement`` (Christiano et al. 2017: the
+variance of P̂(τ1 ≻ τ2) across the reward ensemble) and ``entropy`` (B-Pref: the entropy of the
+ensemble-mean P̂, i.e. pairs closest to a coin flip).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from gapref.replay import ReplayBuffer
+from gapref.types import Segment
+
+Pair = tuple[Segment, Segment]
+PairScorer = Callable[[list[Pair]], np.ndarray]
+"""Per-member probabilities ``[n_members, N]`` that the first segment of each pair is preferred."""
+
+
+class QuerySelector(Protocol):
+    """Picks ``n`` of the candidate pairs to ask about; returns their indices."""
+
+    #: How many candidates this selector wants per query it returns.
+    oversample: bool
+
+    def select(
+        self, candidates: list[Pair], n: int, scorer: PairScorer | None, rng: np.random.Generator
+    ) -> np.ndarray: ...
+
+
+class UniformSelector:
+    oversample = False
+
+    def select(
+        self, candidates: list[Pair], n: int, scorer: PairScorer | None, rng: np.random.Generator
+    ) -> np.ndarray:
+        return rng.permutation(len(candidates))[:n]
+
+
+class DisagreementSelector:
+    oversample = True
+
+    def select(
+        self, candidates: list[Pair], n: int, scorer: PairScorer | None, rng: np.random.Generator
+    ) -> np.ndarray:
+        if scorer is None:
+            return UniformSelector().select(candidates, n, None, rng)
+        return np.argsort(-scorer(candidates).std(0), kind="stable")[:n]
+
+
+class EntropySelector:
+    oversample = True
+
+    def select(
+        self, candidates: list[Pair], n: int, scorer: PairScorer | None, rng: np.random.Generator
+    ) -> np.ndarray:
+        if scorer is None:
+            return UniformSelector().select(candidates, n, None, rng)
+        p = np.clip(scorer(candidates).mean(0), 1e-6, 1 - 1e-6)
+        entropy = -(p * np.log(p) + (1 - p) * np.log(1 - p))
+        return np.argsort(-entropy, kind="stable")[:n]
+
+
+SELECTORS: dict[str, type[QuerySelector]] = {
+    "uniform": UniformSelector,
+    "disagreement": DisagreementSelector,
+    "entropy": EntropySelector,
+}
+
+
+def sample_pairs(
+    buffer: ReplayBuffer, n: int, length: int, rng: np.random.Generator, window: int | None
+) -> list[Pair]:
+    """``n`` random pairs of segments from the recent experience in ``buffer``."""
+    segments = buffer.sample_segments(2 * n, length, rng, window)
+    return list(zip(segments[:n], segments[n:], strict=True))
+
+
+def select_queries(
+    selector: QuerySelector,
+    buffer: ReplayBuffer,
+    n: int,
+    length: int,
+    rng: np.random.Generator,
+    window: int | None,
+    scorer: PairScorer | None,
+    candidates_per_query: int,
+) -> list[Pair]:
+    """Draw candidates (``candidates_per_query`` x ``n`` for informed selectors) and pick ``n``."""
+    n_candidates = n * candidates_per_query if selector.oversample and scorer else n
+    candidates = sample_pairs(buffer, n_candidates, length, rng, window)
+    return [candidates[i] for i in selector.select(candidates, n, scorer, rng)]

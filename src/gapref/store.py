@@ -1,0 +1,500 @@
+"""The preference store: segments, queries and labels in one SQLite file.
+
+This is the one contract between the trainer and the labeling web page, and the only module
+that touches SQL. A person's labels are the most precious data of a run, so every label is
+committed in its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer`
+returns, and no label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import numbers
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+
+from gapref.types import HUMAN_SOURCES, LABEL_SOURCES, Label, LabeledPairs, Segment
+
+SCHEMA_VERSION = 1
+#: Who should answer a query: a person on the web page, or a machine source.
+TARGETS = ("human", "machine")
+QUERY_STATUSES = ("pending", "answered")
+MAX_LABELER_CHARS = 100
+
+_SQLITE_HEADER = b"SQLite format 3\x00"
+_SCHEMA = (
+    "CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT)",
+    """CREATE TABLE IF NOT EXISTS segments(
+        id INTEGER PRIMARY KEY, start_step INT, env_index INT, length INT,
+        obs BLOB, act BLOB, true_reward BLOB, sim_state BLOB, created REAL)""",
+    """CREATE TABLE IF NOT EXISTS queries(
+        id INTEGER PRIMARY KEY, seg1 INT REFERENCES segments, seg2 INT REFERENCES segments,
+        round INT, target TEXT, status TEXT CHECK(status IN ('pending', 'answered')),
+        created REAL)""",
+    """CREATE TABLE IF NOT EXISTS labels(
+        id INTEGER PRIMARY KEY, query_id INT REFERENCES queries, p REAL NULL, source TEXT,
+        seconds REAL, labeler TEXT, active INT, created REAL)""",
+    # At most one active label per query; undone labels stay behind as inactive history.
+    "CREATE UNIQUE INDEX IF NOT EXISTS labels_one_active ON labels(query_id) WHERE active = 1",
+    "CREATE INDEX IF NOT EXISTS queries_status ON queries(status, target)",
+)
+
+
+class StoreError(Exception):
+    """A file that cannot be used as a gapref preference store."""
+
+
+@dataclass(frozen=True)
+class Query:
+    """One pair of segments to compare ("is ``seg1`` better than ``seg2``?").
+
+    Attributes:
+        id: the query's id in the store.
+        seg1, seg2: ids of the two segments.
+        round: the label round of the training loop that asked it.
+        target: who should answer: ``"human"`` or ``"machine"``.
+        status: ``"pending"`` or ``"answered"``.
+    """
+
+    id: int
+    seg1: int
+    seg2: int
+    round: int
+    target: str
+    status: str
+
+
+def _to_blob(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _from_blob(blob: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(blob), allow_pickle=False)
+
+
+def _check_choice(name: str, value: object, accepted: Sequence[str]) -> None:
+    if value not in accepted:
+        raise ValueError(f"{name} {value!r} is not one of the accepted values {list(accepted)}.")
+
+
+def _is_finite_number(value: object) -> bool:
+    # bool is an int subclass, but True as a probability is a caller's mistake.
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_label(label: Label) -> None:
+    """Raise ValueError naming the first bad field of ``label``, before anything is written."""
+    p = label.p
+    if p is not None and not (_is_finite_number(p) and 0.0 <= p <= 1.0):
+        raise ValueError(f"label p {p!r} is not accepted; pass a number in [0, 1] or None.")
+    _check_choice("label source", label.source, LABEL_SOURCES)
+    s = label.seconds
+    if not (_is_finite_number(s) and s >= 0.0):
+        raise ValueError(f"label seconds {s!r} is not accepted; pass a finite number >= 0.")
+    if not isinstance(label.labeler, str) or len(label.labeler) > MAX_LABELER_CHARS:
+        raise ValueError(
+            f"label labeler {label.labeler!r} is not accepted; pass a string of at most "
+            f"{MAX_LABELER_CHARS} characters."
+        )
+
+
+def _insert(conn: sqlite3.Connection, sql: str, params: tuple) -> int:
+    """Run one INSERT and return the new row's id."""
+    row_id = conn.execute(sql, params).lastrowid
+    assert row_id is not None  # always set after a successful single-row INSERT
+    return int(row_id)
+
+
+def _query_from_row(row: tuple) -> Query:
+    return Query(int(row[0]), int(row[1]), int(row[2]), int(row[3]), str(row[4]), str(row[5]))
+
+
+class PreferenceStore:
+    """Segments, queries and labels of one run, in one SQLite file.
+
+    One instance may be shared by a web server thread and the trainer: every method holds a
+    lock for its whole body, so each call sees and leaves a consistent store.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        """Create the store at ``path`` (and its parent folder), or open an existing one.
+
+        Raises:
+            StoreError: if ``path`` holds something that is not a gapref store (never
+                overwritten), is unreadable, or has a newer schema than this gapref knows.
+        """
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        if self.path.is_dir():
+            raise StoreError(f"{self.path} is a directory; pass a path to a .sqlite file.")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._check_header()
+        try:
+            # Autocommit mode: transactions are opened explicitly by _transaction().
+            self._conn = sqlite3.connect(
+                self.path, check_same_thread=False, isolation_level=None, timeout=30.0
+            )
+        except sqlite3.Error as err:
+            raise StoreError(
+                f"{self.path} could not be opened ({err}); pass a readable path."
+            ) from err
+        try:
+            # Checked before any PRAGMA or CREATE, which would write into a foreign file.
+            self._check_not_foreign()
+            self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=FULL")
+            self._conn.execute("PRAGMA foreign_keys=ON")
+            with self._transaction():
+                for statement in _SCHEMA:
+                    self._conn.execute(statement)
+                self._conn.executemany(
+                    "INSERT OR IGNORE INTO meta(key, value) VALUES (?, ?)",
+                    [("app", "gapref"), ("schema_version", str(SCHEMA_VERSION))],
+                )
+        except sqlite3.DatabaseError as err:
+            self._conn.close()
+            raise StoreError(
+                f"{self.path} is unreadable or corrupt ({err}); pass a new path or restore "
+                "the file from a backup."
+            ) from err
+        except StoreError:
+            self._conn.close()
+            raise
+
+    def _not_a_store(self, why: str) -> StoreError:
+        return StoreError(
+            f"{self.path} is not a gapref preference store ({why}); pass a new path or the "
+            "store of a gapref run."
+        )
+
+    def _check_header(self) -> None:
+        """Refuse a non-empty file that is not SQLite at all, without opening it as one."""
+        if not self.path.exists():
+            return
+        try:
+            with self.path.open("rb") as file:
+                header = file.read(len(_SQLITE_HEADER))
+        except OSError as err:
+            raise StoreError(
+                f"{self.path} could not be read ({err}); pass a readable path."
+            ) from err
+        if header and header != _SQLITE_HEADER:
+            raise self._not_a_store("not a SQLite database")
+
+    def _check_not_foreign(self) -> None:
+        """Refuse a SQLite file made by something else, or by a newer gapref."""
+        tables = {
+            row[0]
+            for row in self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+        }
+        if not tables:
+            return  # A new (or empty) database: nothing to overwrite.
+        if "meta" not in tables:
+            raise self._not_a_store("no gapref metadata")
+        meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
+        if meta.get("app") != "gapref":
+            raise self._not_a_store("no gapref metadata")
+        version = meta.get("schema_version", "")
+        if not str(version).isdigit():
+            raise self._not_a_store(f"schema_version {version!r} is not a number")
+        if int(version) > SCHEMA_VERSION:
+            raise StoreError(
+                f"{self.path} has gapref schema version {version}, newer than the version "
+                f"{SCHEMA_VERSION} this gapref reads; open it with a newer gapref."
+            )
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        # IMMEDIATE takes the write lock up front, so a second process (a separate web
+        # server) waits instead of failing halfway through a read-then-write.
+        self._conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._conn
+        except BaseException:
+            self._conn.execute("ROLLBACK")
+            raise
+        self._conn.execute("COMMIT")
+
+    def _require(self, table: str, row_id: int) -> None:
+        """Raise KeyError unless ``table`` (segments or queries) has a row ``row_id``."""
+        sql = f"SELECT 1 FROM {table} WHERE id = ?"  # table is one of two literals, never input
+        if self._conn.execute(sql, (int(row_id),)).fetchone() is None:
+            noun = {"segments": "segment", "queries": "query"}[table]
+            raise KeyError(f"{noun} id {row_id} is not in the store {self.path}.")
+
+    def close(self) -> None:
+        """Close the connection; every write was already committed."""
+        with self._lock:
+            self._conn.close()
+
+    def __enter__(self) -> PreferenceStore:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ---- segments -------------------------------------------------------------------------
+
+    def add_segments(self, segments: Sequence[Segment]) -> list[int]:
+        """Store ``segments`` in one transaction and return their ids, in order.
+
+        Raises:
+            ValueError: if a segment's length differs from the segments already stored
+                (training stacks them into ``[N, H, ...]`` arrays).
+        """
+        with self._lock, self._transaction() as conn:
+            row = conn.execute("SELECT length FROM segments LIMIT 1").fetchone()
+            length = int(row[0]) if row else (segments[0].length if segments else 0)
+            ids = []
+            for seg in segments:
+                if seg.length != length:
+                    raise ValueError(
+                        f"segment length {seg.length} is not accepted; this store holds "
+                        f"segments of length {length}."
+                    )
+                ids.append(
+                    _insert(
+                        conn,
+                        "INSERT INTO segments(start_step, env_index, length, obs, act, true_reward,"
+                        " sim_state, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (
+                            int(seg.start_step),
+                            int(seg.env_index),
+                            seg.length,
+                            _to_blob(seg.obs),
+                            _to_blob(seg.act),
+                            _to_blob(seg.true_reward),
+                            _to_blob(seg.sim_state),
+                            time.time(),
+                        ),
+                    )
+                )
+            return ids
+
+    def add_segment(self, seg: Segment) -> int:
+        """Store one segment and return its id."""
+        return self.add_segments([seg])[0]
+
+    def segment(self, segment_id: int) -> Segment:
+        """Return the stored segment, with its arrays' exact dtypes and shapes."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT obs, act, true_reward, sim_state, start_step, env_index FROM segments"
+                " WHERE id = ?",
+                (int(segment_id),),
+            ).fetchone()
+        if row is None:
+            raise KeyError(f"segment id {segment_id} is not in the store {self.path}.")
+        obs, act, true_reward, sim_state = (_from_blob(blob) for blob in row[:4])
+        return Segment(obs, act, true_reward, sim_state, int(row[4]), int(row[5]))
+
+    # ---- queries --------------------------------------------------------------------------
+
+    def add_queries(
+        self, pairs: Sequence[tuple[int, int]], round: int, target: str = "human"
+    ) -> list[int]:
+        """Store pending queries for ``pairs`` of segment ids in one transaction.
+
+        Raises:
+            ValueError: if ``target`` is not one of :data:`TARGETS`.
+            KeyError: if a pair names a segment id that is not in the store.
+        """
+        _check_choice("query target", target, TARGETS)
+        with self._lock, self._transaction() as conn:
+            for segment_id in {int(i) for pair in pairs for i in pair}:
+                self._require("segments", segment_id)
+            now = time.time()
+            return [
+                _insert(
+                    conn,
+                    "INSERT INTO queries(seg1, seg2, round, target, status, created)"
+                    " VALUES (?, ?, ?, ?, 'pending', ?)",
+                    (int(seg1), int(seg2), int(round), target, now),
+                )
+                for seg1, seg2 in pairs
+            ]
+
+    def add_query(self, seg1: int, seg2: int, round: int, target: str = "human") -> int:
+        """Store one pending query and return its id."""
+        return self.add_queries([(seg1, seg2)], round, target)[0]
+
+    def query(self, query_id: int) -> Query:
+        """Return the query with id ``query_id``."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT id, seg1, seg2, round, target, status FROM queries WHERE id = ?",
+                (int(query_id),),
+            ).fetchone()
+        if row is None:
+            raise KeyError(f"query id {query_id} is not in the store {self.path}.")
+        return _query_from_row(row)
+
+    def pending(self, target: str | None = None) -> list[Query]:
+        """Return the pending queries, oldest first, optionally only those for ``target``."""
+        sql = "SELECT id, seg1, seg2, round, target, status FROM queries WHERE status = 'pending'"
+        params: tuple = ()
+        if target is not None:
+            _check_choice("query target", target, TARGETS)
+            sql, params = sql + " AND target = ?", (target,)
+        with self._lock:
+            rows = self._conn.execute(sql + " ORDER BY id", params).fetchall()
+        return [_query_from_row(row) for row in rows]
+
+    def next_pending(self, target: str = "human") -> Query | None:
+        """Return the oldest pending query for ``target``, or None if there is none."""
+        _check_choice("query target", target, TARGETS)
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT id, seg1, seg2, round, target, status FROM queries"
+                " WHERE status = 'pending' AND target = ? ORDER BY id LIMIT 1",
+                (target,),
+            ).fetchone()
+        return None if row is None else _query_from_row(row)
+
+    def num_queries(self, status: str | None = None) -> int:
+        """Return how many queries the store holds, optionally only those with ``status``."""
+        params: tuple[str, ...] = ()
+        if status is None:
+            sql = "SELECT COUNT(*) FROM queries"
+        else:
+            _check_choice("query status", status, QUERY_STATUSES)
+            sql, params = "SELECT COUNT(*) FROM queries WHERE status = ?", (status,)
+        with self._lock:
+            return int(self._conn.execute(sql, params).fetchone()[0])
+
+    # ---- labels ---------------------------------------------------------------------------
+
+    def answer(self, query_id: int, label: Label) -> bool:
+        """Record ``label`` as the answer to the query, committed before this returns.
+
+        Returns:
+            True if the label was stored; False if the query already had an active label
+            (the first answer is kept and nothing is written).
+
+        Raises:
+            ValueError: if the label is malformed (nothing is written).
+            KeyError: if ``query_id`` is not in the store.
+        """
+        _check_label(label)
+        p = None if label.p is None else float(label.p)
+        with self._lock, self._transaction() as conn:
+            self._require("queries", query_id)
+            if conn.execute(
+                "SELECT 1 FROM labels WHERE query_id = ? AND active = 1", (int(query_id),)
+            ).fetchone():
+                return False
+            conn.execute(
+                "INSERT INTO labels(query_id, p, source, seconds, labeler, active, created)"
+                " VALUES (?, ?, ?, ?, ?, 1, ?)",
+                (int(query_id), p, label.source, float(label.seconds), label.labeler, time.time()),
+            )
+            conn.execute("UPDATE queries SET status = 'answered' WHERE id = ?", (int(query_id),))
+            return True
+
+    def undo(self, query_id: int) -> bool:
+        """Deactivate the query's active label (kept as history) and reopen the query.
+
+        Returns:
+            False if the query had no active label to undo.
+
+        Raises:
+            KeyError: if ``query_id`` is not in the store.
+        """
+        with self._lock, self._transaction() as conn:
+            self._require("queries", query_id)
+            undone = conn.execute(
+                "UPDATE labels SET active = 0 WHERE query_id = ? AND active = 1", (int(query_id),)
+            ).rowcount
+            if undone == 0:
+                return False
+            conn.execute("UPDATE queries SET status = 'pending' WHERE id = ?", (int(query_id),))
+            return True
+
+    def labeled_pairs(self, sources: Iterable[str] | None = None) -> LabeledPairs:
+        """Return the trainable labels (active, comparable) in label order.
+
+        Args:
+            sources: keep only labels from these sources (see :data:`LABEL_SOURCES`);
+                None keeps all.
+        """
+        sql = (
+            "SELECT l.query_id, l.p, l.source, q.seg1, q.seg2 FROM labels l"
+            " JOIN queries q ON q.id = l.query_id WHERE l.active = 1 AND l.p IS NOT NULL"
+        )
+        params: tuple = ()
+        if sources is not None:
+            params = tuple(sources)
+            for source in params:
+                _check_choice("label source", source, LABEL_SOURCES)
+            sql += f" AND l.source IN ({', '.join('?' * len(params))})"
+        with self._lock:
+            rows = self._conn.execute(sql + " ORDER BY l.id", params).fetchall()
+            # Decode each segment once even when several queries share it.
+            arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            for segment_id in {int(s) for row in rows for s in row[3:5]}:
+                obs, act = self._conn.execute(
+                    "SELECT obs, act FROM segments WHERE id = ?", (segment_id,)
+                ).fetchone()
+                arrays[segment_id] = (_from_blob(obs), _from_blob(act))
+        if not rows:
+            empty = np.zeros((0, 0, 0), dtype=np.float32)
+            return LabeledPairs(
+                empty,
+                empty,
+                empty.copy(),
+                empty.copy(),
+                np.zeros(0, np.float32),
+                np.array([], dtype=str),
+                np.zeros(0, np.int64),
+            )
+
+        def stack(column: int, which: int) -> np.ndarray:
+            return np.stack([arrays[int(row[column])][which] for row in rows]).astype(np.float32)
+
+        return LabeledPairs(
+            obs1=stack(3, 0),
+            act1=stack(3, 1),
+            obs2=stack(4, 0),
+            act2=stack(4, 1),
+            p=np.array([row[1] for row in rows], dtype=np.float32),
+            sources=np.array([row[2] for row in rows], dtype=str),
+            query_ids=np.array([row[0] for row in rows], dtype=np.int64),
+        )
+
+    def label_counts(self) -> dict[str, int]:
+        """Return the number of active labels per source, "can't compare" ones included.
+
+        Every source in :data:`LABEL_SOURCES` is a key, with 0 where it has no label.
+        """
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT source, COUNT(*) FROM labels WHERE active = 1 GROUP BY source"
+            ).fetchall()
+        return {source: 0 for source in LABEL_SOURCES} | {str(s): int(n) for s, n in rows}
+
+    def human_seconds(self) -> float:
+        """Return the seconds spent on all human-source labels, undone ones included."""
+        sources = sorted(HUMAN_SOURCES)
+        with self._lock:
+            total = self._conn.execute(
+                f"SELECT COALESCE(SUM(seconds), 0) FROM labels"
+                f" WHERE source IN ({', '.join('?' * len(sources))})",
+                sources,
+            ).fetchone()[0]
+        return float(total)

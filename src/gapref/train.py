@@ -1,0 +1,326 @@
+"""``run(config)``: the paper's Algorithm 1, one banner comment per phase.
+
+act in the envs (true reward kept aside) -> replay buffer
+every feedback round: candidate pairs -> query selection -> teacher -> preference store
+                      -> reward-model fit (eq. 5) -> relabel the replay buffer with r̂
+SAC updates on r̂ (one gradient step per env step)
+evaluate the deterministic policy on the true reward
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from gapref.config import TrainConfig, resolve_schedule, run_dir, to_json
+from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
+from gapref.experiments.report import write_report
+from gapref.metrics import MetricsLogger
+from gapref.replay import ReplayBuffer
+from gapref.reward_model import RewardModel
+from gapref.sac import SAC, SACConfig
+from gapref.segments import SELECTORS, sample_pairs, select_queries
+from gapref.store import PreferenceStore
+from gapref.teachers import make_teacher
+from gapref.types import HUMAN_SOURCES
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a finished run reports back."""
+
+    run_dir: Path
+    report: Path
+    final_return: float
+    labels: dict[str, int]
+    human_seconds: float
+    wall_seconds: float
+
+
+def sac_config(cfg: TrainConfig) -> SACConfig:
+    return SACConfig(
+        actor_hidden=cfg.actor_hidden,
+        critic_hidden=cfg.critic_hidden,
+        gamma=cfg.gamma,
+        tau=cfg.tau,
+        lr=cfg.lr,
+        batch_size=cfg.batch_size,
+    )
+
+
+def evaluate(sac: SAC, env: gym.Env, episodes: int, seed: int) -> dict[str, float]:
+    """True-reward return of the deterministic policy over ``episodes`` episodes."""
+    returns, lengths = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        total, length, done = 0.0, 0, False
+        while not done:
+            act = sac.act(obs[None], deterministic=True)[0]
+            obs, reward, terminated, truncated, _ = env.step(act)
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+    return {
+        "eval/return_mean": float(np.mean(returns)),
+        "eval/return_std": float(np.std(returns)),
+        "eval/length_mean": float(np.mean(lengths)),
+    }
+
+
+@contextmanager
+def progress_bar(enabled: bool, total: int, console: Console) -> Iterator[Progress]:
+    columns = [
+        TextColumn("[bold]train"),
+        BarColumn(),
+        TextColumn("{task.completed:>7}/{task.total} steps"),
+        TextColumn("{task.fields[sps]:>5.0f} steps/s"),
+        TextColumn("eval {task.fields[ret]}"),
+        TextColumn("labels {task.fields[labels]}"),
+        TextColumn("{task.fields[phase]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    ]
+    with Progress(*columns, console=console, disable=not enabled, transient=False) as progress:
+        progress.add_task("train", total=total, sps=0.0, ret="-", labels=0, phase="")
+        yield progress
+
+
+def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
+    """Train as ``cfg`` says, writing the run directory; ``cfg`` must have been validated."""
+    console = console or Console(stderr=True)
+    started = time.monotonic()
+    schedule = resolve_schedule(cfg)
+    out = run_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "checkpoints").mkdir(exist_ok=True)
+    (out / "config.json").write_text(
+        json.dumps(to_json(cfg) | {"schedule": to_json(schedule)}, indent=2) + "\n"
+    )
+    torch.set_num_threads(cfg.torch_threads)
+    device = torch.device(cfg.device)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    sample_gen = torch.Generator(device=device).manual_seed(cfg.seed)
+
+    envs = make_vec_env(cfg.env, cfg.num_envs)
+    eval_env = make_env(cfg.env)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_space = envs.single_action_space
+    assert isinstance(act_space, gym.spaces.Box), "gapref needs a continuous action space"
+    act_dim = int(np.prod(act_space.shape))
+    state_dim = sim_state(envs.envs[0]).shape[0]
+    n = cfg.num_envs
+    capacity = max(1, min(cfg.buffer_size, cfg.steps) // n)
+
+    sac = SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), device)
+    buffer = ReplayBuffer(capacity, n, obs_dim, act_dim, state_dim, device)
+    store = PreferenceStore(out / "prefs.sqlite")
+    reward_model = teacher = selector = None
+    if schedule.uses_preferences:
+        reward_model = RewardModel(
+            obs_dim, act_dim, schedule.ensemble_size, cfg.reward_hidden, cfg.reward_lr, device
+        )
+        teacher = make_teacher(
+            schedule.teacher,  # type: ignore[arg-type]
+            beta=cfg.teacher_beta,
+            gamma=cfg.teacher_gamma,
+            eps_mistake=cfg.teacher_eps_mistake,
+            eps_skip=cfg.teacher_eps_skip,
+            eps_equal=cfg.teacher_eps_equal,
+            seconds_per_label=cfg.seconds_per_label,
+        )
+        selector = SELECTORS[schedule.query_selection]()
+
+    logger = MetricsLogger(out)
+    obs, _ = envs.reset(seed=cfg.seed)
+    act_space.seed(cfg.seed)
+    states = vec_sim_states(envs)
+    episode_step = np.zeros(n, dtype=np.int64)
+    episode_return = np.zeros(n)
+    recent_returns: list[float] = []
+    labels_used, feedback_round = 0, 0
+    next_feedback = cfg.learning_starts
+    next_eval, next_log = cfg.eval_every, cfg.log_every
+    last_eval = float("nan")
+    sac_metrics: dict[str, torch.Tensor] = {}
+    total_vsteps = math.ceil(cfg.steps / n)
+    tick, tick_step = time.monotonic(), 0
+    step = 0
+
+    with progress_bar(cfg.progress, total_vsteps * n, console) as progress:
+        task = progress.task_ids[0]
+        for vstep in range(total_vsteps):
+            step = vstep * n
+
+            # ---- Act in the envs: the true reward goes aside, never to the learner ----
+            if step < cfg.learning_starts:
+                act = np.stack([act_space.sample() for _ in range(n)])
+            else:
+                act = sac.act(obs)
+            next_obs, true_reward, terminated, truncated, info = envs.step(act)
+            done = terminated | truncated
+            real_next_obs = next_obs.copy()
+            if done.any():
+                real_next_obs[done] = np.stack(info["final_obs"][done])
+            if reward_model is None:
+                reward = true_reward.astype(np.float32)
+            else:
+                reward = (
+                    reward_model.reward(
+                        torch.as_tensor(obs, dtype=torch.float32, device=device),
+                        torch.as_tensor(act, dtype=torch.float32, device=device),
+                    )
+                    .cpu()
+                    .numpy()
+                )
+            buffer.add(
+                obs, act, reward, true_reward, terminated, real_next_obs, states, episode_step
+            )
+            episode_return += true_reward
+            for i in np.flatnonzero(done):
+                recent_returns.append(float(episode_return[i]))
+            episode_return[done] = 0.0
+            episode_step = np.where(done, 0, episode_step + 1)
+            obs = next_obs
+            states = vec_sim_states(envs)
+            step += n
+
+            # ---- Feedback round: select queries, ask the teacher, commit every label ----
+            if reward_model is not None and step >= next_feedback and labels_used < schedule.budget:
+                progress.update(task, phase="labeling")
+                wanted = schedule.initial if feedback_round == 0 else schedule.per_round
+                wanted = min(wanted, schedule.budget - labels_used)
+                scorer = reward_model.pair_probabilities if reward_model.fitted else None
+                pairs = select_queries(
+                    selector,
+                    buffer,
+                    wanted,
+                    cfg.segment_length,
+                    rng,  # type: ignore[arg-type]
+                    cfg.query_window // n,
+                    scorer,
+                    cfg.candidates_per_query,
+                )
+                seg_ids = store.add_segments([s for pair in pairs for s in pair])
+                query_ids = store.add_queries(
+                    list(zip(seg_ids[::2], seg_ids[1::2], strict=True)),
+                    feedback_round,
+                    target="machine",
+                )
+                labels = teacher.label(pairs, rng)  # type: ignore[union-attr]
+                for query_id, label in zip(query_ids, labels, strict=True):
+                    store.answer(query_id, label)  # committed as it arrives
+                labels_used += len(labels)
+
+                # ---- Reward model: fit eq. 5 on every label in the store ----
+                progress.update(task, phase="reward fit")
+                fit = reward_model.fit(
+                    store.labeled_pairs(), rng, cfg.reward_epochs, cfg.reward_batch
+                )
+                fresh = sample_pairs(buffer, 200, cfg.segment_length, rng, cfg.query_window // n)
+                oracle_acc = reward_model.oracle_accuracy(fresh)
+
+                # ---- Relabel the whole replay buffer with the normalised r̂ ----
+                reward_model.update_normalisation(*buffer.sample_obs_act(50_000, sample_gen))
+                buffer.relabel(reward_model.reward)
+
+                counts = store.label_counts()
+                logger.log(
+                    step,
+                    {
+                        "feedback/round": feedback_round + 1,
+                        "feedback/labels_total": labels_used,
+                        **{f"feedback/labels_{src}": c for src, c in counts.items()},
+                        "feedback/human_seconds": store.human_seconds(),
+                        "reward/oracle_accuracy": oracle_acc,
+                        **fit.metrics(),
+                    },
+                )
+                feedback_round += 1
+                next_feedback += schedule.every
+                progress.update(task, labels=labels_used, phase="")
+
+            # ---- SAC: one gradient step per env step, on r̂ ----
+            if step >= cfg.learning_starts:
+                for _ in range(n):
+                    sac_metrics = sac.update(buffer.sample(cfg.batch_size, sample_gen))
+
+            # ---- Evaluate the deterministic policy on the true reward ----
+            if step >= next_eval or vstep == total_vsteps - 1:
+                progress.update(task, phase="eval")
+                ev = evaluate(sac, eval_env, cfg.eval_episodes, seed=10_000 + step)
+                logger.log(step, ev)
+                last_eval = ev["eval/return_mean"]
+                next_eval += cfg.eval_every
+                progress.update(task, phase="")
+
+            if step >= next_log:
+                now = time.monotonic()
+                sps = (step - tick_step) / max(now - tick, 1e-9)
+                tick, tick_step = now, step
+                row: dict[str, float | int | bool] = {"rollout/steps_per_second": sps}
+                if recent_returns:
+                    row["rollout/true_return_mean"] = float(np.mean(recent_returns[-20:]))
+                row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
+                logger.log(step, row)
+                next_log += cfg.log_every
+                progress.update(task, sps=sps)
+            progress.update(task, completed=step, ret=f"{last_eval:.0f}")
+
+    # ---- Save the policy and write the report ----
+    torch.save(
+        {
+            "sac": sac.state_dict(),
+            "obs_dim": obs_dim,
+            "act_low": act_space.low,
+            "act_high": act_space.high,
+            "sac_config": sac_config(cfg),
+            "reward_model": reward_model.state_dict() if reward_model else None,
+            "step": step,
+        },
+        out / "checkpoints" / "final.pt",
+    )
+    counts = store.label_counts()
+    human_seconds = store.human_seconds()
+    store.close()
+    wall = time.monotonic() - started
+    logger.log(step, {"done": True, "wall_seconds": wall})
+    logger.close()
+    envs.close()
+    eval_env.close()
+    report = write_report(out)
+    return RunSummary(
+        run_dir=out,
+        report=report,
+        final_return=last_eval,
+        labels={k: v for k, v in counts.items() if v},
+        human_seconds=human_seconds if any(counts[s] for s in HUMAN_SOURCES) else 0.0,
+        wall_seconds=wall,
+    )
+
+
+def load_policy(run: Path, checkpoint: str = "final") -> SAC:
+    """The SAC learner saved in ``run/checkpoints/<checkpoint>.pt``."""
+    state = torch.load(run / "checkpoints" / f"{checkpoint}.pt", weights_only=False)
+    sac = SAC(
+        state["obs_dim"],
+        state["act_low"],
+        state["act_high"],
+        state["sac_config"],
+        torch.device("cpu"),
+    )
+    sac.load_state_dict(state["sac"])
+    return sac

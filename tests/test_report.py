@@ -1,0 +1,200 @@
+"""The run report: reading metrics.jsonl (torn and damaged files), plots and report.md."""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gapref.experiments.report import (
+    format_duration,
+    plot_learning_curve,
+    plot_reward_accuracy,
+    read_metrics,
+    series,
+    write_report,
+)
+
+CONFIG: dict[str, Any] = {
+    "env": "Hopper-v5",
+    "method": "gan-175",
+    "steps": 20_000,
+    "seed": 3,
+    "sac": {"lr": 0.0003, "batch_size": 256},
+}
+
+# (step, mean, std) of the eval rows; the last is not the best, so both can be checked.
+EVALS = [(4000, 100.0, 10.0), (8000, 250.5, 20.0), (12000, 400.25, 30.0), (16000, 512.3, 40.0)]
+FINAL_EVAL = (20000, 480.4, 45.6)
+
+# Cumulative label counts per feedback round; the last round's human_seconds is the bill.
+FEEDBACK = [
+    {"step": 2000, "feedback/round": 1, "feedback/labels_simulated_human": 50,
+     "feedback/labels_discriminator": 0, "feedback/labels_total": 50,
+     "feedback/human_seconds": 250.0},
+    {"step": 10000, "feedback/round": 2, "feedback/labels_simulated_human": 100,
+     "feedback/labels_discriminator": 75, "feedback/labels_total": 175,
+     "feedback/human_seconds": 500.0},
+    {"step": 18000, "feedback/round": 3, "feedback/labels_simulated_human": 175,
+     "feedback/labels_discriminator": 300, "feedback/labels_oracle": 0,
+     "feedback/labels_total": 475, "feedback/human_seconds": 875.0},
+]  # fmt: skip
+
+
+def make_rows(with_eval: bool = True) -> list[dict[str, Any]]:
+    """About 20 rows as the trainer logs them, ordered by step, ending with the done row."""
+    rows: list[dict[str, Any]] = []
+    for step in range(1000, 21000, 1000):
+        rows.append(
+            {"step": step, "time": step / 100, "sac/critic_loss": 1.0 / step, "sac/alpha": 0.1}
+        )
+    for fb in FEEDBACK:
+        rows.append({**fb, "time": fb["step"] / 100})
+        rows.append(
+            {"step": fb["step"], "time": fb["step"] / 100, "reward/loss": 0.6,
+             "reward/val_accuracy": 0.7, "reward/oracle_accuracy": 0.6 + fb["step"] / 100_000}
+        )  # fmt: skip
+    if with_eval:
+        for step, mean, std in [*EVALS, FINAL_EVAL]:
+            rows.append(
+                {"step": step, "time": step / 100, "eval/return_mean": mean,
+                 "eval/return_std": std, "eval/length_mean": 1000.0}
+            )  # fmt: skip
+    rows.sort(key=lambda row: row["step"])
+    rows.append({"step": 20000, "time": 3720.0, "done": True, "wall_seconds": 3725.0})
+    return rows
+
+
+def write_run(run_dir: Path, rows: list[dict[str, Any]], tail: str = "") -> Path:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(CONFIG))
+    text = "".join(json.dumps(row) + "\n" for row in rows) + tail
+    (run_dir / "metrics.jsonl").write_text(text)
+    return run_dir
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk, which always comes first."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", data[16:24])
+
+
+def test_read_metrics_parses_every_row(tmp_path: Path) -> None:
+    rows = make_rows()
+    write_run(tmp_path, rows)
+    assert read_metrics(tmp_path / "metrics.jsonl") == rows
+
+
+def test_torn_last_line_is_dropped_with_a_warning(tmp_path: Path) -> None:
+    rows = make_rows()
+    write_run(tmp_path, rows, tail='{"step": 21000, "time": 37')
+    torn_line = len(rows) + 1
+    with pytest.warns(RuntimeWarning, match=rf"metrics\.jsonl:{torn_line}\b"):
+        read = read_metrics(tmp_path / "metrics.jsonl")
+    assert read == rows
+
+
+def test_bad_middle_line_raises_naming_the_line(tmp_path: Path) -> None:
+    lines = [json.dumps(row) for row in make_rows()]
+    lines.insert(4, '{"step": 5000, "time": oops}')
+    (tmp_path / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"metrics\.jsonl:5\b"):
+        read_metrics(tmp_path / "metrics.jsonl")
+
+
+def test_row_without_step_raises(tmp_path: Path) -> None:
+    (tmp_path / "metrics.jsonl").write_text('{"step": 1, "time": 0.1}\n{"time": 0.2}\n')
+    with pytest.raises(ValueError, match=r"metrics\.jsonl:2\b.*step"):
+        read_metrics(tmp_path / "metrics.jsonl")
+
+
+def test_series_keeps_only_rows_with_the_key() -> None:
+    steps, values = series(make_rows(), "eval/return_mean")
+    expected = [*EVALS, FINAL_EVAL]
+    np.testing.assert_array_equal(steps, [step for step, _, _ in expected])
+    np.testing.assert_allclose(values, [mean for _, mean, _ in expected])
+    empty_steps, empty_values = series(make_rows(), "no/such_key")
+    assert empty_steps.shape == (0,) and empty_values.shape == (0,)
+
+
+def test_write_report(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_rows())
+    report = write_report(run_dir)
+    assert report == run_dir / "report.md"
+    text = report.read_text()
+
+    assert text.startswith("# Hopper-v5 — gan-175")
+    assert "480.4 ± 45.6" in text  # final eval, not the best
+    assert "| Best eval return | 512.3 (step 16,000) |" in text
+    assert "| Env steps reached | 20,000 of 20,000 |" in text
+    assert "| Labels: simulated_human | 175 |" in text
+    assert "| Labels: discriminator | 300 |" in text
+    assert "| Labels: human | 0 |" in text
+    assert "| Labels: total | 475 |" in text
+    assert "14 min 35 s (0.24 h)" in text
+    assert "0.780" in text  # last oracle accuracy: 0.6 + 18000 / 100000
+    assert "| Wall time | 1 h 2 min |" in text
+    assert "![learning curve](learning_curve.png)" in text
+    assert "| sac.batch_size | 256 |" in text
+    assert "| env | Hopper-v5 |" in text
+
+    for name in ("learning_curve.png", "reward_accuracy.png"):
+        png = run_dir / name
+        assert png.read_bytes().startswith(b"\x89PNG")
+        assert png.stat().st_size > 10_000
+        assert png_size(png) == (840, 480)  # 7 x 4 in at 120 dpi
+
+
+def test_report_without_eval_says_so(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_rows(with_eval=False))
+    text = write_report(run_dir).read_text()
+    assert "No evaluation was recorded" in text
+    assert "Final eval return" not in text
+    assert "| Labels: total | 475 |" in text
+    assert (run_dir / "learning_curve.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_report_on_a_run_with_almost_nothing(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", [{"step": 0, "time": 0.5}])
+    text = write_report(run_dir).read_text()
+    assert "No evaluation was recorded" in text
+    assert "| Human time billed | 0 s (0.00 h) |" in text
+    assert "| Labels: total | 0 |" in text
+    assert "| Wall time | 0 s (last logged row) |" in text
+    assert "reward_accuracy.png" not in text
+    assert not (run_dir / "reward_accuracy.png").exists()
+
+
+def test_single_eval_row_plots(tmp_path: Path) -> None:
+    rows = [{"step": 500, "time": 1.0, "eval/return_mean": 12.0}]
+    png = plot_learning_curve(rows, tmp_path / "curve.png", "one point")
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert plot_reward_accuracy(rows, tmp_path / "acc.png", "none") is None
+
+
+@pytest.mark.parametrize(
+    ("seconds", "expected"),
+    [
+        (0, "0 s"),
+        (59.4, "59 s"),
+        (60, "1 min 0 s"),
+        (75, "1 min 15 s"),
+        (875.0, "14 min 35 s"),
+        (3600, "1 h 0 min"),
+        (3725, "1 h 2 min"),
+        (90_000, "25 h 0 min"),
+    ],
+)
+def test_format_duration(seconds: float, expected: str) -> None:
+    assert format_duration(seconds) == expected
+
+
+@pytest.mark.parametrize("seconds", [-1.0, float("nan"), float("inf")])
+def test_format_duration_rejects_nonsense(seconds: float) -> None:
+    with pytest.raises(ValueError, match="duration"):
+        format_duration(seconds)
