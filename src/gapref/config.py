@@ -92,9 +92,9 @@ class TrainConfig:
     """Train a policy from preferences (or from the true reward with --method real-reward)."""
 
     env: str = "Hopper-v5"
-    """Gymnasium MuJoCo env id; presets: Swimmer-v5, Hopper-v5, HalfCheetah-v5, Ant-v5, Walker2d-v5."""
+    """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
-    """Method (the paper's Table 1): real-reward, synthetic-175, human-175, human-345, christiano."""
+    """Method (Table 1): real-reward, synthetic-175, human-175, human-345, christiano."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""
     seed: int = 0

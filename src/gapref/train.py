@@ -264,6 +264,12 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
                 ev = evaluate(sac, eval_env, cfg.eval_episodes, seed=10_000 + step)
                 logger.log(step, ev)
                 last_eval = ev["eval/return_mean"]
+                if cfg.progress and not console.is_terminal:
+                    # No live bar in a log file: one plain line per evaluation instead.
+                    console.print(
+                        f"step {step}/{total_vsteps * n}: eval return {last_eval:.1f}, "
+                        f"labels {labels_used}, {time.monotonic() - started:.0f} s"
+                    )
                 next_eval += cfg.eval_every
                 progress.update(task, phase="")
 

@@ -73,7 +73,8 @@ class OracleTeacher:
         flip = (rng.random(len(pairs)) < self.eps_mistake) & (p != 0.5)
         p = np.where(flip, 1.0 - p, p)
         p = np.where(np.abs(diff) < self.eps_equal * margin, 0.5, p)
-        skipped = np.maximum(r1, r2) < self.eps_skip * margin
+        # eps_skip = 0 never skips (even when both segments earn negative returns).
+        skipped = (self.eps_skip > 0) & (np.maximum(r1, r2) < self.eps_skip * margin)
         return [
             Label(p=None if skip else float(pi), source=self.source, seconds=self.seconds_per_label)
             for pi, skip in zip(p, skipped, strict=True)

@@ -1,0 +1,39 @@
+# gapref: `make demo` and `make test` set everything up on first use (a fresh Debian machine
+# as root, or any Linux with Python 3.11+), then run. See README.md.
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# A CPU build of torch; an unpinned torch would pull a multi-GB CUDA build.
+TORCH := torch==2.13.0
+DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
+
+.PHONY: demo test bench lint clean-venv
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(TORCH)
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+## demo: a short preference-learning run on Hopper-v5 with a simulated person; ends with its report
+demo: $(STAMP)
+	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method human-175 \
+		--steps 40000 --eval-every 5000 --out $(DEMO_OUT)
+
+## test: the fast test suite
+test: $(STAMP)
+	$(PY) -m pytest
+
+## bench: the SAC throughput benchmark against Stable-Baselines3
+bench: $(STAMP)
+	cd benchmarks && ../$(PY) sac_throughput.py
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/mypy src
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,132 @@
+"""Learning quality: gapref's methods against Stable-Baselines3's SAC on the true reward.
+
+For every seed, trains gapref with each method of ``--methods`` and SB3's SAC with the same
+networks (actor and critics 2x64 by default), then reports the final true-reward return of the
+deterministic policy (mean ± std over seeds), the human labels used and the human time billed.
+
+    python benchmarks/learning.py --env Hopper-v5 --steps 100000 --seeds 2 \
+        --methods real-reward --sb3
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from _common import save  # type: ignore[import-not-found]
+
+
+def run_gapref(env: str, method: str, steps: int, seed: int, hidden: int, out: Path) -> dict:
+    from gapref.config import TrainConfig
+    from gapref.train import run
+
+    cfg = TrainConfig(
+        env=env,
+        method=method,
+        steps=steps,
+        seed=seed,
+        out=out,
+        actor_hidden=(hidden, hidden),
+        critic_hidden=(hidden, hidden),
+        progress=False,
+        eval_episodes=10,
+        eval_every=max(steps // 10, 1),
+    )
+    start = time.monotonic()
+    summary = run(cfg)
+    human = sum(v for k, v in summary.labels.items() if k in ("human", "simulated_human"))
+    return {
+        "final_return": summary.final_return,
+        "human_labels": human,
+        "human_seconds": summary.human_seconds,
+        "labels": summary.labels,
+        "wall_seconds": time.monotonic() - start,
+    }
+
+
+def run_sb3(env_id: str, steps: int, seed: int, hidden: int) -> dict:
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(1)
+    start = time.monotonic()
+    model = SAC(
+        "MlpPolicy",
+        gym.make(env_id),
+        policy_kwargs={"net_arch": [hidden, hidden]},
+        batch_size=256,
+        learning_starts=5000,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    model.learn(steps)
+    env = gym.make(env_id)
+    returns = []
+    for i in range(10):
+        obs, _ = env.reset(seed=10_000 + steps + i)
+        done, total = False, 0.0
+        while not done:
+            act, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, _ = env.step(act)
+            total += float(r)
+            done = term or trunc
+        returns.append(total)
+    return {
+        "final_return": float(np.mean(returns)),
+        "human_labels": 0,
+        "human_seconds": 0.0,
+        "wall_seconds": time.monotonic() - start,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--methods", default="real-reward", help="comma-separated gapref methods")
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--hidden", type=int, default=64, help="width of the 2-layer networks")
+    parser.add_argument("--sb3", action="store_true", help="also train SB3's SAC (real reward)")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
+    args = parser.parse_args()
+    rows: dict[str, list[dict]] = {}
+    for seed in range(args.seeds):
+        for method in args.methods.split(","):
+            out = args.out / f"{args.env}-{method}-s{seed}-{int(time.time())}"
+            rows.setdefault(method, []).append(
+                run_gapref(args.env, method, args.steps, seed, args.hidden, out)
+            )
+            print(method, seed, rows[method][-1], flush=True)
+        if args.sb3:
+            rows.setdefault("sb3-sac", []).append(run_sb3(args.env, args.steps, seed, args.hidden))
+            print("sb3-sac", seed, rows["sb3-sac"][-1], flush=True)
+    summary = {}
+    print(f"\n{args.env}, {args.steps} steps, {args.seeds} seeds, 2x{args.hidden} networks")
+    print(f"{'method':<15} {'final return':>20} {'human labels':>13} {'human time':>11}")
+    for method, runs in rows.items():
+        finals = [r["final_return"] for r in runs]
+        mean = statistics.fmean(finals)
+        std = statistics.pstdev(finals) if len(finals) > 1 else 0.0
+        labels = statistics.fmean(r["human_labels"] for r in runs)
+        seconds = statistics.fmean(r["human_seconds"] for r in runs)
+        summary[method] = {
+            "final_return_mean": mean,
+            "final_return_std": std,
+            "finals": finals,
+            "human_labels": labels,
+            "human_seconds": seconds,
+            "wall_seconds": [r["wall_seconds"] for r in runs],
+        }
+        print(f"{method:<15} {mean:>12.1f} ± {std:<6.1f} {labels:>13.0f} {seconds / 60:>8.1f} min")
+    name = f"learning_{args.env}_{args.steps}"
+    path = save(name, {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary})
+    print(f"results: {path}")
+
+
+if __name__ == "__main__":
+    main()

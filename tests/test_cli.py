@@ -1,0 +1,66 @@
+"""Bad input at the command line: one sentence naming the value, exit status 2, nothing written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gapref.cli import main
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
+        (["--env", "Pong-v5"], "'Pong-v5'"),
+        (["--env", "CartPole-v1"], "not a Gymnasium MuJoCo env"),
+        (["--method", "gan-9000"], "'gan-9000' is unknown"),
+        (["--steps", "0"], "--steps 0"),
+        (["--steps", "-5"], "--steps -5"),
+        (["--label-budget", "0"], "--label-budget 0"),
+        (["--labels-initial", "-1"], "--labels-initial -1"),
+        (["--segment-length", "1001"], "longer than an episode of Hopper-v5"),
+        (["--teacher", "bob"], "--teacher 'bob'"),
+        (["--teacher-eps-mistake", "1.5"], "--teacher-eps-mistake 1.5"),
+        (["--query-selection", "best"], "'best' is unknown"),
+        (["--gamma", "1.5"], "--gamma 1.5"),
+    ],
+)
+def test_bad_train_flags_exit_2_with_one_sentence(
+    flags: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(["train", "--out", str(out), *flags])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert needle in err
+    assert err.startswith("gapref: error: ") and err.count("\n") == 0
+    assert "Traceback" not in err
+    assert not out.exists()  # nothing written
+
+
+def test_out_directory_holding_another_run_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text("{}")
+    code = main(["train", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "holds another run" in err
+    assert sorted(p.name for p in out.iterdir()) == ["config.json"]
+
+
+def test_eval_of_a_missing_run_is_one_sentence(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["eval", str(tmp_path / "nope")])
+    err = capsys.readouterr().err
+    assert code == 2 and "does not exist" in err and "Traceback" not in err
+
+
+def test_unparseable_flag_value_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--steps", "many"])
+    assert exc.value.code == 2
+    assert "many" in capsys.readouterr().err

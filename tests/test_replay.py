@@ -1,0 +1,75 @@
+"""Replay buffer: SAC batches, segments that respect episodes, relabeling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gapref.replay import NoSegmentsError, ReplayBuffer
+
+
+def filled_buffer(episode_lengths: list[int], terminal: bool, capacity: int = 500) -> ReplayBuffer:
+    """One env copy; obs[0] is the global step, true reward 1 per step; episodes back to back."""
+    buf = ReplayBuffer(capacity, 1, 2, 1, 3, torch.device("cpu"))
+    step = 0
+    for length in episode_lengths:
+        for t in range(length):
+            last = t == length - 1
+            obs = np.array([[step, t]], np.float32)
+            buf.add(
+                obs,
+                np.full((1, 1), 0.5),
+                np.zeros(1),
+                np.ones(1),
+                np.array([last and terminal]),
+                obs + 1,
+                np.full((1, 3), float(step)),
+                np.array([t]),
+            )
+            step += 1
+    return buf
+
+
+def test_segments_stay_inside_one_episode(rng: np.random.Generator) -> None:
+    buf = filled_buffer([30, 12, 40, 25], terminal=False)
+    for seg in buf.sample_segments(200, 10, rng):
+        t = seg.obs[:, 1]
+        assert np.array_equal(t, t[0] + np.arange(10))  # contiguous steps of one episode
+        assert np.array_equal(seg.sim_state[:, 0], seg.obs[:, 0])
+
+
+def test_segment_reaching_a_fall_is_padded_with_the_terminal_state(
+    rng: np.random.Generator,
+) -> None:
+    buf = filled_buffer([6, 6, 6], terminal=True)
+    segs = buf.sample_segments(50, 10, rng)
+    for seg in segs:
+        real = int(seg.true_reward.sum())
+        assert 1 <= real <= 6 and seg.length == 10
+        # After the fall: the terminal observation held, zero action, zero reward.
+        assert np.all(seg.act[real:] == 0) and np.all(seg.true_reward[real:] == 0)
+        assert np.all(seg.obs[real:] == seg.obs[real - 1] + 1)
+
+
+def test_time_limit_resets_are_not_padded(rng: np.random.Generator) -> None:
+    buf = filled_buffer([6, 6, 6], terminal=False)  # truncated, not fallen
+    with pytest.raises(NoSegmentsError, match="10-step"):
+        buf.sample_segments(5, 10, rng)
+
+
+def test_relabel_overwrites_the_learner_reward_only() -> None:
+    buf = filled_buffer([50], terminal=False)
+    buf.relabel(lambda obs, act: obs[:, 0] * 2 + act[:, 0])
+    batch = buf.sample(64, torch.Generator().manual_seed(0))
+    assert torch.allclose(batch.reward, batch.obs[:, 0] * 2 + 0.5)
+    assert np.all(buf.true_reward[:50] == 1.0)  # the oracle's column is untouched
+
+
+def test_circular_buffer_keeps_only_the_newest(rng: np.random.Generator) -> None:
+    buf = filled_buffer([100, 100, 100], terminal=False, capacity=120)
+    assert len(buf) == 120
+    batch = buf.sample(256, torch.Generator().manual_seed(0))
+    assert float(batch.obs[:, 0].min()) >= 300 - 120
+    for seg in buf.sample_segments(50, 20, rng):
+        assert seg.obs[0, 0] >= 180 and np.all(np.diff(seg.obs[:, 1]) == 1)

@@ -1,0 +1,101 @@
+"""The oracle's B-Pref knobs produce the rates they promise."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gapref.teachers import OracleTeacher, SimulatedHuman, make_teacher
+from gapref.types import Segment
+
+
+def segment(rewards: np.ndarray) -> Segment:
+    h = len(rewards)
+    return Segment(
+        obs=np.zeros((h, 2), np.float32),
+        act=np.zeros((h, 1), np.float32),
+        true_reward=np.asarray(rewards, np.float32),
+        sim_state=np.zeros((h, 2)),
+    )
+
+
+def random_pairs(
+    n: int, rng: np.random.Generator, h: int = 10, mean: float = 1.0
+) -> list[tuple[Segment, Segment]]:
+    return [(segment(rng.normal(mean, 1, h)), segment(rng.normal(mean, 1, h))) for _ in range(n)]
+
+
+def first_is_better(pairs: list[tuple[Segment, Segment]]) -> np.ndarray:
+    return np.array([a.true_return > b.true_return for a, b in pairs])
+
+
+def test_deterministic_oracle_prefers_the_higher_return(rng: np.random.Generator) -> None:
+    pairs = random_pairs(500, rng)
+    p = np.array([lab.p for lab in OracleTeacher().label(pairs, rng)])
+    assert np.array_equal(p == 1.0, first_is_better(pairs))
+    assert set(np.unique(p)) <= {0.0, 1.0}
+
+
+def test_mistake_rate(rng: np.random.Generator) -> None:
+    pairs = random_pairs(6000, rng)
+    p = np.array([lab.p for lab in OracleTeacher(eps_mistake=0.2).label(pairs, rng)])
+    wrong = np.mean((p == 1.0) != first_is_better(pairs))
+    # Binomial(6000, 0.2): the standard deviation is 0.005; allow four of them.
+    assert abs(wrong - 0.2) < 0.02
+
+
+def test_stochastic_teacher_follows_bradley_terry(rng: np.random.Generator) -> None:
+    pairs = random_pairs(6000, rng)
+    beta = 0.5
+    labels = OracleTeacher(beta=beta).label(pairs, rng)
+    diff = np.array([a.true_return - b.true_return for a, b in pairs])
+    expected = np.mean(1 / (1 + np.exp(-beta * diff)))
+    chose_first = np.mean([lab.p == 1.0 for lab in labels])
+    assert abs(chose_first - expected) < 0.02
+    # Agreement with the true order is well below deterministic but well above chance.
+    agree = np.mean(np.array([lab.p == 1.0 for lab in labels]) == (diff > 0))
+    assert 0.6 < agree < 0.95
+
+
+def test_equal_and_skip_thresholds(rng: np.random.Generator) -> None:
+    pairs = random_pairs(3000, rng, mean=0.5)
+    r1 = np.array([a.true_return for a, _ in pairs])
+    r2 = np.array([b.true_return for _, b in pairs])
+    margin = np.mean(np.abs(np.concatenate([r1, r2])))
+    teacher = OracleTeacher(eps_equal=0.1, eps_skip=0.5)
+    labels = teacher.label(pairs, rng)
+    skipped = np.array([lab.p is None for lab in labels])
+    equal = np.array([lab.p == 0.5 for lab in labels])
+    assert np.array_equal(skipped, np.maximum(r1, r2) < 0.5 * margin)
+    expect_equal = (np.abs(r1 - r2) < 0.1 * margin) & ~skipped
+    assert np.array_equal(equal & ~skipped, expect_equal)
+    assert 0.02 < skipped.mean() < 0.9 and 0.01 < equal.mean() < 0.5
+
+
+def test_myopic_teacher_weighs_the_end_of_a_clip() -> None:
+    early = segment(np.r_[np.full(5, 2.0), np.zeros(5)])  # return 10, earned early
+    late = segment(np.r_[np.zeros(5), np.full(5, 1.9)])  # return 9.5, earned late
+    rng = np.random.default_rng(0)
+    assert OracleTeacher(gamma=1.0).label([(early, late)], rng)[0].p == 1.0
+    assert OracleTeacher(gamma=0.8).label([(early, late)], rng)[0].p == 0.0
+
+
+def test_simulated_human_defaults_bill_time_and_make_mistakes(rng: np.random.Generator) -> None:
+    teacher = SimulatedHuman()
+    assert teacher.source == "simulated_human" and teacher.seconds_per_label == 5.0
+    pairs = [
+        (segment(rng.normal(1, 1, 10) + 3), segment(rng.normal(1, 1, 10))) for _ in range(4000)
+    ]
+    labels = teacher.label(pairs, rng)
+    assert all(lab.seconds == 5.0 and lab.source == "simulated_human" for lab in labels)
+    wrong = np.mean([lab.p == 0.0 for lab in labels])
+    assert abs(wrong - 0.1) < 0.02
+
+
+def test_make_teacher_overrides_only_given_knobs() -> None:
+    t = make_teacher("simulated_human", eps_mistake=0.0, beta=None)
+    assert t.eps_mistake == 0.0 and math.isinf(t.beta) and t.seconds_per_label == 5.0
+    with pytest.raises(KeyError):
+        make_teacher("nobody")

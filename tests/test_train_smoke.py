@@ -1,0 +1,124 @@
+"""A small `gapref train` on Hopper-v5 in which every phase really runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gapref.cli import main
+from gapref.store import PreferenceStore
+
+SMOKE = [
+    "--env",
+    "Hopper-v5",
+    "--method",
+    "christiano",
+    "--steps",
+    "1200",
+    "--seed",
+    "3",
+    "--num-envs",
+    "2",
+    "--learning-starts",
+    "400",
+    "--labels-initial",
+    "20",
+    "--labels-per-round",
+    "10",
+    "--feedback-every",
+    "400",
+    "--eval-every",
+    "600",
+    "--eval-episodes",
+    "1",
+    "--log-every",
+    "200",
+    "--segment-length",
+    "20",
+    "--candidates-per-query",
+    "4",
+    "--no-progress",
+]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    assert main(["train", *SMOKE, "--out", str(out)]) == 0
+    return out
+
+
+def rows(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_every_phase_ran(smoke_run: Path) -> None:
+    metrics = rows(smoke_run)
+    sac = [r for r in metrics if "sac/critic_loss" in r]
+    feedback = [r for r in metrics if "feedback/round" in r]
+    evals = [r for r in metrics if "eval/return_mean" in r]
+    assert sac, "no SAC gradient step was logged"
+    # Rounds at 400, 800 and 1200 env steps: 20 + 10 + 10 labels, three reward fits.
+    assert [r["feedback/labels_total"] for r in feedback] == [20, 30, 40]
+    assert [r["reward/num_labels"] for r in feedback] == [20, 30, 40]
+    assert all(0.0 <= r["reward/oracle_accuracy"] <= 1.0 for r in feedback)
+    assert [r["step"] for r in evals] == [600, 1200]
+    assert metrics[-1]["done"] is True
+
+
+def test_labels_reached_the_store_with_their_source_and_time(smoke_run: Path) -> None:
+    with PreferenceStore(smoke_run / "prefs.sqlite") as store:
+        counts = store.label_counts()
+        assert counts["simulated_human"] == 40
+        assert store.human_seconds() == pytest.approx(40 * 5.0)
+        assert len(store.labeled_pairs()) == 40  # none skipped: all are training data
+        assert store.num_queries("pending") == 0
+
+
+def test_outputs_and_report(smoke_run: Path) -> None:
+    config = json.loads((smoke_run / "config.json").read_text())
+    assert (
+        config["method"] == "christiano" and config["schedule"]["query_selection"] == "disagreement"
+    )
+    assert (smoke_run / "checkpoints" / "final.pt").is_file()
+    assert any((smoke_run / "tb").iterdir())
+    report = (smoke_run / "report.md").read_text()
+    assert "Hopper-v5" in report and "simulated_human | 40" in report
+    png = (smoke_run / "learning_curve.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 5000
+
+
+def test_eval_command_runs_the_saved_policy(
+    smoke_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["eval", str(smoke_run), "--episodes", "2"]) == 0
+    assert "true return" in capsys.readouterr().out
+
+
+def test_real_reward_run_asks_no_labels(tmp_path: Path) -> None:
+    out = tmp_path / "rr"
+    flags = [
+        "--env",
+        "Hopper-v5",
+        "--method",
+        "real-reward",
+        "--steps",
+        "600",
+        "--num-envs",
+        "2",
+        "--learning-starts",
+        "200",
+        "--eval-every",
+        "600",
+        "--eval-episodes",
+        "1",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert main(["train", *flags]) == 0
+    with PreferenceStore(out / "prefs.sqlite") as store:
+        assert sum(store.label_counts().values()) == 0
+    assert not [r for r in rows(out) if "feedback/round" in r]
