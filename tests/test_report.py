@@ -11,9 +11,13 @@ import numpy as np
 import pytest
 
 from gapref.experiments.report import (
+    _person_asked_points,
     format_duration,
+    has_gan_data,
+    plot_gan_test,
     plot_learning_curve,
     plot_reward_accuracy,
+    read_flagged_labels,
     read_metrics,
     series,
     write_report,
@@ -198,3 +202,155 @@ def test_format_duration(seconds: float, expected: str) -> None:
 def test_format_duration_rejects_nonsense(seconds: float) -> None:
     with pytest.raises(ValueError, match="duration"):
         format_duration(seconds)
+
+
+# --------------------------------------------------------------------------------------
+# GAN-assisted runs (paper Fig. 3 and the "GAN-assisted labeling" section)
+# --------------------------------------------------------------------------------------
+
+# One feedback row per round: (step, human, simulated_human, discriminator labels, all
+# cumulative; human asked this round; fine-tune; GAN-test; audit agreement; flagged). The
+# person is asked in rounds 1 and 4 (fine-tune in 4): 60 person labels, 940 discriminator
+# labels in all. Round 1 has no GAN-test yet (the discriminator is untrained).
+GAN_ROUNDS = [
+    (2000, 0, 50, 0, 50, False, None, None, 0),
+    (6000, 0, 50, 200, 0, False, 0.82, None, 1),
+    (10000, 0, 50, 450, 0, False, 0.85, 0.90, 2),
+    (14000, 10, 50, 700, 10, True, 0.78, 0.70, 3),
+    (18000, 10, 50, 940, 0, False, 0.88, 0.80, 3),
+]
+SECONDS_PER_LABEL = 5.0
+
+
+def make_gan_rows() -> list[dict[str, Any]]:
+    """A gan-175 run as the trainer logs it: SAC rows, GAN feedback rounds, evals, done."""
+    rows: list[dict[str, Any]] = [
+        {"step": step, "time": step / 100, "sac/critic_loss": 1.0 / step}
+        for step in range(1000, 21000, 1000)
+    ]
+    for round_, (step, human, sim, disc, asked, finetune, test, audit, flagged) in enumerate(
+        GAN_ROUNDS, start=1
+    ):
+        rows.append(
+            {"step": step, "time": step / 100, "feedback/round": round_,
+             "feedback/labels_human": human, "feedback/labels_simulated_human": sim,
+             "feedback/labels_discriminator": disc,
+             "feedback/labels_total": human + sim + disc,
+             "feedback/human_seconds": SECONDS_PER_LABEL * (human + sim),
+             "gan/oracle_accuracy": test, "gan/heldout_accuracy": None if test is None else 0.8,
+             "gan/audit_agreement": audit, "gan/coverage": 0.0 if round_ == 1 else 0.9,
+             "gan/trusted": round_ > 1, "gan/human_asked": asked, "gan/finetune": finetune,
+             "gan/flagged_human_labels": flagged}
+        )  # fmt: skip
+    for step, mean, std in [*EVALS, FINAL_EVAL]:
+        rows.append({"step": step, "time": step / 100, "eval/return_mean": mean,
+                     "eval/return_std": std})  # fmt: skip
+    rows.sort(key=lambda row: row["step"])
+    rows.append({"step": 20000, "time": 3720.0, "done": True, "wall_seconds": 3725.0})
+    return rows
+
+
+# Twelve flagged labels: query 7 is the most confident contradiction, 109 and 110 the least
+# (so they fall outside the ten shown).
+FLAGGED = [
+    *({"query_id": 100 + i, "label": 1.0, "discriminator": 0.05 + 0.01 * i,
+       "source": "simulated_human"} for i in range(11)),
+    {"query_id": 7, "label": 0.0, "discriminator": 0.995, "source": "human"},
+]  # fmt: skip
+
+
+def test_gan_report(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_gan_rows())
+    (run_dir / "flagged_labels.json").write_text(json.dumps(FLAGGED))
+    text = write_report(run_dir).read_text()
+
+    section = text[text.index("## GAN-assisted labeling") : text.index("## Config")]
+    assert "| Labels from the person (human + simulated_human) | 60 |" in section
+    assert "| Labels from the discriminator | 940 |" in section
+    assert "| Share of answers given by the discriminator | 94.0% (940 of 1,000) |" in section
+    assert "| Human time billed | 5 min 0 s (0.08 h) |" in section
+    assert (
+        "| Human time saved vs. a person labelling every query "
+        "(the paper reports about 99.8% on Hopper) | 94.0% |"
+    ) in section
+    assert "| GAN-test (discriminator vs oracle), last | 0.880 (step 18,000) |" in section
+    assert "| Audit agreement with the person, last | 0.800 (step 18,000) |" in section
+    assert "| Fine-tunes | 1 |" in section
+    assert "| Flagged human labels (likely mistakes) | 3 |" in section
+    assert "![GAN-test](gan_test.png)" in section
+
+    # The flagged table: the ten most confident of twelve, the most confident first.
+    assert "In all, 12 human labels are confidently contradicted" in section
+    lines = section.splitlines()
+    header = lines.index("| query id | person's label | discriminator's P(first preferred) |")
+    flagged_rows = lines[header + 2 : lines.index("", header)]
+    assert len(flagged_rows) == 10
+    assert flagged_rows[0] == "| 7 | 0.00 | 0.995 |"
+    assert "| 100 | 1.00 | 0.050 |" in flagged_rows
+    assert not any(line.startswith(("| 109 ", "| 110 ")) for line in flagged_rows)
+
+    # The rest of the report is as for any run.
+    assert "| Labels: total | 1,000 |" in text
+    png = run_dir / "gan_test.png"
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert png.stat().st_size > 10_000
+    assert png_size(png) == (840, 480)
+
+
+def test_person_asked_dots_sit_on_the_gan_test_line() -> None:
+    steps, heights = _person_asked_points(make_gan_rows())
+    np.testing.assert_array_equal(steps, [2000, 14000])
+    # Round 1 has no GAN-test value, so its dot sits just above the axis.
+    np.testing.assert_allclose(heights, [0.02, 0.78])
+
+
+def test_non_gan_run_has_no_gan_section(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_rows())
+    (run_dir / "gan_test.png").write_bytes(b"stale")  # from an earlier report
+    text = write_report(run_dir).read_text()
+    assert not has_gan_data(make_rows())
+    assert "GAN-assisted" not in text
+    assert "gan_test.png" not in text
+    assert not (run_dir / "gan_test.png").exists()
+
+
+def test_gan_run_without_gan_test_has_a_section_but_no_figure(tmp_path: Path) -> None:
+    # A run with a real person and no oracle logs no GAN-test; the bill still matters.
+    rows = [
+        {key: value for key, value in row.items() if key != "gan/oracle_accuracy"}
+        for row in make_gan_rows()
+    ]
+    assert plot_gan_test(rows, tmp_path / "none.png", "no GAN-test") is None
+    assert not (tmp_path / "none.png").exists()
+    run_dir = write_run(tmp_path / "run", rows)
+    text = write_report(run_dir).read_text()
+    assert "| GAN-test (discriminator vs oracle), last | not measured |" in text
+    assert "gan_test.png" not in text
+    assert "### Flagged human labels" not in text  # no flagged_labels.json
+    assert not (run_dir / "gan_test.png").exists()
+
+
+def test_empty_flagged_labels_give_no_table(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_gan_rows())
+    (run_dir / "flagged_labels.json").write_text("[]")
+    text = write_report(run_dir).read_text()
+    assert "## GAN-assisted labeling" in text
+    assert "### Flagged human labels" not in text
+
+
+def test_damaged_flagged_labels_warn_but_keep_the_report(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_gan_rows())
+    (run_dir / "flagged_labels.json").write_text('[{"query_id": 1, "label": 1.0')
+    with pytest.warns(RuntimeWarning, match=r"flagged_labels\.json"):
+        text = write_report(run_dir).read_text()
+    assert "`flagged_labels.json` could not be read" in text
+    assert "| Fine-tunes | 1 |" in text
+
+
+def test_read_flagged_labels_names_the_bad_entry(tmp_path: Path) -> None:
+    path = tmp_path / "flagged_labels.json"
+    path.write_text(json.dumps([FLAGGED[0], {"query_id": 2, "label": "yes"}]))
+    with pytest.raises(ValueError, match=r"entry 1 .*'label'"):
+        read_flagged_labels(path)
+    path.write_text(json.dumps(FLAGGED))
+    assert read_flagged_labels(path) == FLAGGED

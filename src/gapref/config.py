@@ -55,6 +55,11 @@ class MethodPreset:
     budget: int = 0
     query_selection: str = "uniform"
     ensemble_size: int = 3
+    discriminator: bool = False
+    """GAN-assisted: ``initial`` labels come from the person to train the discriminator, which
+    then gives ``per_round`` labels a round; ``human_budget`` caps the person's labels."""
+    human_budget: int = 0
+    actor_objective: str = "sac"
 
 
 METHODS: dict[str, MethodPreset] = {
@@ -81,10 +86,35 @@ METHODS: dict[str, MethodPreset] = {
         budget=700,
         query_selection="disagreement",
     ),
+    # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
+    # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
+    # after that, within a human budget of 100 (250) labels.
+    "gan-50": MethodPreset(
+        teacher="simulated_human",
+        initial=50,
+        per_round=50,
+        every=10_000,
+        budget=10_000,
+        discriminator=True,
+        human_budget=100,
+        actor_objective="preference",
+    ),
+    "gan-175": MethodPreset(
+        teacher="simulated_human",
+        initial=175,
+        per_round=175,
+        every=10_000,
+        budget=10_000,
+        discriminator=True,
+        human_budget=250,
+        actor_objective="preference",
+    ),
 }
 
 TEACHER_NAMES = ("oracle", "simulated_human")
 QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
+ACTOR_OBJECTIVES = ("sac", "preference")
+DISCRIMINATOR_LABELS = ("pairwise", "literal")
 
 
 @dataclass(frozen=True)
@@ -94,7 +124,7 @@ class TrainConfig:
     env: str = "Hopper-v5"
     """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
-    """Method (Table 1): real-reward, synthetic-175, human-175, human-345, christiano."""
+    """Method: real-reward, synthetic-175, human-175, human-345, gan-50, gan-175, christiano."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""
     seed: int = 0
@@ -135,6 +165,35 @@ class TrainConfig:
     """Answer 'equal' when the returns differ by less than eps_equal x the mean segment return."""
     seconds_per_label: float | None = None
     """Human time billed for each simulated-human label (paper: 5 s)."""
+
+    # --- GAN-assisted labeling (gan-50, gan-175) ---
+    human_budget: int | None = None
+    """Most labels asked of the person in a GAN-assisted run (default: the method's)."""
+    discriminator_label: str = "pairwise"
+    """Discriminator label: pairwise q = sigmoid((l1 - l2)/T), or literal (eq. 6 as written)."""
+    gan_loss_weight: float = 1.0
+    """Weight of L_g (the discriminator's labels, eq. 6) beside L_a (the person's, eq. 5)."""
+    trust_accuracy: float = 0.8
+    """Held-out accuracy on human pairs the discriminator needs before it answers for the person."""
+    gan_confidence: float = 0.75
+    """The discriminator answers a pair only when its q >= this or q <= 1 - this."""
+    unsure_to_human: int = 2
+    """Most pairs a round the discriminator is unsure of that go to the person instead."""
+    audits_per_round: int = 2
+    """Pairs a round answered by both the discriminator and the person, to audit it."""
+    audit_threshold: float = 0.6
+    """Audit agreement below which a fresh human batch fine-tunes the discriminator."""
+    finetune_size: int = 25
+    """Human labels asked for a fine-tune (or a retry before trust)."""
+    flag_threshold: float = 0.9
+    """A person's label is flagged as a likely mistake when the discriminator's q contradicts it
+    with at least this confidence."""
+    flagged_weight: float = 1.0
+    """Weight in the reward fit of flagged human labels (1: not down-weighted)."""
+    actor_objective: str | None = None
+    """sac, or preference (adds the paper's eq. 8 actor term; default: the method's)."""
+    preference_weight: float = 0.5
+    """Weight of the eq. 8 actor term when --actor-objective preference."""
 
     # --- reward model ---
     reward_ensemble: int | None = None
@@ -194,6 +253,9 @@ class Schedule:
     budget: int
     query_selection: str
     ensemble_size: int
+    discriminator: bool
+    human_budget: int
+    actor_objective: str
 
     @property
     def uses_preferences(self) -> bool:
@@ -216,6 +278,9 @@ def resolve_schedule(cfg: TrainConfig) -> Schedule:
         budget=pick(cfg.label_budget, m.budget),  # type: ignore[arg-type]
         query_selection=pick(cfg.query_selection, m.query_selection),  # type: ignore[arg-type]
         ensemble_size=pick(cfg.reward_ensemble, m.ensemble_size),  # type: ignore[arg-type]
+        discriminator=m.discriminator,
+        human_budget=pick(cfg.human_budget, m.human_budget),  # type: ignore[arg-type]
+        actor_objective=pick(cfg.actor_objective, m.actor_objective),  # type: ignore[arg-type]
     )
 
 
@@ -250,6 +315,41 @@ def validate_train(cfg: TrainConfig) -> None:
         raise ConfigError(
             f"--teacher {cfg.teacher!r} is unknown; accepted: {_names(TEACHER_NAMES)}."
         )
+    if cfg.actor_objective is not None and cfg.actor_objective not in ACTOR_OBJECTIVES:
+        raise ConfigError(
+            f"--actor-objective {cfg.actor_objective!r} is unknown; "
+            f"accepted: {_names(ACTOR_OBJECTIVES)}."
+        )
+    if cfg.discriminator_label not in DISCRIMINATOR_LABELS:
+        raise ConfigError(
+            f"--discriminator-label {cfg.discriminator_label!r} is unknown; "
+            f"accepted: {_names(DISCRIMINATOR_LABELS)}."
+        )
+    for flag, prob in {
+        "--trust-accuracy": cfg.trust_accuracy,
+        "--audit-threshold": cfg.audit_threshold,
+    }.items():
+        if not 0.0 <= prob <= 1.0:
+            raise ConfigError(f"{flag} {prob} is not accepted; it must lie in [0, 1].")
+    for flag, conf in {
+        "--gan-confidence": cfg.gan_confidence,
+        "--flag-threshold": cfg.flag_threshold,
+    }.items():
+        if not 0.5 <= conf <= 1.0:
+            raise ConfigError(f"{flag} {conf} is not accepted; it must lie in [0.5, 1].")
+    for flag, weight in {
+        "--gan-loss-weight": cfg.gan_loss_weight,
+        "--flagged-weight": cfg.flagged_weight,
+        "--preference-weight": cfg.preference_weight,
+    }.items():
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ConfigError(f"{flag} {weight} is not accepted; it must be 0 or more.")
+    for flag, count in {
+        "--unsure-to-human": cfg.unsure_to_human,
+        "--audits-per-round": cfg.audits_per_round,
+    }.items():
+        if count < 0:
+            raise ConfigError(f"{flag} {count} is not accepted; it must be 0 or more.")
     if cfg.query_selection is not None and cfg.query_selection not in QUERY_SELECTIONS:
         raise ConfigError(
             f"--query-selection {cfg.query_selection!r} is unknown; "
@@ -274,6 +374,8 @@ def validate_train(cfg: TrainConfig) -> None:
         "--feedback-every": cfg.feedback_every,
         "--label-budget": cfg.label_budget,
         "--reward-ensemble": cfg.reward_ensemble,
+        "--human-budget": cfg.human_budget,
+        "--finetune-size": cfg.finetune_size,
     }
     for flag, value in positive.items():
         if value is not None and value <= 0:

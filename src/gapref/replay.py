@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from gapref.sac import Batch
-from gapref.types import Segment
+from gapref.sac import Batch, PreferenceBatch
+from gapref.types import LabeledPairs, Segment
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """Maps obs ``[B, O]`` and act ``[B, A]`` to reward ``[B]`` (no gradient)."""
@@ -194,4 +194,38 @@ class ReplayBuffer:
             sim_state=sim_state,
             start_step=g * self.n_envs + env,
             env_index=env,
+        )
+
+
+class LabeledStates:
+    """States of labeled segments, split by preference, for the eq. 8 actor term.
+
+    From each decided pair the preferred segment gives its states; the other gives its states
+    and the actions taken. "Equal" pairs give nothing.
+    """
+
+    def __init__(self, data: LabeledPairs, device: torch.device) -> None:
+        first = data.p > 0.5
+        second = data.p < 0.5
+
+        def steps(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(a.reshape(-1, a.shape[-1]), dtype=torch.float32, device=device)
+
+        self.preferred_obs = steps(np.concatenate([data.obs1[first], data.obs2[second]]))
+        self.nonpreferred_obs = steps(np.concatenate([data.obs2[first], data.obs1[second]]))
+        self.nonpreferred_act = steps(np.concatenate([data.act2[first], data.act1[second]]))
+        self.device = device
+
+    def __len__(self) -> int:
+        return int(self.preferred_obs.shape[0])
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> PreferenceBatch:
+        i = torch.randint(len(self), (batch_size,), generator=generator, device=self.device)
+        j = torch.randint(
+            self.nonpreferred_obs.shape[0], (batch_size,), generator=generator, device=self.device
+        )
+        return PreferenceBatch(
+            preferred_obs=self.preferred_obs[i],
+            nonpreferred_obs=self.nonpreferred_obs[j],
+            nonpreferred_act=self.nonpreferred_act[j],
         )

@@ -21,13 +21,18 @@ from gapref.types import LabeledPairs, Segment
 
 
 def bradley_terry_loss(
-    returns1: torch.Tensor, returns2: torch.Tensor, p: torch.Tensor
+    returns1: torch.Tensor,
+    returns2: torch.Tensor,
+    p: torch.Tensor,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Eq. 5: −[p log P̂(τ1 ≻ τ2) + (1 − p) log P̂(τ2 ≻ τ1)], averaged over the last axis.
 
-    ``returns*`` are ``[..., N]`` predicted segment returns, ``p`` ``[N]`` labels.
+    ``returns*`` are ``[..., N]`` predicted segment returns, ``p`` ``[N]`` labels (soft labels
+    from the discriminator make this eq. 6's L_g), ``weight`` ``[N]`` optional per-pair weights.
     """
-    return F.binary_cross_entropy_with_logits(returns1 - returns2, p.expand_as(returns1))
+    w = None if weight is None else weight.expand_as(returns1)
+    return F.binary_cross_entropy_with_logits(returns1 - returns2, p.expand_as(returns1), weight=w)
 
 
 @dataclass(frozen=True)
@@ -109,8 +114,12 @@ class RewardModel:
         batch_size: int = 64,
         val_fraction: float = 0.1,
         patience: int = 10,
+        weights: np.ndarray | None = None,
     ) -> FitResult:
         """Fit eq. 5 on labeled pairs, early-stopped on a held-out share of them.
+
+        ``weights`` ``[N]`` scales each pair's cross-entropy: the GAN-assisted methods give
+        the discriminator's labels the weight of L_g (eq. 6) beside the person's L_a (eq. 5).
 
         Warm-starts from the previous fit (labels accumulate over rounds). Keeps the
         parameters of the epoch with the lowest held-out loss.
@@ -122,6 +131,8 @@ class RewardModel:
             k: torch.as_tensor(getattr(data, k), dtype=torch.float32, device=self.device)
             for k in ("obs1", "act1", "obs2", "act2", "p")
         }
+        w = np.ones(n, np.float32) if weights is None else np.asarray(weights, np.float32)
+        t["w"] = torch.as_tensor(w, device=self.device)
         order = rng.permutation(n)
         n_val = int(round(val_fraction * n)) if n >= 10 else 0
         val_idx, train_idx = order[:n_val], order[n_val:]
@@ -170,7 +181,8 @@ class RewardModel:
         r1 = self.net(member_inputs(t["obs1"], t["act1"])).reshape(m, b, h).sum(-1)
         r2 = self.net(member_inputs(t["obs2"], t["act2"])).reshape(m, b, h).sum(-1)
         p = t["p"][flat].reshape(m, b)
-        return F.binary_cross_entropy_with_logits(r1 - r2, p) * m
+        w = t["w"][flat].reshape(m, b)
+        return F.binary_cross_entropy_with_logits(r1 - r2, p, weight=w) * m
 
     @torch.no_grad()
     def _evaluate(self, t: dict[str, torch.Tensor], idx: np.ndarray) -> tuple[float, float]:
@@ -181,7 +193,7 @@ class RewardModel:
         r1 = self.segment_returns(t["obs1"][i], t["act1"][i])
         r2 = self.segment_returns(t["obs2"][i], t["act2"][i])
         p = t["p"][i]
-        loss = float(bradley_terry_loss(r1, r2, p))
+        loss = float(bradley_terry_loss(r1, r2, p, t["w"][i]))
         decided = p != 0.5
         if not bool(decided.any()):
             return loss, float("nan")

@@ -46,6 +46,10 @@ class SACConfig:
     """Transitions per gradient step."""
     init_alpha: float = 1.0
     """Initial entropy temperature (then tuned to the target entropy -|A|)."""
+    preference_weight: float = 0.5
+    """Weight of the preference-shaped actor term (eq. 8) when it is switched on."""
+    log_prob_floor_per_dim: float = -3.0
+    """Eq. 8's push away from non-preferred actions stops below this log-density per dim."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,19 @@ class Batch:
     reward: torch.Tensor
     done: torch.Tensor
     next_obs: torch.Tensor
+
+
+@dataclass(frozen=True)
+class PreferenceBatch:
+    """States of labeled segments for the preference-shaped actor term (paper eq. 8).
+
+    preferred_obs ``[B, O]``: states of preferred segments; nonpreferred_obs ``[B, O]`` and
+    nonpreferred_act ``[B, A]``: states and the actions taken in non-preferred segments.
+    """
+
+    preferred_obs: torch.Tensor
+    nonpreferred_obs: torch.Tensor
+    nonpreferred_act: torch.Tensor
 
 
 class Actor(nn.Module):
@@ -88,6 +105,16 @@ class Actor(nn.Module):
             -0.5 * eps.square() - log_std - 2.0 * (_LOG2 - u - nn.functional.softplus(-2.0 * u))
         ).sum(-1) - (_HALF_LOG_2PI * mean.shape[-1] + self.log_scale_sum)
         return torch.tanh(u) * self.scale + self.bias, log_prob
+
+    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """log π(act | obs) ``[B]`` of given actions in the env's box (clipped off its edges)."""
+        mean, log_std = self(obs)
+        y = ((act - self.bias) / self.scale).clamp(-1.0 + 1e-4, 1.0 - 1e-4)
+        u = torch.atanh(y)
+        z = (u - mean) / log_std.exp()
+        return (
+            -0.5 * z.square() - log_std - 2.0 * (_LOG2 - u - nn.functional.softplus(-2.0 * u))
+        ).sum(-1) - (_HALF_LOG_2PI * mean.shape[-1] + self.log_scale_sum)
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         mean, _ = self(obs)
@@ -125,6 +152,30 @@ def actor_loss(
     return loss, log_prob, {"actor_loss": loss.detach(), "entropy": -log_prob.detach().mean()}
 
 
+def preference_actor_loss(
+    actor: Actor,
+    critic: EnsembleMLP,
+    pref: PreferenceBatch,
+    alpha: torch.Tensor,
+    log_prob_floor: float,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Our reading of the paper's eq. 8 as an extra actor loss (docs/method.md).
+
+    Toward D_p: the soft value of the policy's own actions on states of preferred segments,
+    E[α log π(ã|s) − min_i Q_i(s, ã)]. Away from D_np: the likelihood of the actions taken in
+    non-preferred segments, E[max(log π(a|s), floor)]; the floor stops the push once an action
+    is unlikely enough, since a log-density can be driven down without bound.
+
+    Taken literally, eq. 8 has no gradient toward r̂ (r̂ does not depend on θ) and its D_np
+    term −log(exp(r^ME)/π) = log π − r^ME *raises* the likelihood of non-preferred actions;
+    both terms here have the sign of the paper's stated intent.
+    """
+    toward, _, _ = actor_loss(actor, critic, pref.preferred_obs, alpha)
+    log_prob = actor.log_prob(pref.nonpreferred_obs, pref.nonpreferred_act)
+    away = log_prob.clamp(min=log_prob_floor).mean()
+    return toward + away, {"pref_toward": toward.detach(), "pref_away_log_prob": away.detach()}
+
+
 def alpha_loss(
     log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -154,6 +205,7 @@ class SAC:
             math.log(config.init_alpha), device=device, requires_grad=True
         )
         self.target_entropy = -float(act_dim)
+        self.log_prob_floor = config.log_prob_floor_per_dim * act_dim
         self.optimizer = torch.optim.Adam(
             [*self.actor.parameters(), *self.critic.parameters(), self.log_alpha],
             lr=config.lr,
@@ -162,17 +214,30 @@ class SAC:
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.target_critic.parameters())
 
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient step of critics, actor and temperature; metrics as 0-d tensors."""
+    def update(
+        self, batch: Batch, preference: PreferenceBatch | None = None
+    ) -> dict[str, torch.Tensor]:
+        """One gradient step of critics, actor and temperature; metrics as 0-d tensors.
+
+        With ``preference`` (``--actor-objective preference``) the actor also minimises
+        ``preference_weight`` x :func:`preference_actor_loss` (eq. 8).
+        """
         alpha = self.log_alpha.detach().exp()
         loss_q, metrics = critic_loss(
             self.critic, self.target_critic, self.actor, batch, alpha, self.config.gamma
         )
         loss_pi, log_prob, actor_metrics = actor_loss(self.actor, self.critic, batch.obs, alpha)
         loss_alpha, alpha_metrics = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+        loss = loss_q + loss_pi + loss_alpha
+        if preference is not None:
+            loss_pref, pref_metrics = preference_actor_loss(
+                self.actor, self.critic, preference, alpha, self.log_prob_floor
+            )
+            loss = loss + self.config.preference_weight * loss_pref
+            metrics = metrics | pref_metrics
 
         self.optimizer.zero_grad(set_to_none=True)
-        (loss_q + loss_pi + loss_alpha).backward()
+        loss.backward()
         self.optimizer.step()
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self._critic_params, self.config.tau)

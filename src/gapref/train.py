@@ -23,16 +23,18 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from gapref.config import TrainConfig, resolve_schedule, run_dir, to_json
+from gapref.config import Schedule, TrainConfig, resolve_schedule, run_dir, to_json
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.experiments.report import write_report
+from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.metrics import MetricsLogger
-from gapref.replay import ReplayBuffer
+from gapref.replay import LabeledStates, ReplayBuffer
 from gapref.reward_model import RewardModel
 from gapref.sac import SAC, SACConfig
-from gapref.segments import SELECTORS, sample_pairs, select_queries
+from gapref.segments import SELECTORS
 from gapref.store import PreferenceStore
 from gapref.teachers import make_teacher
+from gapref.teachers.discriminator import Discriminator
 from gapref.types import HUMAN_SOURCES
 
 
@@ -48,8 +50,22 @@ class RunSummary:
     wall_seconds: float
 
 
+def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
+    return RouterConfig(
+        human_initial=schedule.initial,
+        human_budget=schedule.human_budget,
+        trust_accuracy=cfg.trust_accuracy,
+        confidence=cfg.gan_confidence,
+        unsure_to_human=cfg.unsure_to_human,
+        audits_per_round=cfg.audits_per_round,
+        audit_threshold=cfg.audit_threshold,
+        finetune_size=cfg.finetune_size,
+    )
+
+
 def sac_config(cfg: TrainConfig) -> SACConfig:
     return SACConfig(
+        preference_weight=cfg.preference_weight,
         actor_hidden=cfg.actor_hidden,
         critic_hidden=cfg.critic_hidden,
         gamma=cfg.gamma,
@@ -128,7 +144,8 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
     sac = SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), device)
     buffer = ReplayBuffer(capacity, n, obs_dim, act_dim, state_dim, device)
     store = PreferenceStore(out / "prefs.sqlite")
-    reward_model = teacher = selector = None
+    feedback: FeedbackLoop | None = None
+    reward_model: RewardModel | None = None
     if schedule.uses_preferences:
         reward_model = RewardModel(
             obs_dim, act_dim, schedule.ensemble_size, cfg.reward_hidden, cfg.reward_lr, device
@@ -142,7 +159,26 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
             eps_equal=cfg.teacher_eps_equal,
             seconds_per_label=cfg.seconds_per_label,
         )
-        selector = SELECTORS[schedule.query_selection]()
+        discriminator = router = None
+        if schedule.discriminator:
+            discriminator = Discriminator(
+                obs_dim, act_dim, label_form=cfg.discriminator_label, device=device
+            )
+            router = LabelerRouter(router_config(cfg, schedule))
+        feedback = FeedbackLoop(
+            schedule=schedule,
+            cfg=cfg,
+            buffer=buffer,
+            store=store,
+            teacher=teacher,
+            selector=SELECTORS[schedule.query_selection](),
+            reward_model=reward_model,
+            rng=rng,
+            discriminator=discriminator,
+            router=router,
+            run_dir=out,
+        )
+    labeled_states: LabeledStates | None = None
 
     logger = MetricsLogger(out)
     obs, _ = envs.reset(seed=cfg.seed)
@@ -151,8 +187,6 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
     episode_step = np.zeros(n, dtype=np.int64)
     episode_return = np.zeros(n)
     recent_returns: list[float] = []
-    labels_used, feedback_round = 0, 0
-    next_feedback = cfg.learning_starts
     next_eval, next_log = cfg.eval_every, cfg.log_every
     last_eval = float("nan")
     sac_metrics: dict[str, torch.Tensor] = {}
@@ -198,65 +232,24 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
             states = vec_sim_states(envs)
             step += n
 
-            # ---- Feedback round: select queries, ask the teacher, commit every label ----
-            if reward_model is not None and step >= next_feedback and labels_used < schedule.budget:
-                progress.update(task, phase="labeling")
-                wanted = schedule.initial if feedback_round == 0 else schedule.per_round
-                wanted = min(wanted, schedule.budget - labels_used)
-                scorer = reward_model.pair_probabilities if reward_model.fitted else None
-                pairs = select_queries(
-                    selector,
-                    buffer,
-                    wanted,
-                    cfg.segment_length,
-                    rng,  # type: ignore[arg-type]
-                    cfg.query_window // n,
-                    scorer,
-                    cfg.candidates_per_query,
-                )
-                seg_ids = store.add_segments([s for pair in pairs for s in pair])
-                query_ids = store.add_queries(
-                    list(zip(seg_ids[::2], seg_ids[1::2], strict=True)),
-                    feedback_round,
-                    target="machine",
-                )
-                labels = teacher.label(pairs, rng)  # type: ignore[union-attr]
-                for query_id, label in zip(query_ids, labels, strict=True):
-                    store.answer(query_id, label)  # committed as it arrives
-                labels_used += len(labels)
-
-                # ---- Reward model: fit eq. 5 on every label in the store ----
-                progress.update(task, phase="reward fit")
-                fit = reward_model.fit(
-                    store.labeled_pairs(), rng, cfg.reward_epochs, cfg.reward_batch
-                )
-                fresh = sample_pairs(buffer, 200, cfg.segment_length, rng, cfg.query_window // n)
-                oracle_acc = reward_model.oracle_accuracy(fresh)
-
-                # ---- Relabel the whole replay buffer with the normalised r̂ ----
-                reward_model.update_normalisation(*buffer.sample_obs_act(50_000, sample_gen))
-                buffer.relabel(reward_model.reward)
-
-                counts = store.label_counts()
-                logger.log(
-                    step,
-                    {
-                        "feedback/round": feedback_round + 1,
-                        "feedback/labels_total": labels_used,
-                        **{f"feedback/labels_{src}": c for src, c in counts.items()},
-                        "feedback/human_seconds": store.human_seconds(),
-                        "reward/oracle_accuracy": oracle_acc,
-                        **fit.metrics(),
-                    },
-                )
-                feedback_round += 1
-                next_feedback += schedule.every
-                progress.update(task, labels=labels_used, phase="")
+            # ---- Feedback round: queries -> who answers -> store -> discriminator (eq. 1)
+            # ---- -> reward model (eqs. 5-6) -> relabel the replay buffer with r̂ ----
+            if feedback is not None and feedback.due(step):
+                progress.update(task, phase="feedback round")
+                logger.log(step, feedback.run_round())
+                if schedule.actor_objective == "preference":
+                    labeled_states = LabeledStates(store.labeled_pairs(), device)
+                progress.update(task, labels=feedback.labels_used, phase="")
 
             # ---- SAC: one gradient step per env step, on r̂ ----
             if step >= cfg.learning_starts:
                 for _ in range(n):
-                    sac_metrics = sac.update(buffer.sample(cfg.batch_size, sample_gen))
+                    pref = (
+                        labeled_states.sample(cfg.batch_size, sample_gen)
+                        if labeled_states is not None and len(labeled_states)
+                        else None
+                    )
+                    sac_metrics = sac.update(buffer.sample(cfg.batch_size, sample_gen), pref)
 
             # ---- Evaluate the deterministic policy on the true reward ----
             if step >= next_eval or vstep == total_vsteps - 1:
@@ -268,7 +261,8 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
                     # No live bar in a log file: one plain line per evaluation instead.
                     console.print(
                         f"step {step}/{total_vsteps * n}: eval return {last_eval:.1f}, "
-                        f"labels {labels_used}, {time.monotonic() - started:.0f} s"
+                        f"labels {feedback.labels_used if feedback else 0}, "
+                        f"{time.monotonic() - started:.0f} s"
                     )
                 next_eval += cfg.eval_every
                 progress.update(task, phase="")
@@ -295,6 +289,10 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
             "act_high": act_space.high,
             "sac_config": sac_config(cfg),
             "reward_model": reward_model.state_dict() if reward_model else None,
+            "discriminator": (
+                feedback.discriminator.state_dict() if feedback and feedback.discriminator else None
+            ),
+            "router": feedback.router.state_dict() if feedback and feedback.router else None,
             "step": step,
         },
         out / "checkpoints" / "final.pt",

@@ -1,9 +1,10 @@
 """Plots and a Markdown report for one finished (or crashed) run, read only from its files.
 
 A run directory holds ``config.json`` and ``metrics.jsonl`` (one JSON object per log step,
-each with ``step`` and ``time``). Everything here reads only those two files, so a run can be
-plotted again at any time without training, and a run that crashed mid-write still gets a
-report: its torn last line is dropped with a warning.
+each with ``step`` and ``time``), and a GAN-assisted run may add ``flagged_labels.json``.
+Everything here reads only those files, so a run can be plotted again at any time without
+training, and a run that crashed mid-write still gets a report: its torn last line is
+dropped with a warning.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from gapref.types import LABEL_SOURCES
+from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
 # Keys of metrics.jsonl that the report reads (the trainer writes them; see DESIGN.md).
 EVAL_MEAN = "eval/return_mean"
@@ -28,6 +29,15 @@ LABELS_TOTAL = "feedback/labels_total"
 HUMAN_SECONDS = "feedback/human_seconds"
 ORACLE_ACCURACY = "reward/oracle_accuracy"
 VAL_ACCURACY = "reward/val_accuracy"
+# GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
+GAN_PREFIX = "gan/"
+GAN_ORACLE_ACCURACY = "gan/oracle_accuracy"  # the paper's "GAN-test" (Fig. 3)
+GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
+GAN_HUMAN_ASKED = "gan/human_asked"
+GAN_FINETUNE = "gan/finetune"
+GAN_FLAGGED = "gan/flagged_human_labels"
+FLAGGED_LABELS_FILE = "flagged_labels.json"
+_FLAGGED_SHOWN = 10
 
 _FIGSIZE = (7.0, 4.0)
 _DPI = 120
@@ -265,6 +275,80 @@ def plot_reward_accuracy(
     return _save(fig, out_png)
 
 
+def _flag(row: Mapping[str, Any], key: str) -> bool:
+    """A logged boolean: true only for JSON ``true`` (or 1); missing or null is false."""
+    value = row.get(key)
+    return isinstance(value, (bool, int)) and bool(value)
+
+
+def _person_asked_points(rows: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Where the red "person asked" dots of Fig. 3 go.
+
+    One dot per feedback row with ``gan/human_asked`` > 0, at the GAN-test value logged at
+    that step, or at y = 0.02 when none was (e.g. the first round, before the discriminator
+    has been trained), so that every round the person was asked stays visible.
+
+    Returns:
+        ``(steps, y)``: ``[N]`` int64 env steps and ``[N]`` float64 heights.
+    """
+    test_steps, test_values = series(rows, GAN_ORACLE_ACCURACY)
+    test_at = dict(zip(test_steps.tolist(), test_values.tolist(), strict=True))
+    asked_steps, asked = series(rows, GAN_HUMAN_ASKED)
+    steps = asked_steps[asked > 0]
+    heights = [test_at.get(int(step), 0.02) for step in steps]
+    return steps, np.asarray(heights, dtype=np.float64)
+
+
+def plot_gan_test(rows: Sequence[Mapping[str, Any]], out_png: Path, title: str) -> Path | None:
+    """The paper's Fig. 3: the discriminator's accuracy over training, and when a person helped.
+
+    ``gan/oracle_accuracy`` (the "GAN-test": the discriminator against the true reward on
+    fresh pairs, evaluation only) is a line; ``gan/audit_agreement`` (how often the person's
+    audit answers agreed with it) a second line when logged. Red dots mark the feedback
+    rounds where the person was asked (``gan/human_asked`` > 0), on the GAN-test line; a
+    dashed vertical line marks each round where a fresh human batch fine-tuned the
+    discriminator (``gan/finetune``).
+
+    Args:
+        rows: rows as returned by :func:`read_metrics`.
+        out_png: where to write the PNG (parent folders are created).
+        title: the figure's title.
+
+    Returns:
+        ``out_png``, or None if no row logged ``gan/oracle_accuracy``; then nothing is
+        written and a stale ``out_png`` from an earlier report is removed.
+    """
+    test_steps, test_values = series(rows, GAN_ORACLE_ACCURACY)
+    if not len(test_steps):
+        Path(out_png).unlink(missing_ok=True)
+        return None
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    ax.plot(test_steps, test_values, color="C0", marker="o", ms=3, label="GAN-test (vs oracle)")
+    audit_steps, audit_values = series(rows, GAN_AUDIT_AGREEMENT)
+    if len(audit_steps):
+        audit_label = "audit agreement with the person"
+        ax.plot(audit_steps, audit_values, color="C1", marker="s", ms=3, label=audit_label)
+    finetunes = [int(row["step"]) for row in rows if _flag(row, GAN_FINETUNE)]
+    for index, step in enumerate(finetunes):
+        # One legend entry however many fine-tunes there were.
+        label = "fine-tune" if index == 0 else "_nolegend_"
+        ax.axvline(step, color="0.35", linestyle="--", linewidth=1, label=label)
+    asked_steps, asked_y = _person_asked_points(rows)
+    if len(asked_steps):
+        # Above the lines (zorder 2), or a dot on the GAN-test line would be hidden by it.
+        ax.scatter(asked_steps, asked_y, color="red", s=28, zorder=3, label="person asked")
+    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("discriminator accuracy")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
 # --------------------------------------------------------------------------------------
 # The report
 # --------------------------------------------------------------------------------------
@@ -309,9 +393,9 @@ def _cell(value: Any) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
-def _table(header: tuple[str, str], rows: Sequence[tuple[str, str]]) -> list[str]:
-    lines = [f"| {header[0]} | {header[1]} |", "| --- | --- |"]
-    lines += [f"| {_cell(name)} | {_cell(value)} |" for name, value in rows]
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(_cell(value) for value in row) + " |" for row in rows]
     return lines
 
 
@@ -322,6 +406,28 @@ def _last_with(rows: Sequence[Mapping[str, Any]], keys: Iterable[str]) -> Mappin
         if any(row.get(key) is not None for key in keys):
             return row
     return None
+
+
+def _label_counts(
+    rows: Sequence[Mapping[str, Any]],
+) -> tuple[Mapping[str, Any], dict[str, int]]:
+    """The last feedback row and the run's label counts by source (0 where not logged)."""
+    # Label counts are cumulative, so the last feedback row holds the run's totals.
+    label_keys = [f"feedback/labels_{source}" for source in LABEL_SOURCES]
+    feedback = _last_with(rows, [LABELS_TOTAL, *label_keys]) or {}
+    counts = {
+        source: int(feedback.get(f"feedback/labels_{source}") or 0) for source in LABEL_SOURCES
+    }
+    return feedback, counts
+
+
+def _bill(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The human-time bill, e.g. ``"14 min 35 s (0.24 h)"``."""
+    # human_seconds is cumulative (the sum over every human label so far): its last value
+    # is the bill.
+    _, human_seconds = series(rows, HUMAN_SECONDS)
+    billed = float(human_seconds[-1]) if len(human_seconds) else 0.0
+    return f"{format_duration(billed)} ({billed / 3600:.2f} h)"
 
 
 def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> list[tuple[str, str]]:
@@ -351,12 +457,7 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
         steps_text += f" of {planned:,}"
     summary.append(("Env steps reached", steps_text))
 
-    # Label counts are cumulative, so the last feedback row holds the run's totals.
-    label_keys = [f"feedback/labels_{source}" for source in LABEL_SOURCES]
-    feedback = _last_with(rows, [LABELS_TOTAL, *label_keys]) or {}
-    counts = {
-        source: int(feedback.get(f"feedback/labels_{source}") or 0) for source in LABEL_SOURCES
-    }
+    feedback, counts = _label_counts(rows)
     for source, count in counts.items():
         summary.append((f"Labels: {source}", f"{count:,}"))
     total = feedback.get(LABELS_TOTAL)
@@ -367,11 +468,7 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
     if rounds is not None:
         summary.append(("Feedback rounds", f"{int(rounds)}"))
 
-    # human_seconds is cumulative (the sum over every human label so far): its last value
-    # is the bill.
-    _, human_seconds = series(rows, HUMAN_SECONDS)
-    billed = float(human_seconds[-1]) if len(human_seconds) else 0.0
-    summary.append(("Human time billed", f"{format_duration(billed)} ({billed / 3600:.2f} h)"))
+    summary.append(("Human time billed", _bill(rows)))
 
     oracle_steps, oracle_acc = series(rows, ORACLE_ACCURACY)
     if len(oracle_acc):
@@ -391,13 +488,150 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
     return summary
 
 
+def has_gan_data(rows: Iterable[Mapping[str, Any]]) -> bool:
+    """Whether a run logged any ``gan/…`` metric, i.e. ran a GAN-assisted method."""
+    return any(
+        value is not None and key.startswith(GAN_PREFIX)
+        for row in rows
+        for key, value in row.items()
+    )
+
+
+def read_flagged_labels(path: Path) -> list[dict[str, Any]]:
+    """Read ``flagged_labels.json``: the human labels the discriminator confidently contradicts.
+
+    The file is a JSON list of objects ``{"query_id": int, "label": float, "discriminator":
+    float, "source": str}``: the person's label and the calibrated discriminator's
+    probability that the first segment is preferred.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: if the file is not such a list; the message names the file and entry.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"No flagged-labels file at {path}.")
+    try:
+        flagged = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: flagged labels are not valid JSON ({err}).") from err
+    if not isinstance(flagged, list):
+        raise ValueError(f"{path}: expected a JSON list, got {type(flagged).__name__}.")
+    for index, entry in enumerate(flagged):
+        ok = isinstance(entry, dict) and isinstance(entry.get("query_id"), int)
+        ok = ok and all(
+            isinstance(entry.get(key), (int, float)) and not isinstance(entry.get(key), bool)
+            for key in ("label", "discriminator")
+        )
+        if not ok:
+            raise ValueError(
+                f"{path}: entry {index} is {entry!r}; expected an object with an integer "
+                "'query_id' and numbers 'label' and 'discriminator'."
+            )
+    return flagged
+
+
+def _percent(part: float, whole: float) -> str:
+    return f"{part / whole:.1%}" if whole else "n/a (no labels yet)"
+
+
+def _last_value(rows: Sequence[Mapping[str, Any]], key: str, missing: str) -> str:
+    """The last logged value of ``key`` with its step, or ``missing``."""
+    steps, values = series(rows, key)
+    if not len(steps):
+        return missing
+    return f"{values[-1]:.3f} (step {int(steps[-1]):,})"
+
+
+def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
+    """The GAN-assisted labeling table as (what, value) pairs."""
+    _, counts = _label_counts(rows)
+    person = sum(counts[source] for source in HUMAN_SOURCES)
+    discriminator = counts["discriminator"]
+    answered = person + discriminator
+    _, flagged = series(rows, GAN_FLAGGED)
+    return [
+        (f"Labels from the person ({' + '.join(sorted(HUMAN_SOURCES))})", f"{person:,}"),
+        ("Labels from the discriminator", f"{discriminator:,}"),
+        (
+            "Share of answers given by the discriminator",
+            f"{_percent(discriminator, answered)} ({discriminator:,} of {answered:,})",
+        ),
+        ("Human time billed", _bill(rows)),
+        # Every answer the discriminator gave is one the person did not have to give.
+        (
+            "Human time saved vs. a person labelling every query "
+            "(the paper reports about 99.8% on Hopper)",
+            _percent(answered - person, answered),
+        ),
+        (
+            "GAN-test (discriminator vs oracle), last",
+            _last_value(rows, GAN_ORACLE_ACCURACY, "not measured"),
+        ),
+        (
+            "Audit agreement with the person, last",
+            _last_value(rows, GAN_AUDIT_AGREEMENT, "no audits yet"),
+        ),
+        ("Fine-tunes", f"{sum(_flag(row, GAN_FINETUNE) for row in rows)}"),
+        ("Flagged human labels (likely mistakes)", f"{int(flagged[-1]) if len(flagged) else 0:,}"),
+    ]
+
+
+def _flagged_lines(run_dir: Path) -> list[str]:
+    """The flagged-labels table (the most confident contradictions first), or a note."""
+    path = run_dir / FLAGGED_LABELS_FILE
+    if not path.is_file():
+        return []
+    try:
+        flagged = read_flagged_labels(path)
+    except ValueError as err:
+        # A damaged side file must not cost the run its report; say so in the report.
+        warnings.warn(str(err), RuntimeWarning, stacklevel=3)
+        return [f"`{FLAGGED_LABELS_FILE}` could not be read: {err}", ""]
+    if not flagged:
+        return []
+    shown = sorted(flagged, key=lambda e: -abs(float(e["label"]) - float(e["discriminator"])))
+    shown = shown[:_FLAGGED_SHOWN]
+    table = [
+        (f"{int(e['query_id'])}", f"{float(e['label']):.2f}", f"{float(e['discriminator']):.3f}")
+        for e in shown
+    ]
+    count = f"{len(flagged):,} human label" + (" is" if len(flagged) == 1 else "s are")
+    which = (
+        f"the {len(shown)} most confident are shown, all are in `{FLAGGED_LABELS_FILE}`"
+        if len(shown) < len(flagged)
+        else "all are shown"
+    )
+    lines = [
+        "### Flagged human labels",
+        "",
+        f"In all, {count} confidently contradicted by the calibrated discriminator (likely "
+        f"mistakes); {which}.",
+        "",
+    ]
+    header = ("query id", "person's label", "discriminator's P(first preferred)")
+    return [*lines, *_table(header, table), ""]
+
+
+def _gan_section(
+    rows: Sequence[Mapping[str, Any]], run_dir: Path, figure: Path | None
+) -> list[str]:
+    lines = ["## GAN-assisted labeling", "", *_table(("what", "value"), _gan_summary(rows)), ""]
+    if figure is not None:
+        lines += [f"![GAN-test]({figure.name})", ""]
+    return lines + _flagged_lines(run_dir)
+
+
 def write_report(run_dir: Path) -> Path:
     """Write ``report.md`` and its plots into a run directory.
 
     Reads ``config.json`` and ``metrics.jsonl``; writes ``learning_curve.png``,
     ``reward_accuracy.png`` (only if the run logged reward-model accuracy) and ``report.md``
     with a summary table (returns, steps, labels by source, the human-time bill, wall time),
-    the plots and the config.
+    the plots and the config. A GAN-assisted run (one that logged ``gan/…`` metrics) also
+    gets a "GAN-assisted labeling" section: who answered, the human time saved, the
+    discriminator's accuracy, ``gan_test.png`` (paper Fig. 3, if the GAN-test was logged)
+    and the human labels it flagged (from ``flagged_labels.json``, if present).
 
     Args:
         run_dir: the run's directory, e.g. ``runs/hopper-gan-175``.
@@ -422,6 +656,7 @@ def write_report(run_dir: Path) -> Path:
     if accuracy is None:
         # A stale plot from an earlier report of this directory would contradict this one.
         (run_dir / "reward_accuracy.png").unlink(missing_ok=True)
+    gan_test = plot_gan_test(rows, run_dir / "gan_test.png", name)
 
     lines = [f"# {name}", "", f"Run directory: `{run_dir.name}`, {len(rows)} metric rows.", ""]
     if not any(row.get(EVAL_MEAN) is not None for row in rows):
@@ -430,6 +665,8 @@ def write_report(run_dir: Path) -> Path:
     lines += ["## Learning curve", "", f"![learning curve]({curve.name})", ""]
     if accuracy is not None:
         lines += ["## Reward-model accuracy", "", f"![reward-model accuracy]({accuracy.name})", ""]
+    if has_gan_data(rows):
+        lines += _gan_section(rows, run_dir, gan_test)
     flat = _flatten(config)
     lines += ["## Config", "", *_table(("key", "value"), list(flat.items())), ""]
 

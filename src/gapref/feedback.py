@@ -1,0 +1,358 @@
+"""Who labels each query, and when the discriminator may answer for the person.
+
+The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
+
+1. **Before trust** every query goes to the person; after each human batch the discriminator
+   is refitted, and it is trusted once its accuracy on held-out human pairs reaches
+   ``trust_accuracy``.
+2. **After trust** the discriminator answers the round's queries where its calibrated
+   probability is confident (``q ≥ confidence`` or ``q ≤ 1 − confidence``); pairs it is unsure
+   of go to the person (at most ``unsure_to_human`` a round, within the human budget) instead
+   of being guessed, and the rest are dropped.
+3. **Audits**: each round ``audits_per_round`` of the discriminator's pairs are also asked of
+   the person. Their agreement over the last ``audit_window`` audits is the GAN-test figure
+   when no oracle exists (paper Fig. 3); when it falls below ``audit_threshold`` a fresh human
+   batch of ``finetune_size`` fine-tunes the discriminator and trust is judged again.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gapref.config import Schedule, TrainConfig
+from gapref.replay import ReplayBuffer
+from gapref.reward_model import RewardModel
+from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
+from gapref.store import PreferenceStore
+from gapref.teachers.discriminator import Discriminator
+from gapref.teachers.oracle import Teacher
+from gapref.types import HUMAN_SOURCES, Label
+
+
+@dataclass(frozen=True)
+class RouterConfig:
+    """The trust-and-audit policy of the GAN-assisted methods."""
+
+    human_initial: int
+    """Labels the person gives before the discriminator may answer (gan-50: 50)."""
+    human_budget: int
+    """Most labels asked of the person over the run (initial, audits, unsure pairs, fine-tunes)."""
+    trust_accuracy: float = 0.8
+    """Held-out accuracy on human pairs the discriminator needs before it answers."""
+    confidence: float = 0.75
+    """The discriminator answers a pair only when q ≥ this or q ≤ 1 − this."""
+    unsure_to_human: int = 2
+    """Most unsure pairs a round sent to the person instead of being dropped."""
+    audits_per_round: int = 2
+    """The discriminator's pairs also asked of the person each round."""
+    audit_window: int = 10
+    """Audits over which agreement is measured."""
+    audit_min: int = 4
+    """Audits needed in the window before agreement can trigger a fine-tune."""
+    audit_threshold: float = 0.6
+    """A fine-tune follows when audit agreement falls below this."""
+    finetune_size: int = 25
+    """Fresh human labels asked for a fine-tune (and for each retry before trust)."""
+
+
+@dataclass(frozen=True)
+class Routing:
+    """Indices into a round's selected pairs: who answers each."""
+
+    machine: np.ndarray
+    """Pairs the discriminator labels (confident)."""
+    human: np.ndarray
+    """Unsure pairs sent to the person."""
+    audits: np.ndarray
+    """A subset of ``machine`` that the person also answers."""
+    dropped: np.ndarray
+    """Unsure pairs nobody labels (over the per-round or human budget)."""
+
+
+class LabelerRouter:
+    """Trust, routing and audits for one run (see the module docstring)."""
+
+    def __init__(self, config: RouterConfig) -> None:
+        self.config = config
+        self.trusted = False
+        self.human_used = 0
+        self.finetunes = 0
+        self._audits: deque[bool] = deque(maxlen=config.audit_window)
+
+    @property
+    def human_left(self) -> int:
+        return max(0, self.config.human_budget - self.human_used)
+
+    def human_batch_size(self, first: bool) -> int:
+        """Size of a human batch to (re)train the discriminator: initial or fine-tune."""
+        wanted = self.config.human_initial if first else self.config.finetune_size
+        return min(wanted, self.human_left)
+
+    def charge(self, n: int) -> None:
+        """Count ``n`` labels asked of the person."""
+        self.human_used += n
+
+    def record_fit(self, heldout_accuracy: float) -> bool:
+        """Judge trust from a fresh fit's held-out accuracy (NaN: too few labels to judge)."""
+        self.trusted = bool(
+            np.isfinite(heldout_accuracy) and heldout_accuracy >= self.config.trust_accuracy
+        )
+        return self.trusted
+
+    def route(self, q: np.ndarray, rng: np.random.Generator) -> Routing:
+        """Split pairs with discriminator probabilities ``q`` ``[N]`` among the labelers."""
+        c = self.config.confidence
+        confident = (q >= c) | (q <= 1 - c)
+        machine = np.flatnonzero(confident)
+        unsure = np.flatnonzero(~confident)
+        # The most uncertain first: those are where a person's answer is worth most.
+        unsure = unsure[np.argsort(np.abs(q[unsure] - 0.5), kind="stable")]
+        n_human = min(len(unsure), self.config.unsure_to_human, self.human_left)
+        n_audits = min(
+            len(machine), self.config.audits_per_round, max(0, self.human_left - n_human)
+        )
+        audits = rng.choice(machine, size=n_audits, replace=False) if n_audits else machine[:0]
+        return Routing(
+            machine=machine,
+            human=unsure[:n_human],
+            audits=np.sort(audits),
+            dropped=unsure[n_human:],
+        )
+
+    def record_audits(self, human_p: np.ndarray, machine_q: np.ndarray) -> bool:
+        """Add audits (the person's labels beside the discriminator's); True: fine-tune now.
+
+        "Equal" and "can't compare" answers (p = 0.5 or NaN) carry no verdict and are skipped.
+        """
+        for p, q in zip(human_p, machine_q, strict=True):
+            if np.isfinite(p) and p != 0.5:
+                self._audits.append(bool((p > 0.5) == (q > 0.5)))
+        needs = (
+            len(self._audits) >= self.config.audit_min
+            and self.agreement < self.config.audit_threshold
+        )
+        return bool(needs) and self.human_left > 0
+
+    def finetuned(self) -> None:
+        """A fine-tune happened: its audits are history; agreement is measured afresh."""
+        self.finetunes += 1
+        self._audits.clear()
+
+    @property
+    def agreement(self) -> float:
+        """Share of recent audits where the person agreed with the discriminator (NaN: none)."""
+        return float(np.mean(self._audits)) if self._audits else float("nan")
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "trusted": self.trusted,
+            "human_used": self.human_used,
+            "finetunes": self.finetunes,
+            "audits": list(self._audits),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.trusted = bool(state["trusted"])
+        self.human_used = int(state["human_used"])  # type: ignore[call-overload]
+        self.finetunes = int(state["finetunes"])  # type: ignore[call-overload]
+        self._audits = deque(state["audits"], maxlen=self.config.audit_window)  # type: ignore[call-overload]
+
+
+# --- One feedback round ----------------------------------------------------------------------
+
+
+@dataclass
+class FeedbackLoop:
+    """Runs a feedback round: select queries, route them, store every answer, refit.
+
+    Collaborators are passed in; the loop owns only the round counter and the labels used.
+    ``discriminator`` and ``router`` are None for methods without GAN assistance.
+    """
+
+    schedule: Schedule
+    cfg: TrainConfig
+    buffer: ReplayBuffer
+    store: PreferenceStore
+    teacher: Teacher
+    selector: QuerySelector
+    reward_model: RewardModel
+    rng: np.random.Generator
+    discriminator: Discriminator | None = None
+    router: LabelerRouter | None = None
+    run_dir: Path | None = None
+    labels_used: int = 0
+    round_index: int = 0
+    flagged: tuple[int, ...] = ()
+
+    def due(self, step: int) -> bool:
+        next_step = self.cfg.learning_starts + self.round_index * self.schedule.every
+        return step >= next_step and self.labels_used < self.schedule.budget
+
+    # --- asking --------------------------------------------------------------------------
+    def _select(self, n: int) -> list[Pair]:
+        scorer = self.reward_model.pair_probabilities if self.reward_model.fitted else None
+        return select_queries(
+            self.selector,
+            self.buffer,
+            n,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+            scorer,
+            self.cfg.candidates_per_query,
+        )
+
+    def _store_queries(self, pairs: list[Pair], target: str) -> list[int]:
+        seg_ids = self.store.add_segments([s for pair in pairs for s in pair])
+        return self.store.add_queries(
+            list(zip(seg_ids[::2], seg_ids[1::2], strict=True)), self.round_index, target=target
+        )
+
+    def ask_teacher(self, pairs: list[Pair]) -> list[Label]:
+        """The person (or its simulated stand-in) answers; each answer is committed at once."""
+        if not pairs:
+            return []
+        target = "human" if self.teacher.source in HUMAN_SOURCES else "machine"
+        query_ids = self._store_queries(pairs, target)
+        labels = self.teacher.label(pairs, self.rng)
+        for query_id, label in zip(query_ids, labels, strict=True):
+            self.store.answer(query_id, label)
+        self.labels_used += len(labels)
+        if self.router is not None:
+            self.router.charge(len(labels))
+        return labels
+
+    def ask_discriminator(self, pairs: list[Pair], q: np.ndarray) -> None:
+        query_ids = self._store_queries(pairs, "machine")
+        for query_id, p in zip(query_ids, q, strict=True):
+            self.store.answer(query_id, Label(p=float(p), source="discriminator"))
+        self.labels_used += len(pairs)
+
+    # --- the round -----------------------------------------------------------------------
+    def run_round(self) -> dict[str, float | int | bool]:
+        """One round; returns its metrics (labels by source, fits, GAN-test, audits)."""
+        metrics: dict[str, float | int | bool] = {}
+        if self.discriminator is None:
+            wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
+            self.ask_teacher(self._select(min(wanted, self.schedule.budget - self.labels_used)))
+        else:
+            metrics |= self._gan_round()
+        metrics |= self.fit_reward_model()
+        counts = self.store.label_counts()
+        metrics |= {
+            "feedback/round": self.round_index + 1,
+            "feedback/labels_total": self.labels_used,
+            **{f"feedback/labels_{src}": c for src, c in counts.items()},
+            "feedback/human_seconds": self.store.human_seconds(),
+        }
+        self.round_index += 1
+        return metrics
+
+    def _gan_round(self) -> dict[str, float | int | bool]:
+        disc, router = self.discriminator, self.router
+        assert disc is not None and router is not None
+        human_before, finetune, coverage = router.human_used, False, float("nan")
+        heldout = float("nan")
+
+        # The person trains the discriminator until it is trusted (C1, eq. 1).
+        if not router.trusted:
+            n = router.human_batch_size(first=not disc.fitted)
+            if n > 0:
+                self.ask_teacher(self._select(n))
+                heldout = self._fit_discriminator()
+
+        # The discriminator answers in the person's place (C2); audits watch it.
+        if router.trusted:
+            wanted = min(self.schedule.per_round, self.schedule.budget - self.labels_used)
+            pairs = self._select(wanted)
+            q = disc.label_probability(pairs)
+            routing = router.route(q, self.rng)
+            coverage = len(routing.machine) / max(len(pairs), 1)
+            self.ask_discriminator([pairs[i] for i in routing.machine], q[routing.machine])
+            self.ask_teacher([pairs[i] for i in routing.human])
+            audits = self.ask_teacher([pairs[i] for i in routing.audits])
+            human_p = np.array([np.nan if a.p is None else a.p for a in audits])
+            if router.record_audits(human_p, q[routing.audits]):
+                # Agreement fell: a fresh human batch fine-tunes the discriminator.
+                self.ask_teacher(self._select(router.human_batch_size(first=False)))
+                router.finetuned()
+                heldout = self._fit_discriminator()
+                finetune = True
+
+        fresh = sample_pairs(
+            self.buffer,
+            200,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+        return {
+            "gan/oracle_accuracy": disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
+            "gan/heldout_accuracy": heldout,
+            "gan/audit_agreement": router.agreement,
+            "gan/coverage": coverage,
+            "gan/trusted": router.trusted,
+            "gan/human_asked": router.human_used - human_before,
+            "gan/finetune": finetune,
+            "gan/flagged_human_labels": len(self.flagged),
+            "gan/temperature": disc.temperature,
+        }
+
+    def _fit_discriminator(self) -> float:
+        """Refit on every human label; judge trust; flag labels it confidently contradicts."""
+        disc, router = self.discriminator, self.router
+        assert disc is not None and router is not None
+        human = self.store.labeled_pairs(HUMAN_SOURCES)
+        if int(np.sum(human.p != 0.5)) < 2:
+            return float("nan")
+        fit = disc.fit(human, self.rng)
+        router.record_fit(fit.heldout_accuracy)
+        contradicted = disc.confident_contradictions(human, self.cfg.flag_threshold)
+        self.flagged = tuple(query_id for query_id, _, _ in contradicted)
+        if self.run_dir is not None:
+            sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))
+            (self.run_dir / "flagged_labels.json").write_text(
+                json.dumps(
+                    [
+                        {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
+                        for qid, p, q in contradicted
+                    ],
+                    indent=1,
+                )
+                + "\n"
+            )
+        return fit.heldout_accuracy
+
+    def fit_reward_model(self) -> dict[str, float]:
+        """Eq. 5 on the person's labels plus λ·eq. 6 on the discriminator's, then relabel."""
+        data = self.store.labeled_pairs()
+        if len(data) == 0:
+            return {}
+        weights = np.ones(len(data), np.float32)
+        machine = data.sources == "discriminator"
+        # The literal eq. 6 is two cross-entropies: twice the soft-label one (docs/method.md).
+        literal = self.cfg.discriminator_label == "literal"
+        weights[machine] = self.cfg.gan_loss_weight * (2.0 if literal else 1.0)
+        weights[np.isin(data.query_ids, self.flagged)] = self.cfg.flagged_weight
+        fit = self.reward_model.fit(
+            data, self.rng, self.cfg.reward_epochs, self.cfg.reward_batch, weights=weights
+        )
+        fresh = sample_pairs(
+            self.buffer,
+            200,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+        oracle_accuracy = self.reward_model.oracle_accuracy(fresh)
+        # Relabel the whole replay buffer with the normalised r̂.
+        gen = torch.Generator(device=self.buffer.device).manual_seed(int(self.rng.integers(2**31)))
+        self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, gen))
+        self.buffer.relabel(self.reward_model.reward)
+        return fit.metrics() | {"reward/oracle_accuracy": oracle_accuracy}
