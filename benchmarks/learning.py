@@ -21,11 +21,26 @@ import torch
 from _common import save  # type: ignore[import-not-found]
 
 
-def run_gapref(env: str, method: str, steps: int, seed: int, hidden: int, out: Path) -> dict:
+def parse_method(spec: str) -> tuple[str, dict[str, str]]:
+    """``gan-50@actor_objective=sac`` -> ("gan-50", {"actor_objective": "sac"})."""
+    name, *overrides = spec.split("@")
+    return name, dict(o.split("=", 1) for o in overrides)
+
+
+def run_gapref(env: str, spec: str, steps: int, seed: int, hidden: int, out: Path) -> dict:
+    import dataclasses
+
     from gapref.config import TrainConfig
     from gapref.train import run
 
+    method, overrides = parse_method(spec)
+    types = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
+    extra = {
+        k: (float(v) if "float" in str(types[k]) else int(v) if "int" in str(types[k]) else v)
+        for k, v in overrides.items()
+    }
     cfg = TrainConfig(
+        **extra,
         env=env,
         method=method,
         steps=steps,
@@ -87,7 +102,12 @@ def run_sb3(env_id: str, steps: int, seed: int, hidden: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--methods", default="real-reward", help="comma-separated gapref methods")
+    parser.add_argument(
+        "--methods",
+        default="real-reward",
+        help="comma-separated gapref methods; METHOD@flag=value overrides a flag, "
+        "e.g. gan-50@actor_objective=sac",
+    )
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--hidden", type=int, default=64, help="width of the 2-layer networks")

@@ -280,9 +280,12 @@ class FeedbackLoop:
             human_p = np.array([np.nan if a.p is None else a.p for a in audits])
             if router.record_audits(human_p, q[routing.audits]):
                 # Agreement fell: a fresh human batch fine-tunes the discriminator.
-                self.ask_teacher(self._select(router.human_batch_size(first=False)))
+                fresh_batch = router.human_batch_size(first=False)
+                self.ask_teacher(self._select(fresh_batch))
                 router.finetuned()
-                heldout = self._fit_discriminator()
+                # Fine-tune on the recent answers (the fresh batch and the audits that raised
+                # the alarm): if the person changed their mind, older labels say otherwise.
+                heldout = self._fit_discriminator(recent=fresh_batch + router.config.audit_window)
                 finetune = True
 
         fresh = sample_pairs(
@@ -304,14 +307,16 @@ class FeedbackLoop:
             "gan/temperature": disc.temperature,
         }
 
-    def _fit_discriminator(self) -> float:
-        """Refit on every human label; judge trust; flag labels it confidently contradicts."""
+    def _fit_discriminator(self, recent: int | None = None) -> float:
+        """Fit on the human labels (the ``recent`` newest only, for a fine-tune); judge trust;
+        flag the person's labels it confidently contradicts."""
         disc, router = self.discriminator, self.router
         assert disc is not None and router is not None
         human = self.store.labeled_pairs(HUMAN_SOURCES)
-        if int(np.sum(human.p != 0.5)) < 2:
+        train = human if recent is None else human.newest(recent)
+        if int(np.sum(train.p != 0.5)) < 2:
             return float("nan")
-        fit = disc.fit(human, self.rng)
+        fit = disc.fit(train, self.rng)
         router.record_fit(fit.heldout_accuracy)
         contradicted = disc.confident_contradictions(human, self.cfg.flag_threshold)
         self.flagged = tuple(query_id for query_id, _, _ in contradicted)

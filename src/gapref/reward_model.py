@@ -35,6 +35,20 @@ def bradley_terry_loss(
     return F.binary_cross_entropy_with_logits(returns1 - returns2, p.expand_as(returns1), weight=w)
 
 
+def gan_loss_literal(
+    returns1: torch.Tensor, returns2: torch.Tensor, y1: torch.Tensor, y2: torch.Tensor
+) -> torch.Tensor:
+    """Eq. 6 exactly as printed, with the discriminator's independent Y(τ1), Y(τ2), per pair.
+
+    −[Y1 log P̂(τ1≻τ2) + (1−Y1) log P̂(τ2≻τ1)] − [Y2 log P̂(τ2≻τ1) + (1−Y2) log P̂(τ1≻τ2)].
+    Collecting terms, this is exactly 2·CE(P̂, (1 + Y1 − Y2)/2): the trainer stores that soft
+    label and doubles its weight (docs/method.md); this function is kept to test that reading.
+    """
+    log_p12 = F.logsigmoid(returns1 - returns2)
+    log_p21 = F.logsigmoid(returns2 - returns1)
+    return -(y1 * log_p12 + (1 - y1) * log_p21) - (y2 * log_p21 + (1 - y2) * log_p12)
+
+
 @dataclass(frozen=True)
 class FitResult:
     """What one reward fit did."""

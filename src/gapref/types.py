@@ -93,3 +93,12 @@ class LabeledPairs:
 
     def __len__(self) -> int:
         return int(self.p.shape[0])
+
+    def newest(self, n: int) -> LabeledPairs:
+        """The last ``n`` pairs (the store orders them by when they were answered)."""
+        return LabeledPairs(
+            *(
+                getattr(self, f)[-n:]
+                for f in ("obs1", "act1", "obs2", "act2", "p", "sources", "query_ids")
+            )
+        )

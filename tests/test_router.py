@@ -1,0 +1,160 @@
+"""The labeler router: no hand-over before trust, hand-over after, audits catch a change."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gapref.config import TrainConfig, resolve_schedule
+from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.replay import ReplayBuffer
+from gapref.reward_model import RewardModel
+from gapref.segments import UniformSelector
+from gapref.store import PreferenceStore
+from gapref.teachers import OracleTeacher
+from gapref.teachers.discriminator import Discriminator
+from gapref.types import Label, Segment
+
+W = np.array([1.0, -1.0, 0.5], np.float32)
+
+
+@dataclass
+class FlippingTeacher:
+    """A simulated person whose preference turns around once ``flipped`` is set."""
+
+    noise: float = 0.0
+    flipped: bool = False
+    source: str = "simulated_human"
+
+    def label(
+        self, pairs: Sequence[tuple[Segment, Segment]], rng: np.random.Generator
+    ) -> list[Label]:
+        labels = OracleTeacher(
+            eps_mistake=self.noise, seconds_per_label=5.0, source=self.source
+        ).label(pairs, rng)
+        if not self.flipped:
+            return labels
+        return [
+            Label(p=None if lab.p is None else 1.0 - lab.p, source=lab.source, seconds=lab.seconds)
+            for lab in labels
+        ]
+
+
+def toy_buffer(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
+    buf = ReplayBuffer(steps, 1, 3, 1, 1, torch.device("cpu"))
+    for t in range(steps):
+        obs = rng.normal(size=(1, 3)).astype(np.float32)
+        act = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
+        buf.add(
+            obs, act, np.zeros(1), obs @ W, np.zeros(1, bool), obs, np.zeros((1, 1)), np.array([t])
+        )
+    return buf
+
+
+def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> FeedbackLoop:
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    cfg = TrainConfig(
+        method="gan-50",
+        segment_length=10,
+        query_window=3000,
+        learning_starts=0,
+        feedback_every=1,
+        reward_epochs=10,
+        out=tmp_path,
+        **flags,
+    )  # type: ignore[arg-type]
+    schedule = resolve_schedule(cfg)
+    router = LabelerRouter(
+        RouterConfig(
+            human_initial=schedule.initial,
+            human_budget=schedule.human_budget,
+            trust_accuracy=cfg.trust_accuracy,
+            confidence=cfg.gan_confidence,
+            unsure_to_human=cfg.unsure_to_human,
+            audits_per_round=cfg.audits_per_round,
+            audit_threshold=cfg.audit_threshold,
+            finetune_size=cfg.finetune_size,
+        )
+    )
+    return FeedbackLoop(
+        schedule=schedule,
+        cfg=cfg,
+        buffer=toy_buffer(rng),
+        store=PreferenceStore(tmp_path / "prefs.sqlite"),
+        teacher=teacher,
+        selector=UniformSelector(),
+        reward_model=RewardModel(3, 1, ensemble_size=2),
+        rng=rng,
+        discriminator=Discriminator(3, 1, lr=1e-3),
+        router=router,
+        run_dir=tmp_path,
+    )
+
+
+def test_router_unit_rules() -> None:
+    router = LabelerRouter(
+        RouterConfig(human_initial=50, human_budget=60, unsure_to_human=1, audits_per_round=2)
+    )
+    assert not router.record_fit(0.7) and router.record_fit(0.85)
+    rng = np.random.default_rng(0)
+    routing = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    assert list(routing.machine) == [0, 2, 4]
+    assert list(routing.human) == [3]  # the most uncertain unsure pair goes to the person
+    assert list(routing.dropped) == [1]
+    assert set(routing.audits) <= set(routing.machine) and len(routing.audits) == 2
+    router.charge(60)  # budget spent: nothing more for the person
+    spent = router.route(np.array([0.5, 0.9]), rng)
+    assert len(spent.human) == 0 and len(spent.audits) == 0
+
+
+def test_no_hand_over_before_trust(tmp_path: Path) -> None:
+    # A person answering at random: the discriminator never earns trust.
+    loop = make_loop(tmp_path, FlippingTeacher(noise=0.5), trust_accuracy=0.9)
+    for _ in range(3):
+        metrics = loop.run_round()
+        assert metrics["gan/trusted"] is False
+    counts = loop.store.label_counts()
+    assert counts["discriminator"] == 0
+    assert counts["simulated_human"] == 100  # 50 first, then retries of 25 up to the budget
+
+
+def test_hand_over_after_trust(tmp_path: Path) -> None:
+    loop = make_loop(tmp_path, FlippingTeacher())
+    first = loop.run_round()
+    assert first["gan/trusted"] is True and first["gan/heldout_accuracy"] >= 0.8
+    second = loop.run_round()
+    counts = loop.store.label_counts()
+    assert counts["discriminator"] > 40  # it answered most of two rounds of 50
+    assert second["gan/human_asked"] <= 4  # audits and unsure pairs only
+    assert first["gan/oracle_accuracy"] >= 0.8
+
+
+def test_audits_catch_a_change_of_mind_and_a_fine_tune_follows(tmp_path: Path) -> None:
+    teacher = FlippingTeacher()
+    loop = make_loop(tmp_path, teacher, audits_per_round=3, finetune_size=40, human_budget=400)
+    history = [loop.run_round() for _ in range(3)]
+    assert not any(m["gan/finetune"] for m in history)
+    teacher.flipped = True  # the person now wants the opposite
+    after = [loop.run_round() for _ in range(4)]
+    tuned = [i for i, m in enumerate(after) if m["gan/finetune"]]
+    assert tuned, [m["gan/audit_agreement"] for m in after]
+    # Fine-tuned on the person's new answers, the discriminator follows them: its GAN-test
+    # against the original oracle falls well below chance.
+    assert after[tuned[0]]["gan/oracle_accuracy"] < 0.5
+
+
+@pytest.mark.parametrize("form", ["pairwise", "literal"])
+def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None:
+    loop = make_loop(tmp_path, FlippingTeacher(), discriminator_label=form)
+    loop.discriminator.label_form = form  # type: ignore[union-attr]
+    loop.run_round()
+    machine = loop.store.labeled_pairs(["discriminator"])
+    assert len(machine) > 0
+    assert np.all((machine.p >= 0.0) & (machine.p <= 1.0))
+    assert np.all(np.abs(machine.p - 0.5) >= 0.25 - 1e-6)  # only confident pairs
