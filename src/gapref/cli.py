@@ -11,18 +11,46 @@ import sys
 
 import tyro
 
-from gapref.config import ConfigError, EvalConfig, TrainConfig, validate_train
+from gapref.config import (
+    ConfigError,
+    EvalConfig,
+    TrainConfig,
+    resume_config,
+    run_dir,
+    validate_train,
+)
 
 
-def _fail(message: str) -> int:
+def _fail(message: str, code: int = 2) -> int:
     print(f"gapref: error: {message}", file=sys.stderr)
-    return 2
+    return code
 
 
-def train(cfg: TrainConfig) -> int:
+def train(cfg: TrainConfig, resume: bool = False) -> int:
+    from gapref.metrics import NumericalError
+    from gapref.store import StoreError
     from gapref.train import run  # heavy imports (torch, mujoco) only once the flags are good
 
-    summary = run(cfg)
+    out = run_dir(cfg)
+    try:
+        summary = run(cfg, resume=resume)
+    except NumericalError as err:
+        return _fail(f"numerical fault: {err}", code=3)
+    except StoreError as err:
+        return _fail(str(err))
+    except OSError as err:
+        where = err.filename or out
+        return _fail(
+            f"cannot write to {where} ({err.strerror or err}); free space or fix the "
+            f"permissions, then continue with gapref train --resume {out}."
+        )
+    except KeyboardInterrupt:
+        print(
+            f"gapref: interrupted; a checkpoint and every label are kept; continue with "
+            f"gapref train --resume {out}",
+            file=sys.stderr,
+        )
+        return 130
     labels = ", ".join(f"{k} {v}" for k, v in summary.labels.items()) or "none"
     print(
         f"final true return {summary.final_return:.1f}; labels: {labels}; "
@@ -75,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         if isinstance(cfg, TrainConfig):
+            if cfg.resume is not None:
+                cfg = resume_config(cfg.resume)
+                validate_train(cfg, resuming=True)
+                return train(cfg, resume=True)
             validate_train(cfg)
             return train(cfg)
         return evaluate(cfg)

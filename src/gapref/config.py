@@ -8,6 +8,7 @@ here, never by mutating a config.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -227,6 +228,12 @@ class TrainConfig:
     num_envs: int = 6
     """Env copies stepped together (the paper: 6)."""
 
+    # --- crash safety ---
+    checkpoint_every: int = 50_000
+    """Env steps between checkpoints (one is also written at the end and on Ctrl-C)."""
+    resume: Path | None = None
+    """Continue the run in this directory from its newest checkpoint, with its saved config."""
+
     # --- evaluation, logging, machinery ---
     eval_every: int = 10_000
     """Env steps between evaluations of the deterministic policy on the true reward."""
@@ -306,7 +313,7 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
     return spec
 
 
-def validate_train(cfg: TrainConfig) -> None:
+def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
     """Raise ConfigError (one sentence) for the first value of ``cfg`` that is not accepted."""
     spec = check_env_id(cfg.env)
     if cfg.method not in METHODS:
@@ -376,6 +383,7 @@ def validate_train(cfg: TrainConfig) -> None:
         "--reward-ensemble": cfg.reward_ensemble,
         "--human-budget": cfg.human_budget,
         "--finetune-size": cfg.finetune_size,
+        "--checkpoint-every": cfg.checkpoint_every,
     }
     for flag, value in positive.items():
         if value is not None and value <= 0:
@@ -429,11 +437,40 @@ def validate_train(cfg: TrainConfig) -> None:
     out = run_dir(cfg)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a directory; choose another path.")
-    if out.is_dir() and any((out / name).exists() for name in RUN_FILES):
+    if not resuming and out.is_dir() and any((out / name).exists() for name in RUN_FILES):
         raise ConfigError(
-            f"--out {out} holds another run; choose a new directory (resuming a run is not "
-            f"supported yet)."
+            f"--out {out} holds another run; choose a new directory, or continue that run "
+            f"with --resume {out}."
         )
+
+
+def resume_config(run: Path) -> TrainConfig:
+    """The saved config of the run in ``run``, to continue it; ConfigError if there is none."""
+    saved = run / "config.json"
+    if not saved.is_file():
+        raise ConfigError(
+            f"--resume {run}: {saved} does not exist; pass the directory of a gapref train run."
+        )
+    try:
+        data = json.loads(saved.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ConfigError(f"--resume {run}: {saved} is unreadable ({err}).") from None
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    values: dict[str, object] = {}
+    for key, value in data.items():
+        if key not in fields:
+            continue  # e.g. the resolved schedule, which is derived again
+        if key.endswith("hidden"):
+            value = tuple(value)
+        elif isinstance(value, str) and value in ("inf", "-inf", "nan"):
+            value = float(value)
+        values[key] = value
+    values["out"] = run
+    values["resume"] = None
+    try:
+        return TrainConfig(**values)  # type: ignore[arg-type]
+    except TypeError as err:
+        raise ConfigError(f"--resume {run}: {saved} does not match this gapref ({err}).") from None
 
 
 #: Files whose presence marks a directory as a gapref run.

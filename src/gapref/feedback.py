@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from gapref.config import Schedule, TrainConfig
+from gapref.metrics import NumericalError
 from gapref.replay import ReplayBuffer
 from gapref.reward_model import RewardModel
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
@@ -189,8 +190,65 @@ class FeedbackLoop:
     labels_used: int = 0
     round_index: int = 0
     flagged: tuple[int, ...] = ()
+    refit_pending: bool = False
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "round_index": self.round_index,
+            "labels_used": self.labels_used,
+            "flagged": list(self.flagged),
+            "reward_model": self.reward_model.state_dict(),
+            "discriminator": self.discriminator.state_dict() if self.discriminator else None,
+            "router": self.router.state_dict() if self.router else None,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.round_index = int(state["round_index"])  # type: ignore[call-overload]
+        self.labels_used = int(state["labels_used"])  # type: ignore[call-overload]
+        self.flagged = tuple(state["flagged"])  # type: ignore[arg-type]
+        self.reward_model.load_state_dict(state["reward_model"])  # type: ignore[arg-type]
+        if self.discriminator is not None:
+            self.discriminator.load_state_dict(state["discriminator"])  # type: ignore[arg-type]
+        if self.router is not None:
+            self.router.load_state_dict(state["router"])  # type: ignore[arg-type]
+
+    def catch_up(self) -> dict[str, float | int | bool]:
+        """After a crash: answer the queries left pending, and refit if the store got ahead.
+
+        Pending queries are answered as they are (never re-created); labels stored after the
+        checkpoint are counted and trained on, so none is asked twice.
+        """
+        for query in self.store.pending():
+            pair = (self.store.segment(query.seg1), self.store.segment(query.seg2))
+            if query.target == "machine" and self.discriminator is not None:
+                p = float(self.discriminator.label_probability([pair])[0])
+                self.store.answer(query.id, Label(p=p, source="discriminator"))
+            else:
+                self.store.answer(query.id, self.teacher.label([pair], self.rng)[0])
+        stored = sum(self.store.label_counts().values())
+        if stored != self.labels_used:
+            self.labels_used = stored
+            self.round_index = self.store.num_rounds()
+            if self.router is not None:
+                self.router.human_used = sum(self.store.label_counts()[s] for s in HUMAN_SOURCES)
+            if len(self.buffer) == 0:
+                # No experience yet to fit against: fit once learning starts.
+                self.refit_pending = True
+                return {}
+            if self.discriminator is not None:
+                self._fit_discriminator()
+            if stored:
+                counts = self.store.label_counts()
+                return self.fit_reward_model() | {
+                    "feedback/labels_total": stored,
+                    **{f"feedback/labels_{src}": c for src, c in counts.items()},
+                    "feedback/human_seconds": self.store.human_seconds(),
+                }
+        return {}
 
     def due(self, step: int) -> bool:
+        if self.refit_pending:
+            return step >= self.cfg.learning_starts
         next_step = self.cfg.learning_starts + self.round_index * self.schedule.every
         return step >= next_step and self.labels_used < self.schedule.budget
 
@@ -238,6 +296,12 @@ class FeedbackLoop:
     def run_round(self) -> dict[str, float | int | bool]:
         """One round; returns its metrics (labels by source, fits, GAN-test, audits)."""
         metrics: dict[str, float | int | bool] = {}
+        if self.refit_pending:
+            # Resumed without a checkpoint: train on the labels already stored, ask nothing.
+            self.refit_pending = False
+            if self.discriminator is not None:
+                self._fit_discriminator()
+            return self.fit_reward_model() | {"feedback/labels_total": self.labels_used}
         if self.discriminator is None:
             wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
             self.ask_teacher(self._select(min(wanted, self.schedule.budget - self.labels_used)))
@@ -356,6 +420,15 @@ class FeedbackLoop:
             self.cfg.query_window // self.buffer.n_envs,
         )
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh)
+        probe = self.reward_model.reward(
+            *self.buffer.sample_obs_act(1024, torch.Generator().manual_seed(0))
+        )
+        if not torch.isfinite(probe).all():
+            raise NumericalError(
+                f"the reward model's output is not finite after the fit on {len(data)} labels "
+                f"(round {self.round_index + 1}); the run stopped and its last good checkpoint "
+                f"is kept."
+            )
         # Relabel the whole replay buffer with the normalised r̂.
         gen = torch.Generator(device=self.buffer.device).manual_seed(int(self.rng.integers(2**31)))
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, gen))

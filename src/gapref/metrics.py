@@ -6,6 +6,7 @@ import json
 import math
 import os
 import time
+import warnings
 from pathlib import Path
 from types import TracebackType
 
@@ -15,10 +16,15 @@ from torch.utils.tensorboard import SummaryWriter
 class MetricsLogger:
     """Appends rows to ``metrics.jsonl`` (flushed per row) and mirrors them to TensorBoard."""
 
-    def __init__(self, run_dir: Path, tensorboard: bool = True) -> None:
+    def __init__(
+        self, run_dir: Path, tensorboard: bool = True, purge_step: int | None = None
+    ) -> None:
         self.path = run_dir / "metrics.jsonl"
         self._file = self.path.open("a", encoding="utf-8")
-        self._tb = SummaryWriter(str(run_dir / "tb")) if tensorboard else None
+        # On resume, TensorBoard drops the events logged after the checkpoint's step.
+        self._tb = (
+            SummaryWriter(str(run_dir / "tb"), purge_step=purge_step) if tensorboard else None
+        )
         self._start = time.monotonic()
 
     def log(self, step: int, metrics: dict[str, float | int | bool]) -> dict[str, object]:
@@ -60,3 +66,48 @@ class MetricsLogger:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+class NumericalError(RuntimeError):
+    """A loss or a network output became NaN or infinite; the message says which and when."""
+
+
+def check_finite(metrics: dict[str, float | int | bool], step: int) -> None:
+    """Raise NumericalError naming the first non-finite metric."""
+    for key, value in metrics.items():
+        if isinstance(value, float) and not math.isfinite(value) and key.startswith("sac/"):
+            raise NumericalError(
+                f"{key} is {value} at env step {step}; the run stopped and its last good "
+                f"checkpoint is kept (try a lower --lr)."
+            )
+
+
+def truncate_metrics(path: Path, step: int) -> int:
+    """Keep the rows of ``path`` logged at or before ``step`` (a resumed run logs the rest again).
+
+    A torn last line (a crash mid-write) is dropped with a warning. Returns the rows kept.
+    """
+    if not path.exists():
+        return 0
+    lines = path.read_text(encoding="utf-8").splitlines()
+    kept: list[str] = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                warnings.warn(
+                    f"{path}:{number} is a torn line from a crash; dropped",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                continue
+            raise ValueError(f"{path}:{number} is not valid JSON; the file is damaged") from None
+        if row.get("step", 0) <= step and not row.get("done"):
+            kept.append(line)
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
+    os.replace(tmp, path)
+    return len(kept)

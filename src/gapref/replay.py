@@ -90,6 +90,30 @@ class ReplayBuffer:
         self.sim_state[rows] = sim_state
         self.steps_added += 1
 
+    def state_dict(self) -> dict[str, object]:
+        n = len(self)
+        return {
+            "capacity": self.capacity,
+            "n_envs": self.n_envs,
+            "steps_added": self.steps_added,
+            "data": self.data[:n].clone(),
+            "true_reward": self.true_reward[:n].copy(),
+            "terminated": self.terminated[:n].copy(),
+            "episode_step": self.episode_step[:n].copy(),
+            "sim_state": self.sim_state[:n].copy(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        if (state["capacity"], state["n_envs"]) != (self.capacity, self.n_envs):
+            raise ValueError("the checkpoint's replay buffer has another shape than this run's")
+        n = int(state["data"].shape[0])  # type: ignore[attr-defined]
+        self.data[:n] = state["data"]  # type: ignore[assignment]
+        self.true_reward[:n] = state["true_reward"]
+        self.terminated[:n] = state["terminated"]
+        self.episode_step[:n] = state["episode_step"]
+        self.sim_state[:n] = state["sim_state"]
+        self.steps_added = int(state["steps_added"])  # type: ignore[call-overload]
+
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
         """Uniform minibatch of transitions for SAC."""
         idx = torch.randint(len(self), (batch_size,), generator=generator, device=self.device)

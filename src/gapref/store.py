@@ -378,6 +378,12 @@ class PreferenceStore:
         with self._lock:
             return int(self._conn.execute(sql, params).fetchone()[0])
 
+    def num_rounds(self) -> int:
+        """Feedback rounds that made queries: the highest round number plus one (0 if none)."""
+        with self._lock:
+            value = self._conn.execute("SELECT MAX(round) FROM queries").fetchone()[0]
+        return 0 if value is None else int(value) + 1
+
     # ---- labels ---------------------------------------------------------------------------
 
     def answer(self, query_id: int, label: Label) -> bool:

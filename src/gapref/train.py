@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,11 +25,12 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from gapref import checkpoint
 from gapref.config import Schedule, TrainConfig, resolve_schedule, run_dir, to_json
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.experiments.report import write_report
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
-from gapref.metrics import MetricsLogger
+from gapref.metrics import MetricsLogger, check_finite, truncate_metrics
 from gapref.replay import LabeledStates, ReplayBuffer
 from gapref.reward_model import RewardModel
 from gapref.sac import SAC, SACConfig
@@ -36,6 +39,31 @@ from gapref.store import PreferenceStore
 from gapref.teachers import make_teacher
 from gapref.teachers.discriminator import Discriminator
 from gapref.types import HUMAN_SOURCES
+
+
+class StopRequest:
+    """Ctrl-C asks the loop to stop at the end of the vector step, after a checkpoint.
+
+    A second Ctrl-C interrupts at once (every label is already in the store).
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: object = None
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -114,17 +142,22 @@ def progress_bar(enabled: bool, total: int, console: Console) -> Iterator[Progre
         yield progress
 
 
-def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
-    """Train as ``cfg`` says, writing the run directory; ``cfg`` must have been validated."""
+def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) -> RunSummary:
+    """Train as ``cfg`` says, writing the run directory; ``cfg`` must have been validated.
+
+    With ``resume``, the run continues from its newest complete checkpoint: every label in
+    its store is kept and used, queries left pending are answered before new ones are made.
+    """
     console = console or Console(stderr=True)
     started = time.monotonic()
     schedule = resolve_schedule(cfg)
     out = run_dir(cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "checkpoints").mkdir(exist_ok=True)
-    (out / "config.json").write_text(
-        json.dumps(to_json(cfg) | {"schedule": to_json(schedule)}, indent=2) + "\n"
-    )
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        (out / "config.json").write_text(
+            json.dumps(to_json(cfg) | {"schedule": to_json(schedule)}, indent=2) + "\n"
+        )
     torch.set_num_threads(cfg.torch_threads)
     device = torch.device(cfg.device)
     rng = np.random.default_rng(cfg.seed)
@@ -180,23 +213,69 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
         )
     labeled_states: LabeledStates | None = None
 
-    logger = MetricsLogger(out)
-    obs, _ = envs.reset(seed=cfg.seed)
-    act_space.seed(cfg.seed)
+    counters = {
+        "vstep": 0,
+        "next_eval": cfg.eval_every,
+        "next_log": cfg.log_every,
+        "next_checkpoint": cfg.checkpoint_every,
+        "last_eval": float("nan"),
+    }
+    recent_returns: list[float] = []
+
+    def training_state() -> dict[str, object]:
+        """Everything a resumed run needs, at the end of a vector step."""
+        return {
+            "step": counters["vstep"] * n,
+            "counters": dict(counters),
+            "recent_returns": recent_returns[-100:],
+            "sac": sac.state_dict(),
+            "buffer": buffer.state_dict(),
+            "feedback": feedback.state_dict() if feedback else None,
+            "rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "sample_gen": sample_gen.get_state(),
+        }
+
+    labeled_states: LabeledStates | None = None
+    if resume:
+        try:
+            state, path = checkpoint.load(ckpt_dir)
+        except checkpoint.CheckpointError as err:
+            console.print(f"[yellow]{err} Starting from step 0; the store's labels are kept.")
+        else:
+            counters.update(state["counters"])  # type: ignore[arg-type]
+            recent_returns.extend(state["recent_returns"])  # type: ignore[arg-type]
+            sac.load_state_dict(state["sac"])  # type: ignore[arg-type]
+            buffer.load_state_dict(state["buffer"])  # type: ignore[arg-type]
+            if feedback is not None:
+                feedback.load_state_dict(state["feedback"])  # type: ignore[arg-type]
+            rng.bit_generator.state = state["rng"]
+            torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
+            sample_gen.set_state(state["sample_gen"])  # type: ignore[arg-type]
+            console.print(f"resuming {out} from step {state['step']} ({path.name})")
+        truncate_metrics(out / "metrics.jsonl", counters["vstep"] * n)
+    logger = MetricsLogger(out, purge_step=counters["vstep"] * n if resume else None)
+    if resume and feedback is not None:
+        # Answer the queries left pending; refit if the store got ahead of the checkpoint.
+        caught_up = feedback.catch_up()
+        if caught_up:
+            logger.log(counters["vstep"] * n, caught_up)
+        if schedule.actor_objective == "preference":
+            labeled_states = LabeledStates(store.labeled_pairs(), device)
+    obs, _ = envs.reset(seed=cfg.seed + counters["vstep"])
+    act_space.seed(cfg.seed + counters["vstep"])
     states = vec_sim_states(envs)
     episode_step = np.zeros(n, dtype=np.int64)
     episode_return = np.zeros(n)
-    recent_returns: list[float] = []
-    next_eval, next_log = cfg.eval_every, cfg.log_every
-    last_eval = float("nan")
     sac_metrics: dict[str, torch.Tensor] = {}
     total_vsteps = math.ceil(cfg.steps / n)
-    tick, tick_step = time.monotonic(), 0
-    step = 0
+    tick, tick_step = time.monotonic(), counters["vstep"] * n
+    step = counters["vstep"] * n
+    stop = StopRequest()
 
-    with progress_bar(cfg.progress, total_vsteps * n, console) as progress:
+    with stop, progress_bar(cfg.progress, total_vsteps * n, console) as progress:
         task = progress.task_ids[0]
-        for vstep in range(total_vsteps):
+        for vstep in range(counters["vstep"], total_vsteps):
             step = vstep * n
 
             # ---- Act in the envs: the true reward goes aside, never to the learner ----
@@ -252,11 +331,11 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
                     sac_metrics = sac.update(buffer.sample(cfg.batch_size, sample_gen), pref)
 
             # ---- Evaluate the deterministic policy on the true reward ----
-            if step >= next_eval or vstep == total_vsteps - 1:
+            if step >= counters["next_eval"] or vstep == total_vsteps - 1:
                 progress.update(task, phase="eval")
                 ev = evaluate(sac, eval_env, cfg.eval_episodes, seed=10_000 + step)
                 logger.log(step, ev)
-                last_eval = ev["eval/return_mean"]
+                counters["last_eval"] = last_eval = ev["eval/return_mean"]
                 if cfg.progress and not console.is_terminal:
                     # No live bar in a log file: one plain line per evaluation instead.
                     console.print(
@@ -264,10 +343,10 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
                         f"labels {feedback.labels_used if feedback else 0}, "
                         f"{time.monotonic() - started:.0f} s"
                     )
-                next_eval += cfg.eval_every
+                counters["next_eval"] += cfg.eval_every
                 progress.update(task, phase="")
 
-            if step >= next_log:
+            if step >= counters["next_log"]:
                 now = time.monotonic()
                 sps = (step - tick_step) / max(now - tick, 1e-9)
                 tick, tick_step = now, step
@@ -275,12 +354,24 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
                 if recent_returns:
                     row["rollout/true_return_mean"] = float(np.mean(recent_returns[-20:]))
                 row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
+                check_finite(row, step)
                 logger.log(step, row)
-                next_log += cfg.log_every
+                counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
-            progress.update(task, completed=step, ret=f"{last_eval:.0f}")
+            progress.update(task, completed=step, ret=f"{counters['last_eval']:.0f}")
+
+            # ---- Checkpoint: every --checkpoint-every steps, and on Ctrl-C ----
+            counters["vstep"] = vstep + 1
+            if step >= counters["next_checkpoint"] or stop.requested:
+                progress.update(task, phase="checkpoint")
+                checkpoint.save(training_state(), ckpt_dir)
+                counters["next_checkpoint"] += cfg.checkpoint_every
+                progress.update(task, phase="")
+            if stop.requested:
+                raise KeyboardInterrupt
 
     # ---- Save the policy and write the report ----
+    checkpoint.save(training_state(), ckpt_dir)
     torch.save(
         {
             "sac": sac.state_dict(),
@@ -309,7 +400,7 @@ def run(cfg: TrainConfig, console: Console | None = None) -> RunSummary:
     return RunSummary(
         run_dir=out,
         report=report,
-        final_return=last_eval,
+        final_return=float(counters["last_eval"]),
         labels={k: v for k, v in counts.items() if v},
         human_seconds=human_seconds if any(counts[s] for s in HUMAN_SOURCES) else 0.0,
         wall_seconds=wall,
