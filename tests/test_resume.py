@@ -121,7 +121,8 @@ def test_kill_9_then_resume_keeps_every_label(tmp_path: Path, moment: str) -> No
         # No query was answered twice and none is left pending ...
         assert (
             conn.execute(
-                "SELECT COUNT(*) FROM (SELECT query_id FROM labels GROUP BY query_id HAVING COUNT(*) > 1)"
+                "SELECT COUNT(*) FROM "
+                "(SELECT query_id FROM labels GROUP BY query_id HAVING COUNT(*) > 1)"
             ).fetchone()[0]
             == 0
         )
