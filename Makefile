@@ -18,10 +18,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-## demo: a short preference-learning run on Hopper-v5 with a simulated person; ends with its report
+## demo: a short GAN-assisted run on Hopper-v5 with a simulated person; ends with its report
 demo: $(STAMP)
-	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method human-175 \
-		--steps 40000 --eval-every 5000 --out $(DEMO_OUT)
+	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method gan-50 \
+		--steps 40000 --feedback-every 5000 --eval-every 5000 --out $(DEMO_OUT)
 
 ## test: the fast test suite
 test: $(STAMP)

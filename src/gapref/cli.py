@@ -14,9 +14,12 @@ import tyro
 from gapref.config import (
     ConfigError,
     EvalConfig,
+    LabelConfig,
     TrainConfig,
+    check_host,
     resume_config,
     run_dir,
+    task_of,
     validate_train,
 )
 
@@ -93,10 +96,21 @@ def evaluate(cfg: EvalConfig) -> int:
     return 0
 
 
+def label(cfg: LabelConfig) -> int:
+    if not (cfg.run / "prefs.sqlite").is_file():
+        return _fail(f"{cfg.run} holds no prefs.sqlite; pass the directory of a gapref train run.")
+    check_host(cfg.host, cfg.port, cfg.allow_remote)
+    from gapref.web.app import serve
+
+    task = task_of(resume_config(cfg.run))
+    serve(cfg.run, host=cfg.host, port=cfg.port, task=task, allow_remote=cfg.allow_remote)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = tyro.extras.subcommand_cli_from_dict(
-        {"train": TrainConfig, "eval": EvalConfig},
+        {"train": TrainConfig, "label": LabelConfig, "eval": EvalConfig},
         args=argv,
         prog="gapref",
         description="Teach a simulated robot from pairwise preferences (GAN-assisted PbRL).",
@@ -109,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
                 return train(cfg, resume=True)
             validate_train(cfg)
             return train(cfg)
+        if isinstance(cfg, LabelConfig):
+            return label(cfg)
         return evaluate(cfg)
     except ConfigError as err:
         return _fail(str(err))

@@ -112,7 +112,7 @@ METHODS: dict[str, MethodPreset] = {
     ),
 }
 
-TEACHER_NAMES = ("oracle", "simulated_human")
+TEACHER_NAMES = ("oracle", "simulated_human", "web")
 QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
 ACTOR_OBJECTIVES = ("sac", "preference")
 DISCRIMINATOR_LABELS = ("pairwise", "literal")
@@ -135,7 +135,7 @@ class TrainConfig:
 
     # --- feedback (None: the method's preset) ---
     teacher: str | None = None
-    """Who answers queries: oracle or simulated_human (default: the method's)."""
+    """Who answers: oracle, simulated_human or web (a person on the page; default: the method's)."""
     labels_initial: int | None = None
     """Labels asked in the first round (default: the method's)."""
     labels_per_round: int | None = None
@@ -227,6 +227,16 @@ class TrainConfig:
     """Replay capacity in transitions (capped at --steps)."""
     num_envs: int = 6
     """Env copies stepped together (the paper: 6)."""
+
+    # --- a person on the labeling page (--teacher web) ---
+    task: str | None = None
+    """The behaviour in words, shown on the labeling page (default: the env preset's)."""
+    host: str = "127.0.0.1"
+    """Address the labeling page binds (another than loopback needs --allow-remote)."""
+    port: int = 8765
+    """Port of the labeling page."""
+    allow_remote: bool = False
+    """Allow binding a non-loopback --host (every call still needs the run's token)."""
 
     # --- crash safety ---
     checkpoint_every: int = 50_000
@@ -426,6 +436,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         math.isfinite(cfg.seconds_per_label) and cfg.seconds_per_label >= 0
     ):
         raise ConfigError(f"--seconds-per-label {cfg.seconds_per_label} must be 0 or more seconds.")
+    check_host(cfg.host, cfg.port, cfg.allow_remote)
     max_len = spec.max_episode_steps
     if max_len is not None and cfg.segment_length > max_len:
         raise ConfigError(
@@ -442,6 +453,40 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"--out {out} holds another run; choose a new directory, or continue that run "
             f"with --resume {out}."
         )
+
+
+def check_host(host: str, port: int, allow_remote: bool) -> None:
+    """ConfigError unless the labeling page's address is loopback or explicitly allowed."""
+    if not 0 < port < 65536:
+        raise ConfigError(f"--port {port} is not accepted; use a port from 1 to 65535.")
+    loopback = host in ("localhost", "::1") or host.startswith("127.")
+    if not loopback and not allow_remote:
+        raise ConfigError(
+            f"--host {host} is not a loopback address; pass --allow-remote to serve the labeling "
+            f"page to other machines (every call still needs the run's token)."
+        )
+
+
+def task_of(cfg: TrainConfig) -> str:
+    """The task sentence shown to a person: --task, else the env preset's."""
+    if cfg.task:
+        return cfg.task
+    preset = ENV_PRESETS.get(cfg.env)
+    return preset.task if preset else f"do well at {cfg.env}"
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """Serve the labeling page for an existing run (a person answers its pending queries)."""
+
+    run: Annotated[Path, tyro.conf.Positional]
+    """Run directory of a gapref train run."""
+    host: str = "127.0.0.1"
+    """Address to bind (another than loopback needs --allow-remote)."""
+    port: int = 8765
+    """Port to bind."""
+    allow_remote: bool = False
+    """Allow a non-loopback --host (every call still needs the printed token)."""
 
 
 def resume_config(run: Path) -> TrainConfig:

@@ -413,6 +413,23 @@ class PreferenceStore:
             conn.execute("UPDATE queries SET status = 'answered' WHERE id = ?", (int(query_id),))
             return True
 
+    def active_labels(self, query_ids: Sequence[int]) -> dict[int, Label]:
+        """The active label of each of ``query_ids`` that has one (pending ones are absent)."""
+        ids = [int(q) for q in query_ids]
+        if not ids:
+            return {}
+        marks = ",".join("?" * len(ids))
+        with self._lock:
+            rows = self._conn.execute(
+                f"SELECT query_id, p, source, seconds, labeler FROM labels "
+                f"WHERE active = 1 AND query_id IN ({marks})",
+                ids,
+            ).fetchall()
+        return {
+            int(q): Label(p=p, source=src, seconds=float(sec), labeler=who or "")
+            for q, p, src, sec, who in rows
+        }
+
     def undo(self, query_id: int) -> bool:
         """Deactivate the query's active label (kept as history) and reopen the query.
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import secrets
 import signal
 import threading
 import time
@@ -26,7 +27,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from gapref import checkpoint
-from gapref.config import Schedule, TrainConfig, resolve_schedule, run_dir, to_json
+from gapref.config import Schedule, TrainConfig, resolve_schedule, run_dir, task_of, to_json
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.experiments.report import write_report
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
@@ -36,8 +37,9 @@ from gapref.reward_model import RewardModel
 from gapref.sac import SAC, SACConfig
 from gapref.segments import SELECTORS
 from gapref.store import PreferenceStore
-from gapref.teachers import make_teacher
+from gapref.teachers import OracleTeacher, make_teacher
 from gapref.teachers.discriminator import Discriminator
+from gapref.teachers.web import WebTeacher, write_status
 from gapref.types import HUMAN_SOURCES
 
 
@@ -89,6 +91,17 @@ def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
         audit_threshold=cfg.audit_threshold,
         finetune_size=cfg.finetune_size,
     )
+
+
+def start_labeling_page(cfg: TrainConfig, out: Path, console: Console) -> object:
+    """Serve the labeling page beside training, in a thread; prints its URL."""
+    from gapref.web.app import run_in_thread  # FastAPI only for web runs
+
+    token = secrets.token_urlsafe(16)
+    server, _ = run_in_thread(out, cfg.host, cfg.port, token, task_of(cfg))
+    console.print(f"Label at http://{cfg.host}:{cfg.port}/?token={token}")
+    write_status(out, phase="training", env_step=0, steps=cfg.steps)
+    return server
 
 
 def sac_config(cfg: TrainConfig) -> SACConfig:
@@ -179,19 +192,26 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
     store = PreferenceStore(out / "prefs.sqlite")
     feedback: FeedbackLoop | None = None
     reward_model: RewardModel | None = None
+    stop = StopRequest()
+    server = None
     if schedule.uses_preferences:
         reward_model = RewardModel(
             obs_dim, act_dim, schedule.ensemble_size, cfg.reward_hidden, cfg.reward_lr, device
         )
-        teacher = make_teacher(
-            schedule.teacher,  # type: ignore[arg-type]
-            beta=cfg.teacher_beta,
-            gamma=cfg.teacher_gamma,
-            eps_mistake=cfg.teacher_eps_mistake,
-            eps_skip=cfg.teacher_eps_skip,
-            eps_equal=cfg.teacher_eps_equal,
-            seconds_per_label=cfg.seconds_per_label,
-        )
+        teacher: OracleTeacher | WebTeacher
+        if schedule.teacher == "web":
+            teacher = WebTeacher(cfg.env, out, store, console, should_stop=lambda: stop.requested)
+            server = start_labeling_page(cfg, out, console)
+        else:
+            teacher = make_teacher(
+                schedule.teacher,  # type: ignore[arg-type]
+                beta=cfg.teacher_beta,
+                gamma=cfg.teacher_gamma,
+                eps_mistake=cfg.teacher_eps_mistake,
+                eps_skip=cfg.teacher_eps_skip,
+                eps_equal=cfg.teacher_eps_equal,
+                seconds_per_label=cfg.seconds_per_label,
+            )
         discriminator = router = None
         if schedule.discriminator:
             discriminator = Discriminator(
@@ -271,7 +291,6 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
     total_vsteps = math.ceil(cfg.steps / n)
     tick, tick_step = time.monotonic(), counters["vstep"] * n
     step = counters["vstep"] * n
-    stop = StopRequest()
 
     with stop, progress_bar(cfg.progress, total_vsteps * n, console) as progress:
         task = progress.task_ids[0]
@@ -356,6 +375,8 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
                 row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
                 check_finite(row, step)
                 logger.log(step, row)
+                if server is not None:
+                    write_status(out, phase="training", env_step=step, steps=cfg.steps)
                 counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
             progress.update(task, completed=step, ret=f"{counters['last_eval']:.0f}")
@@ -390,6 +411,9 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
     )
     counts = store.label_counts()
     human_seconds = store.human_seconds()
+    if server is not None:
+        write_status(out, phase="finished", env_step=step, steps=cfg.steps, needed=0)
+        server.should_exit = True
     store.close()
     wall = time.monotonic() - started
     logger.log(step, {"done": True, "wall_seconds": wall})
