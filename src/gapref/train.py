@@ -231,7 +231,6 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
             router=router,
             run_dir=out,
         )
-    labeled_states: LabeledStates | None = None
 
     counters = {
         "vstep": 0,
@@ -379,7 +378,8 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
                     write_status(out, phase="training", env_step=step, steps=cfg.steps)
                 counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
-            progress.update(task, completed=step, ret=f"{counters['last_eval']:.0f}")
+            if vstep % 16 == 0 or vstep == total_vsteps - 1:  # the bar costs ~20 µs a call
+                progress.update(task, completed=step, ret=f"{counters['last_eval']:.0f}")
 
             # ---- Checkpoint: every --checkpoint-every steps, and on Ctrl-C ----
             counters["vstep"] = vstep + 1
