@@ -11,7 +11,17 @@ DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
 .PHONY: demo test bench lint clean-venv
 
+# Debian packages: Chromium for the browser test, Mesa's EGL for MuJoCo's offscreen clips.
+DEB_PACKAGES := chromium libegl1 libegl-mesa0 libgl1-mesa-dri
+
 $(STAMP): pyproject.toml
+	@if ! command -v chromium >/dev/null 2>&1 || ! ldconfig -p | grep -q libEGL_mesa; then \
+		if [ "$$(id -u)" = 0 ]; then \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEB_PACKAGES); \
+		else \
+			echo "note: run 'sudo apt-get install $(DEB_PACKAGES)' for clips and the browser test"; \
+		fi; \
+	fi
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet $(TORCH)

@@ -1,0 +1,118 @@
+"""Clip rendering: seconds until both clips of a query are ready, by shadow-map size.
+
+Renders the two 50-step Hopper-v5 segments of one query to 320x240 H.264 MP4s (render plus
+encoding, what the labeling page waits for) with MuJoCo's default shadow map (the model's
+``vis.quality.shadowsize``, 4096) and with ``ClipRenderer``'s reduced one (256), same command,
+then once more with the reduced map and no multisampling. The target is ≤ 1 s per pair.
+The last line is ``speedup=<default / reduced>``.
+
+    python benchmarks/clip_render.py [--steps 50] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import save  # type: ignore[import-not-found]
+
+from gapref.envs import make_env, sim_state
+from gapref.render import ClipRenderer
+from gapref.types import Segment
+
+ENV = "Hopper-v5"
+
+
+def rollout_segment(steps: int, seed: int) -> Segment:
+    """``steps`` states under random actions. A fall starts a new episode inside the segment,
+    which a real segment never does but which costs the renderer the same."""
+    env = make_env(ENV)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    states, acts = [], []
+    for _ in range(steps):
+        states.append(sim_state(env))
+        act = env.action_space.sample()
+        acts.append(act)
+        _, _, terminated, truncated, _ = env.step(act)
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    obs_size = env.observation_space.shape[0]  # type: ignore[index]
+    return Segment(
+        obs=np.zeros((steps, obs_size), dtype=np.float32),
+        act=np.asarray(acts, dtype=np.float32),
+        true_reward=np.zeros(steps, dtype=np.float32),
+        sim_state=np.asarray(states),
+    )
+
+
+def time_pair(
+    shadow_size: int, multisamples: int | None, pair: tuple[Segment, Segment], repeats: int
+) -> dict[str, float]:
+    """Median seconds per pair (render + encode) and of its rendering part alone."""
+    started = time.perf_counter()
+    renderer = ClipRenderer(ENV, shadow_size=shadow_size, multisamples=multisamples)
+    setup = time.perf_counter() - started
+    with renderer, tempfile.TemporaryDirectory() as tmp:
+        renderer.render_pair(*pair, Path(tmp), "warmup")
+        pair_s, render_s = [], []
+        for i in range(repeats):
+            started = time.perf_counter()
+            renderer.render_pair(*pair, Path(tmp), f"q{i}")
+            pair_s.append(time.perf_counter() - started)
+            started = time.perf_counter()
+            for segment in pair:
+                renderer.render_frames(segment)
+            render_s.append(time.perf_counter() - started)
+    pair_median = statistics.median(pair_s)
+    render_median = statistics.median(render_s)
+    return {
+        "shadow_size": shadow_size,
+        "multisamples": multisamples if multisamples is not None else -1,
+        "seconds_per_pair": pair_median,
+        "render_seconds_per_pair": render_median,
+        "encode_seconds_per_pair": max(pair_median - render_median, 0.0),
+        "setup_seconds": setup,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=50, help="steps per segment")
+    parser.add_argument("--repeats", type=int, default=3, help="timed pairs per setting")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    pair = (rollout_segment(args.steps, args.seed), rollout_segment(args.steps, args.seed + 1))
+    probe = make_env(ENV)
+    default_shadow = int(probe.unwrapped.model.vis.quality.shadowsize)  # type: ignore[attr-defined]
+    probe.close()
+
+    results = {
+        "default": time_pair(default_shadow, None, pair, args.repeats),
+        "reduced": time_pair(256, None, pair, args.repeats),
+        "reduced_no_msaa": time_pair(256, 0, pair, args.repeats),
+    }
+    speedup = results["default"]["seconds_per_pair"] / results["reduced"]["seconds_per_pair"]
+    for name, r in results.items():
+        print(
+            f"{name:16s} shadow={r['shadow_size']:5d} msaa={r['multisamples']:2d}  "
+            f"{r['seconds_per_pair']:.3f} s/pair  (render {r['render_seconds_per_pair']:.3f}, "
+            f"encode {r['encode_seconds_per_pair']:.3f}; renderer setup {r['setup_seconds']:.2f} s)"
+        )
+    path = save(
+        "clip_render",
+        {"args": vars(args), "env": ENV, "results": results, "speedup": speedup},
+    )
+    print(json.dumps({"saved": str(path)}))
+    print(f"speedup={speedup:.2f}")
+
+
+if __name__ == "__main__":
+    main()

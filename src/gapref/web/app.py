@@ -1,0 +1,395 @@
+"""The labeling web app: one query at a time, each answer committed to the store as it arrives.
+
+The trainer and the page meet only in the run folder:
+
+- ``RUN/prefs.sqlite``: the :class:`~gapref.store.PreferenceStore`. The trainer writes pending
+  queries with target ``"human"``; the page answers (and undoes) them, source ``"human"``.
+- ``RUN/clips/<query_id>_a.mp4`` and ``<query_id>_b.mp4``: the query's first (left) and second
+  (right) segment, rendered by the trainer. They are served by query id only.
+- ``RUN/status.json`` (optional): what training is doing, e.g. ``{"phase": "waiting for
+  labels", "env_step": 12000, "steps": 200000, "round": 3, "needed": 7}``.
+
+Every ``/api/*`` and ``/clips/*`` call needs the run's token (query parameter ``token`` or
+header ``X-Gapref-Token``); ``/`` and ``/static/*`` do not, since the page reads the token from
+its own URL and sends it on each call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import json
+import secrets
+import threading
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Generator, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+from urllib.parse import quote
+
+import uvicorn
+from fastapi import FastAPI, HTTPException
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from starlette.requests import Request
+
+from gapref.store import MAX_LABELER_CHARS, PreferenceStore
+from gapref.types import Label
+
+STATIC_DIR = Path(__file__).parent / "static"
+TOKEN_HEADER = "X-Gapref-Token"
+MAX_SECONDS = 3600.0
+#: What the page's buttons mean as a label's p (probability that the left clip is better);
+#: "incomparable" is stored with p None: it cost the person time but is never trained on.
+CHOICE_P: dict[str, float | None] = {"left": 1.0, "right": 0.0, "equal": 0.5, "incomparable": None}
+_SQLITE_MAX_INT = 2**63 - 1
+
+_MISSING_TOKEN = "missing token: open the URL that gapref printed (it ends with ?token=...)"
+_WRONG_TOKEN = (
+    "the token is wrong for this run: open the URL that gapref printed (it ends with ?token=...)."
+)
+
+QueryId = Annotated[int, Field(ge=0, le=_SQLITE_MAX_INT)]
+Labeler = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=MAX_LABELER_CHARS)
+]
+
+
+class AnswerBody(BaseModel):
+    """``POST /api/answer``: the person's answer to one query."""
+
+    # strict: "3" is not a number of seconds and true is not a query id.
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    query_id: QueryId
+    choice: Literal["left", "right", "equal", "incomparable"]
+    seconds: Annotated[float, Field(ge=0.0, le=MAX_SECONDS, allow_inf_nan=False)]
+    labeler: Labeler
+
+
+class UndoBody(BaseModel):
+    """``POST /api/undo``: reopen a query the person answered."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    query_id: QueryId
+    labeler: Labeler
+
+
+#: What each field accepts, for the one-sentence answer to a malformed request.
+_ACCEPTED = {
+    "query_id": "a query id (a whole number, 0 or more)",
+    "choice": "left, right, equal or incomparable",
+    "seconds": f"a number of seconds from 0 to {MAX_SECONDS:g}",
+    "labeler": f"a name of 1 to {MAX_LABELER_CHARS} characters",
+    "side": "a or b",
+}
+_BODY_FIELDS = {
+    "/api/answer": list(AnswerBody.model_fields),
+    "/api/undo": list(UndoBody.model_fields),
+}
+
+
+def _words(items: Sequence[str]) -> str:
+    """``["a", "b", "c"]`` as "a, b and c"."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _shown(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def validation_sentence(errors: Sequence[Any], path: str) -> str:
+    """Pydantic's error list for a request as one sentence naming the field and what it takes.
+
+    Only the first error is named: one fix at a time reads better than a list of five.
+    """
+    fields = _BODY_FIELDS.get(path, [])
+    expected = f"send a JSON object with {_words(fields)}" if fields else "see the page's calls"
+    if not errors:
+        return f"the request is not accepted; {expected}."
+    error = errors[0]
+    kind = str(error.get("type", ""))
+    # loc starts with where the value came from ("body", "query", "path"); the rest is the field.
+    field = ".".join(str(part) for part in tuple(error.get("loc", ()))[1:])
+    if kind == "json_invalid":
+        return f"the request body is not valid JSON; {expected}."
+    if kind == "extra_forbidden":
+        return f"{field} is not an accepted field; {expected}."
+    if kind == "missing":
+        if not field:
+            return f"the request body is missing; {expected}."
+        accepted = _ACCEPTED.get(field)
+        return f"{field} is missing; use {accepted}." if accepted else f"{field} is missing."
+    if not field and isinstance(error.get("input"), bytes):
+        return f"the request body is not JSON (Content-Type application/json); {expected}."
+    if field not in _ACCEPTED:
+        # The body is not an object at all (a list, a string), or an unexpected field.
+        what = f"{field} " if field else "the request body "
+        return f"{what}{_shown(error.get('input'))} is not accepted; {expected}."
+    return f"{field}: {_shown(error.get('input'))} is not accepted; use {_ACCEPTED[field]}."
+
+
+def read_status(run_dir: Path) -> dict[str, Any]:
+    """``RUN/status.json`` as a dict; ``{}`` when it is missing or not a JSON object yet."""
+    try:
+        status = json.loads((run_dir / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return status if isinstance(status, dict) else {}
+
+
+def _token_matches(given: str, token: str) -> bool:
+    # Bytes, because compare_digest refuses str with non-ASCII characters.
+    return secrets.compare_digest(given.encode(), token.encode())
+
+
+def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
+    """The labeling app for the run in ``run_dir``, answering only calls that carry ``token``.
+
+    The store is opened now (so a bad store fails here, with its own sentence) and closed
+    when the app shuts down; an app serves once.
+
+    Raises:
+        ValueError: if ``run_dir`` is not a folder or ``token`` is empty.
+        StoreError: if ``run_dir/prefs.sqlite`` is not a usable preference store.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise ValueError(
+            f"run folder {run_dir} does not exist; pass the folder of a gapref train run."
+        )
+    if not token:
+        raise ValueError("the token is empty; pass a token (or None to serve() for a new one).")
+    store = PreferenceStore(run_dir / "prefs.sqlite")
+    clips = run_dir / "clips"
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        try:
+            yield
+        finally:
+            store.close()  # every answer was committed as it arrived
+
+    # No /docs: the API is the page's, and every route but the page needs the token anyway.
+    app = FastAPI(
+        title="gapref labeling", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None
+    )
+    app.state.store = store
+    app.state.run_dir = run_dir
+
+    @app.middleware("http")
+    async def require_token(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        # A middleware rather than a dependency, so the token is checked before the body is
+        # read: a caller without it learns nothing, not even whether its JSON was valid.
+        if request.url.path.startswith(("/api", "/clips")):
+            given = request.headers.get(TOKEN_HEADER) or request.query_params.get("token")
+            if not given:
+                return JSONResponse({"detail": _MISSING_TOKEN}, status_code=401)
+            if not _token_matches(given, token):
+                return JSONResponse({"detail": _WRONG_TOKEN}, status_code=403)
+        return await call_next(request)
+
+    @app.exception_handler(RequestValidationError)
+    async def one_sentence(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": validation_sentence(exc.errors(), request.url.path)}, status_code=422
+        )
+
+    def clip_path(query_id: int, side: str) -> Path:
+        # Built from an int and one of two letters: nothing the client sends names a file.
+        return clips / f"{int(query_id)}_{'a' if side == 'a' else 'b'}.mp4"
+
+    def unknown_query(query_id: int) -> HTTPException:
+        return HTTPException(
+            404, f"query {query_id} is not in this run's store; ask /api/next for a query to label."
+        )
+
+    def counts() -> dict[str, Any]:
+        return {
+            "task": task,
+            "pending": len(store.pending("human")),
+            "answered": store.label_counts()["human"],
+            "human_seconds": store.human_seconds(),
+            "status": read_status(run_dir),
+        }
+
+    # Plain `def` endpoints: FastAPI runs them in its thread pool, so a store commit (an fsync)
+    # never blocks the event loop. The store is thread-safe.
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    @app.get("/api/next")
+    def next_query(labeler: str = "") -> dict[str, Any]:
+        """The oldest pending human query with its clip URLs, or ``query_id: None``."""
+        # labeler is accepted so that several people could later be given different queries.
+        query = store.next_pending(target="human")
+        body = counts()
+        if query is None:
+            return {"query_id": None, "clip_a": None, "clip_b": None, "clips_ready": False} | body
+        quoted = quote(token, safe="")
+        return {
+            "query_id": query.id,
+            "round": query.round,
+            "clip_a": f"/clips/{query.id}/a?token={quoted}",
+            "clip_b": f"/clips/{query.id}/b?token={quoted}",
+            # The trainer stores a query before rendering its clips: the page waits until true.
+            "clips_ready": clip_path(query.id, "a").is_file()
+            and clip_path(query.id, "b").is_file(),
+        } | body
+
+    @app.get("/api/status")
+    def status() -> dict[str, Any]:
+        """Label counts, the person's seconds so far and ``status.json``."""
+        return counts() | {"label_counts": store.label_counts()}
+
+    @app.get("/clips/{query_id}/{side}")
+    def clip(
+        query_id: Annotated[int, PathParam(ge=0, le=_SQLITE_MAX_INT)],
+        side: Literal["a", "b"],
+    ) -> FileResponse:
+        """The query's first (``a``, left) or second (``b``, right) clip."""
+        try:
+            store.query(query_id)
+        except KeyError:
+            raise unknown_query(query_id) from None
+        path = clip_path(query_id, side)
+        if not path.is_file():
+            raise HTTPException(
+                404, f"clip {side} of query {query_id} is not rendered yet; try again shortly."
+            )
+        return FileResponse(path, media_type="video/mp4")
+
+    @app.post("/api/answer")
+    def answer(body: AnswerBody) -> dict[str, Any]:
+        """Store the person's answer, committed before this returns; the first answer is kept."""
+        label = Label(
+            p=CHOICE_P[body.choice], source="human", seconds=body.seconds, labeler=body.labeler
+        )
+        try:
+            stored = store.answer(body.query_id, label)
+        except KeyError:
+            raise unknown_query(body.query_id) from None
+        if not stored:
+            raise HTTPException(
+                409, f"query {body.query_id} was already answered; the first answer is kept"
+            )
+        return {"stored": True, "query_id": body.query_id}
+
+    @app.post("/api/undo")
+    def undo(body: UndoBody) -> dict[str, Any]:
+        """Reopen the query: its answer stays in the store as inactive history."""
+        try:
+            reopened = store.undo(body.query_id)
+        except KeyError:
+            raise unknown_query(body.query_id) from None
+        if not reopened:
+            raise HTTPException(409, f"query {body.query_id} has no answer to undo.")
+        return {"reopened": True, "query_id": body.query_id}
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` only accepts connections from this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # any other name may resolve to an outside address
+
+
+def _check_host(host: str, allow_remote: bool) -> None:
+    if not is_loopback(host) and not allow_remote:
+        raise ValueError(
+            f"host {host!r} is not a loopback address; pass --allow-remote (allow_remote=True) "
+            "to serve the labeling page to other machines (every call still needs the token)."
+        )
+
+
+def page_url(host: str, port: int, token: str) -> str:
+    """The URL a person opens to label, token included."""
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/?token={quote(token, safe='')}"
+
+
+def serve(
+    run_dir: Path,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    token: str | None = None,
+    task: str = "",
+    allow_remote: bool = False,
+) -> None:
+    """Serve the labeling page for ``run_dir`` until Ctrl-C; prints the URL to open.
+
+    Raises:
+        ValueError: if ``host`` is not loopback and ``allow_remote`` is False.
+    """
+    _check_host(host, allow_remote)
+    token = token or secrets.token_urlsafe(16)
+    app = create_app(Path(run_dir), token, task)
+    print(f"Label at {page_url(host, port, token)}", flush=True)
+    uvicorn.run(app, host=host, port=port, log_level="warning")
+
+
+class _ThreadServer(uvicorn.Server):
+    """A uvicorn server for a background thread: Ctrl-C stays with the trainer's main thread."""
+
+    def install_signal_handlers(self) -> None:  # uvicorn before 0.29
+        pass
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Generator[None, None, None]:  # uvicorn 0.29 and later
+        yield
+
+
+def run_in_thread(
+    run_dir: Path,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    token: str | None = None,
+    task: str = "",
+    allow_remote: bool = False,
+    start_timeout: float = 10.0,
+) -> tuple[uvicorn.Server, threading.Thread]:
+    """Serve the labeling page from a daemon thread; returns once it accepts connections.
+
+    Stop it with :func:`stop` (or ``server.should_exit = True``).
+
+    Raises:
+        ValueError: if ``host`` is not loopback and ``allow_remote`` is False.
+        RuntimeError: if the server did not start (the port is in use, say).
+    """
+    _check_host(host, allow_remote)
+    token = token or secrets.token_urlsafe(16)
+    app = create_app(Path(run_dir), token, task)
+    server = _ThreadServer(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="gapref-labeling-page", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + start_timeout
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            server.should_exit = True
+            raise RuntimeError(
+                f"the labeling page could not start on {host}:{port}; is the port in use? "
+                "Pass another --port."
+            )
+        time.sleep(0.02)
+    return server, thread
+
+
+def stop(server: uvicorn.Server, thread: threading.Thread, timeout: float = 5.0) -> None:
+    """Ask the server from :func:`run_in_thread` to exit and wait for its thread."""
+    server.should_exit = True
+    thread.join(timeout)

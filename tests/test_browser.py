@@ -1,0 +1,131 @@
+"""A real browser: open the page, watch both clips play, press → and u, check the store.
+
+Drives Debian's Chromium with Python Playwright (never `playwright install`: no download).
+Marked ``browser``; part of ``make test``, skipped where /usr/bin/chromium is missing.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+
+from gapref.store import PreferenceStore
+from gapref.types import Segment
+
+CHROMIUM = Path("/usr/bin/chromium")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed"),
+]
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def fake_clip(path: Path, shade: int) -> None:
+    frames = [np.full((96, 128, 3), (shade + 4 * i) % 255, np.uint8) for i in range(50)]
+    imageio.mimwrite(
+        path,
+        frames,
+        fps=25,
+        codec="libx264",
+        pixelformat="yuv420p",
+        macro_block_size=16,
+        ffmpeg_params=["-movflags", "+faststart"],
+    )
+
+
+@pytest.fixture
+def labeling_run(tmp_path: Path) -> tuple[Path, int]:
+    run = tmp_path / "run"
+    (run / "clips").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    seg = [
+        Segment(
+            obs=rng.normal(size=(5, 3)).astype(np.float32),
+            act=rng.normal(size=(5, 2)).astype(np.float32),
+            true_reward=np.zeros(5, np.float32),
+            sim_state=np.zeros((5, 4)),
+        )
+        for _ in range(2)
+    ]
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        ids = store.add_segments(seg)
+        query_id = store.add_query(ids[0], ids[1], round=0, target="human")
+    fake_clip(run / "clips" / f"{query_id}_a.mp4", 40)
+    fake_clip(run / "clips" / f"{query_id}_b.mp4", 160)
+    return run, query_id
+
+
+def test_label_in_a_real_browser(labeling_run: tuple[Path, int]) -> None:
+    from playwright.sync_api import sync_playwright
+
+    from gapref.web.app import run_in_thread, stop
+
+    run, query_id = labeling_run
+    port, token = free_port(), "t0ken-for-the-browser-test"
+    server, thread = run_in_thread(run, "127.0.0.1", port, token, "hop forward fast")
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+            page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page.goto(f"http://127.0.0.1:{port}/?token={token}")
+            page.fill("#name-input", "Ada")
+            page.click("#name-form button[type=submit]")
+            page.wait_for_function(
+                "() => ['video-a', 'video-b'].every(id => { const v = document.getElementById(id);"
+                " return v && !v.paused && v.currentTime > 0; })",
+                timeout=20_000,
+            )
+            assert "hop forward fast" in page.inner_text("#task")
+            time.sleep(0.3)  # the person watches for a moment
+            if shot := os.environ.get("GAPREF_SCREENSHOT"):
+                page.screenshot(path=shot)
+            page.keyboard.press("ArrowRight")
+            label = wait_for_label(run, query_id)
+            assert label.p == 0.0 and label.source == "human" and label.labeler == "Ada"
+            assert label.seconds > 0
+            page.keyboard.press("u")
+            assert wait_until_pending(run, query_id)
+            browser.close()
+    finally:
+        stop(server, thread)
+
+
+def wait_for_label(run: Path, query_id: int, timeout: float = 10.0):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        while time.monotonic() < deadline:
+            found = store.active_labels([query_id])
+            if query_id in found:
+                return found[query_id]
+            time.sleep(0.05)
+    raise AssertionError("the answer never reached the store")
+
+
+def wait_until_pending(run: Path, query_id: int, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        while time.monotonic() < deadline:
+            if store.query(query_id).status == "pending":
+                return True
+            time.sleep(0.05)
+    return False

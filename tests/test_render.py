@@ -1,0 +1,142 @@
+"""Clip rendering: a real Hopper segment re-rendered from its saved states to a playable MP4."""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from gapref.envs import make_env, sim_state
+from gapref.render import ClipRenderer
+from gapref.types import Segment
+
+H = 20
+
+
+def hopper_segment(seed: int, length: int = H) -> Segment:
+    """``length`` steps of Hopper-v5 under small random actions (small so it does not fall)."""
+    env = make_env("Hopper-v5")
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list[np.ndarray]] = {"obs": [], "act": [], "rew": [], "state": []}
+    for _ in range(length):
+        act = rng.uniform(-0.3, 0.3, size=env.action_space.shape).astype(np.float32)
+        rows["state"].append(sim_state(env))
+        rows["obs"].append(obs)
+        rows["act"].append(act)
+        obs, reward, terminated, truncated, _ = env.step(act)
+        rows["rew"].append(np.float32(reward))
+        assert not (terminated or truncated), "the test segment must not end early"
+    env.close()
+    return Segment(
+        obs=np.asarray(rows["obs"], dtype=np.float32),
+        act=np.asarray(rows["act"], dtype=np.float32),
+        true_reward=np.asarray(rows["rew"], dtype=np.float32),
+        sim_state=np.asarray(rows["state"], dtype=np.float64),
+    )
+
+
+def top_level_boxes(path: Path) -> list[tuple[str, int]]:
+    """``(type, byte offset)`` of each top-level MP4 box."""
+    data = path.read_bytes()
+    boxes, offset = [], 0
+    while offset + 8 <= len(data):
+        size, kind = struct.unpack(">I4s", data[offset : offset + 8])
+        if size == 1:  # 64-bit size follows the type
+            size = struct.unpack(">Q", data[offset + 8 : offset + 16])[0]
+        boxes.append((kind.decode("latin-1"), offset))
+        if size == 0:  # box runs to the end of the file
+            break
+        offset += size
+    return boxes
+
+
+@pytest.fixture(scope="module")
+def renderer() -> Iterator[ClipRenderer]:
+    with ClipRenderer("Hopper-v5") as r:
+        yield r
+
+
+@pytest.fixture(scope="module")
+def segment() -> Segment:
+    return hopper_segment(seed=0)
+
+
+@pytest.fixture(scope="module")
+def short(segment: Segment) -> Segment:
+    """The first 3 steps: software rendering takes tens of milliseconds a frame."""
+    return Segment(
+        obs=segment.obs[:3],
+        act=segment.act[:3],
+        true_reward=segment.true_reward[:3],
+        sim_state=segment.sim_state[:3],
+    )
+
+
+@pytest.fixture(scope="module")
+def frames(renderer: ClipRenderer, segment: Segment) -> np.ndarray:
+    return renderer.render_frames(segment)
+
+
+def test_frames_show_the_robot_moving(frames: np.ndarray) -> None:
+    assert frames.shape == (H, 240, 320, 3)
+    assert frames.dtype == np.uint8
+    assert frames.std() > 10  # a scene, not a blank buffer
+    change = np.abs(np.diff(frames.astype(np.int16), axis=0)).mean(axis=(1, 2, 3))
+    assert (change > 0).all(), change
+
+
+def test_renders_are_deterministic(
+    renderer: ClipRenderer, segment: Segment, frames: np.ndarray
+) -> None:
+    # Rendered after the whole segment: the camera keeps no state from the frames before.
+    np.testing.assert_array_equal(renderer.render_frames(segment), frames)
+
+
+def test_two_renderers_in_one_process_do_not_disturb_each_other(
+    renderer: ClipRenderer, short: Segment, frames: np.ndarray
+) -> None:
+    # Another renderer's OpenGL context becomes current when it is created and its objects
+    # are freed on close; neither may leave this renderer drawing black.
+    with ClipRenderer("Hopper-v5", shadow_size=1024) as other:
+        assert other.render_frames(short).std() > 10
+        np.testing.assert_array_equal(renderer.render_frames(short), frames[:3])
+    np.testing.assert_array_equal(renderer.render_frames(short), frames[:3])
+
+
+def test_write_mp4_plays_in_a_browser(
+    renderer: ClipRenderer, segment: Segment, tmp_path: Path
+) -> None:
+    path = renderer.write_mp4(segment, tmp_path / "clip.mp4")
+    assert path == tmp_path / "clip.mp4"
+    assert [p.name for p in tmp_path.iterdir()] == ["clip.mp4"]  # no temporary left behind
+
+    frames = iio.imread(path, plugin="FFMPEG", index=None)
+    assert frames.shape == (H, 240, 320, 3)
+    meta = iio.immeta(path, plugin="FFMPEG")
+    assert meta["codec"] == "h264"
+    assert meta["fps"] == pytest.approx(125)  # Hopper's dt = 0.008 s: real time
+
+    boxes = top_level_boxes(path)
+    kinds = [kind for kind, _ in boxes]
+    assert boxes[0] == ("ftyp", 0)
+    offsets = dict(reversed(boxes))  # first offset of each kind
+    assert offsets["moov"] < offsets["mdat"], kinds  # +faststart
+
+
+def test_render_pair_writes_both_clips(
+    renderer: ClipRenderer, short: Segment, tmp_path: Path
+) -> None:
+    first, second = renderer.render_pair(short, short, tmp_path, "q7")
+    assert (first.name, second.name) == ("q7_1.mp4", "q7_2.mp4")
+    assert iio.imread(first, plugin="FFMPEG", index=None).shape[0] == 3
+    assert second.stat().st_size > 0
+
+
+def test_odd_clip_size_is_refused() -> None:
+    with pytest.raises(ValueError, match="321x240"):
+        ClipRenderer("Hopper-v5", width=321)
