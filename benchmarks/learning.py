@@ -110,12 +110,13 @@ def main() -> None:
     )
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds run from this one")
     parser.add_argument("--hidden", type=int, default=64, help="width of the 2-layer networks")
     parser.add_argument("--sb3", action="store_true", help="also train SB3's SAC (real reward)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
     args = parser.parse_args()
     rows: dict[str, list[dict]] = {}
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         for method in args.methods.split(","):
             out = args.out / f"{args.env}-{method}-s{seed}-{int(time.time())}"
             rows.setdefault(method, []).append(

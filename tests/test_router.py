@@ -157,4 +157,4 @@ def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None
     machine = loop.store.labeled_pairs(["discriminator"])
     assert len(machine) > 0
     assert np.all((machine.p >= 0.0) & (machine.p <= 1.0))
-    assert np.all(np.abs(machine.p - 0.5) >= 0.25 - 1e-6)  # only confident pairs
+    assert np.all(np.abs(machine.p - 0.5) >= loop.cfg.gan_confidence - 0.5 - 1e-6)  # confident only

@@ -174,9 +174,9 @@ class TrainConfig:
     """Discriminator label: pairwise q = sigmoid((l1 - l2)/T), or literal (eq. 6 as written)."""
     gan_loss_weight: float = 1.0
     """Weight of L_g (the discriminator's labels, eq. 6) beside L_a (the person's, eq. 5)."""
-    trust_accuracy: float = 0.8
+    trust_accuracy: float = 0.7
     """Held-out accuracy on human pairs the discriminator needs before it answers for the person."""
-    gan_confidence: float = 0.75
+    gan_confidence: float = 0.7
     """The discriminator answers a pair only when its q >= this or q <= 1 - this."""
     unsure_to_human: int = 2
     """Most pairs a round the discriminator is unsure of that go to the person instead."""

@@ -45,9 +45,9 @@ class RouterConfig:
     """Labels the person gives before the discriminator may answer (gan-50: 50)."""
     human_budget: int
     """Most labels asked of the person over the run (initial, audits, unsure pairs, fine-tunes)."""
-    trust_accuracy: float = 0.8
+    trust_accuracy: float = 0.7
     """Held-out accuracy on human pairs the discriminator needs before it answers."""
-    confidence: float = 0.75
+    confidence: float = 0.7
     """The discriminator answers a pair only when q ≥ this or q ≤ 1 − this."""
     unsure_to_human: int = 2
     """Most unsure pairs a round sent to the person instead of being dropped."""
