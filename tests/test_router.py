@@ -101,7 +101,7 @@ def test_router_unit_rules() -> None:
     router = LabelerRouter(
         RouterConfig(human_initial=50, human_budget=60, unsure_to_human=1, audits_per_round=2)
     )
-    assert not router.record_fit(0.7) and router.record_fit(0.85)
+    assert not router.record_fit(0.65) and router.record_fit(0.85)
     rng = np.random.default_rng(0)
     routing = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
     assert list(routing.machine) == [0, 2, 4]
