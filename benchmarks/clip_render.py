@@ -55,29 +55,32 @@ def rollout_segment(steps: int, seed: int) -> Segment:
 def time_pair(
     shadow_size: int, multisamples: int | None, pair: tuple[Segment, Segment], repeats: int
 ) -> dict[str, float]:
-    """Median seconds per pair (render + encode) and of its rendering part alone."""
+    """Median seconds to render and encode both clips of ``pair``, and the two parts."""
     started = time.perf_counter()
     renderer = ClipRenderer(ENV, shadow_size=shadow_size, multisamples=multisamples)
     setup = time.perf_counter() - started
+    render_s, encode_s = [], []
     with renderer, tempfile.TemporaryDirectory() as tmp:
         renderer.render_pair(*pair, Path(tmp), "warmup")
-        pair_s, render_s = [], []
         for i in range(repeats):
-            started = time.perf_counter()
-            renderer.render_pair(*pair, Path(tmp), f"q{i}")
-            pair_s.append(time.perf_counter() - started)
-            started = time.perf_counter()
-            for segment in pair:
-                renderer.render_frames(segment)
-            render_s.append(time.perf_counter() - started)
-    pair_median = statistics.median(pair_s)
-    render_median = statistics.median(render_s)
+            render = encode = 0.0
+            # What render_pair does, timed in its two parts.
+            for j, segment in enumerate(pair, start=1):
+                started = time.perf_counter()
+                frames = renderer.render_frames(segment)
+                render += time.perf_counter() - started
+                started = time.perf_counter()
+                renderer.encode_mp4(frames, Path(tmp) / f"q{i}_{j}.mp4")
+                encode += time.perf_counter() - started
+            render_s.append(render)
+            encode_s.append(encode)
+    total = [r + e for r, e in zip(render_s, encode_s, strict=True)]
     return {
         "shadow_size": shadow_size,
         "multisamples": multisamples if multisamples is not None else -1,
-        "seconds_per_pair": pair_median,
-        "render_seconds_per_pair": render_median,
-        "encode_seconds_per_pair": max(pair_median - render_median, 0.0),
+        "seconds_per_pair": statistics.median(total),
+        "render_seconds_per_pair": statistics.median(render_s),
+        "encode_seconds_per_pair": statistics.median(encode_s),
         "setup_seconds": setup,
     }
 

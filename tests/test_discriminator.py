@@ -7,33 +7,20 @@ import math
 import numpy as np
 import torch
 
+import toy
 from gapref.reward_model import bradley_terry_loss, gan_loss_literal
-from gapref.teachers import OracleTeacher
 from gapref.teachers.discriminator import Discriminator, discriminator_loss
 from gapref.types import LabeledPairs, Segment
 
 W = np.array([1.0, -1.0, 0.5], np.float32)
 
 
-def toy_segment(rng: np.random.Generator, h: int = 10) -> Segment:
-    obs = rng.normal(size=(h, 3)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(h, 1)).astype(np.float32)
-    return Segment(
-        obs=obs, act=act, true_reward=(obs @ W).astype(np.float32), sim_state=np.zeros((h, 1))
-    )
+def toy_segment(rng: np.random.Generator) -> Segment:
+    return toy.toy_segment(rng, W)
 
 
 def labeled(pairs: list[tuple[Segment, Segment]], rng: np.random.Generator) -> LabeledPairs:
-    labels = OracleTeacher().label(pairs, rng)
-    return LabeledPairs(
-        obs1=np.stack([a.obs for a, _ in pairs]),
-        act1=np.stack([a.act for a, _ in pairs]),
-        obs2=np.stack([b.obs for _, b in pairs]),
-        act2=np.stack([b.act for _, b in pairs]),
-        p=np.array([lab.p for lab in labels], np.float32),
-        sources=np.array(["simulated_human"] * len(pairs)),
-        query_ids=np.arange(len(pairs)),
-    )
+    return toy.labeled(pairs, rng, source="simulated_human")
 
 
 def test_discriminator_reaches_085_from_50_labels() -> None:

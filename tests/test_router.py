@@ -18,6 +18,7 @@ from gapref.segments import UniformSelector
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher
 from gapref.teachers.discriminator import Discriminator
+from gapref.train import router_config
 from gapref.types import Label, Segment
 
 W = np.array([1.0, -1.0, 0.5], np.float32)
@@ -70,18 +71,7 @@ def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> Feed
         **flags,
     )  # type: ignore[arg-type]
     schedule = resolve_schedule(cfg)
-    router = LabelerRouter(
-        RouterConfig(
-            human_initial=schedule.initial,
-            human_budget=schedule.human_budget,
-            trust_accuracy=cfg.trust_accuracy,
-            confidence=cfg.gan_confidence,
-            unsure_to_human=cfg.unsure_to_human,
-            audits_per_round=cfg.audits_per_round,
-            audit_threshold=cfg.audit_threshold,
-            finetune_size=cfg.finetune_size,
-        )
-    )
+    router = LabelerRouter(router_config(cfg, schedule))
     return FeedbackLoop(
         schedule=schedule,
         cfg=cfg,

@@ -17,7 +17,7 @@ import torch
 from torch.nn import functional as F
 
 from gapref.nets import EnsembleMLP
-from gapref.types import LabeledPairs, Segment
+from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 
 def bradley_terry_loss(
@@ -224,16 +224,8 @@ class RewardModel:
 
     @torch.no_grad()
     def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
-        """Share of pairs (true-return ties left out) the ensemble mean orders as the oracle.
-
-        Evaluation only: the oracle's answers never feed training.
-        """
-        true_diff = np.array([a.true_return - b.true_return for a, b in pairs])
-        decided = true_diff != 0
-        if not decided.any():
-            return float("nan")
-        pred = self.pair_probabilities(pairs).mean(0) > 0.5
-        return float(np.mean(pred[decided] == (true_diff[decided] > 0)))
+        """Share of pairs (true-return ties left out) the ensemble mean orders as the oracle."""
+        return oracle_agreement(pairs, self.pair_probabilities(pairs).mean(0) > 0.5)
 
     def state_dict(self) -> dict[str, object]:
         return {

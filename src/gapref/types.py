@@ -102,3 +102,16 @@ class LabeledPairs:
                 for f in ("obs1", "act1", "obs2", "act2", "p", "sources", "query_ids")
             )
         )
+
+
+def oracle_agreement(pairs: list[tuple[Segment, Segment]], predicts_first: np.ndarray) -> float:
+    """Share of pairs whose predicted winner (``predicts_first`` ``[N]`` bool) is the one with
+    the higher true return; true-return ties are left out (NaN if all are ties).
+
+    Evaluation only: the oracle's answers never feed training.
+    """
+    true_diff = np.array([a.true_return - b.true_return for a, b in pairs])
+    decided = true_diff != 0
+    if not decided.any():
+        return float("nan")
+    return float(np.mean(predicts_first[decided] == (true_diff[decided] > 0)))

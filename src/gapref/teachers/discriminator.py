@@ -23,7 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from gapref.types import LabeledPairs, Segment
+from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 LABEL_FORMS = ("pairwise", "literal")
 #: Label smoothing used when calibrating the temperature on held-out human pairs.
@@ -103,16 +103,9 @@ class Discriminator:
         return _sigmoid((l1 - l2) / self.temperature)
 
     def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
-        """GAN-test: share of pairs ordered as the true return orders them (ties left out).
-
-        Evaluation only: the oracle's answers never feed training.
-        """
-        true_diff = np.array([a.true_return - b.true_return for a, b in pairs])
-        decided = true_diff != 0
-        if not decided.any():
-            return float("nan")
+        """GAN-test: share of pairs ordered as the true return orders them (ties left out)."""
         l1, l2 = self.pair_logits(pairs)
-        return float(np.mean((l1 > l2)[decided] == (true_diff[decided] > 0)))
+        return oracle_agreement(pairs, l1 > l2)
 
     # --- training ------------------------------------------------------------------------
     def fit(
