@@ -7,9 +7,14 @@ output (see :mod:`gapref.replay`).
 
 from __future__ import annotations
 
-import gymnasium as gym
-import numpy as np
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
+import os
+
+# MuJoCo picks its GL backend when first imported: headless EGL (Mesa) unless told otherwise.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
 
 def make_env(env_id: str, render_mode: str | None = None, **kwargs: object) -> gym.Env:

@@ -62,7 +62,7 @@ class ClipRenderer:
         env_id: Gymnasium MuJoCo env id, e.g. ``"Hopper-v5"``.
         width, height: clip size in pixels; even, as H.264 with ``yuv420p`` needs.
         shadow_size: side of the shadow map in texels (MuJoCo's default, 4096, makes a
-            software-rendered frame 2-3x slower for no visible gain at this size).
+            software-rendered frame about 2x slower for no visible gain at this size).
         multisamples: MSAA samples per pixel; ``None`` keeps the model's value (4 for the
             Gymnasium envs). 0 halves the time of a software-rendered frame again, at the
             cost of jagged edges.
@@ -96,9 +96,16 @@ class ClipRenderer:
         self.model.vis.quality.shadowsize = shadow_size
         if multisamples is not None:
             self.model.vis.quality.offsamples = multisamples
-        self._renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, height, width)
+        try:
+            self._renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, height, width)
+        except (mujoco.FatalError, RuntimeError) as error:
+            # mujoco picks its OpenGL backend from MUJOCO_GL once, when it is first imported.
+            raise RuntimeError(
+                f"cannot create an OpenGL context to render {env_id} clips ({error}); "
+                "run with MUJOCO_GL=egl set, or import gapref.render before anything "
+                f"imports mujoco (MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r} now)"
+            ) from error
 
-        self.env.reset(seed=0)
         cam_config = unwrapped.mujoco_renderer.default_cam_config or {}  # type: ignore[attr-defined]
         self.camera = mujoco.MjvCamera()
         mujoco.mjv_defaultFreeCamera(self.model, self.camera)
@@ -178,11 +185,11 @@ class ClipRenderer:
     def render_pair(
         self, first: Segment, second: Segment, directory: Path, stem: str
     ) -> tuple[Path, Path]:
-        """Write the two clips of a query as ``{stem}_1.mp4`` and ``{stem}_2.mp4``."""
+        """Write a query's clips: ``{stem}_a.mp4`` (left) and ``{stem}_b.mp4`` (right)."""
         directory = Path(directory)
         return (
-            self.write_mp4(first, directory / f"{stem}_1.mp4"),
-            self.write_mp4(second, directory / f"{stem}_2.mp4"),
+            self.write_mp4(first, directory / f"{stem}_a.mp4"),
+            self.write_mp4(second, directory / f"{stem}_b.mp4"),
         )
 
     def close(self) -> None:
