@@ -122,3 +122,12 @@ def test_real_reward_run_asks_no_labels(tmp_path: Path) -> None:
     with PreferenceStore(out / "prefs.sqlite") as store:
         assert sum(store.label_counts().values()) == 0
     assert not [r for r in rows(out) if "feedback/round" in r]
+
+
+def test_eval_writes_a_video_of_the_policy(smoke_run: Path, tmp_path: Path) -> None:
+    import imageio.v3 as iio
+
+    video = tmp_path / "policy.mp4"
+    assert main(["eval", str(smoke_run), "--episodes", "1", "--video", str(video)]) == 0
+    frames = iio.imread(video)
+    assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 
+import numpy as np
 import tyro
 
 from gapref.config import (
@@ -86,13 +87,24 @@ def evaluate(cfg: EvalConfig) -> int:
     env_id = json.loads((cfg.run / "config.json").read_text())["env"]
     sac = load_policy(cfg.run, cfg.checkpoint)
     env = make_env(env_id)
-    metrics = run_episodes(sac, env, cfg.episodes, cfg.seed)
+    states: list[np.ndarray] = []
+    metrics = run_episodes(sac, env, cfg.episodes, cfg.seed, record=states)
     env.close()
     print(
         f"{env_id}: true return {metrics['eval/return_mean']:.1f} ± "
         f"{metrics['eval/return_std']:.1f} over {cfg.episodes} episodes "
         f"(mean length {metrics['eval/length_mean']:.0f})"
     )
+    if cfg.video is not None:
+        from gapref.render import ClipRenderer
+        from gapref.types import Segment
+
+        h = len(states)
+        episode = Segment(obs=np.zeros((h, 1), np.float32), act=np.zeros((h, 1), np.float32),
+                          true_reward=np.zeros(h, np.float32), sim_state=np.stack(states))
+        with ClipRenderer(env_id) as renderer:
+            renderer.write_mp4(episode, cfg.video)
+        print(f"video of the first episode ({h} steps): {cfg.video}")
     return 0
 
 

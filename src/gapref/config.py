@@ -551,3 +551,5 @@ class EvalConfig:
     """Seed of the evaluation episodes."""
     checkpoint: str = "final"
     """Checkpoint name under RUN/checkpoints (without .pt)."""
+    video: Path | None = None
+    """Also write an MP4 of the first episode here, to watch what was learned."""

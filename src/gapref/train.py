@@ -116,13 +116,20 @@ def sac_config(cfg: TrainConfig) -> SACConfig:
     )
 
 
-def evaluate(sac: SAC, env: gym.Env, episodes: int, seed: int) -> dict[str, float]:
-    """True-reward return of the deterministic policy over ``episodes`` episodes."""
+def evaluate(
+    sac: SAC, env: gym.Env, episodes: int, seed: int, record: list[np.ndarray] | None = None
+) -> dict[str, float]:
+    """True-reward return of the deterministic policy over ``episodes`` episodes.
+
+    ``record`` receives the MuJoCo state before every step of the first episode (for a video).
+    """
     returns, lengths = [], []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
         total, length, done = 0.0, 0, False
         while not done:
+            if record is not None and i == 0:
+                record.append(sim_state(env))
             act = sac.act(obs[None], deterministic=True)[0]
             obs, reward, terminated, truncated, _ = env.step(act)
             total += float(reward)
