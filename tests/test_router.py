@@ -148,3 +148,11 @@ def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None
     assert len(machine) > 0
     assert np.all((machine.p >= 0.0) & (machine.p <= 1.0))
     assert np.all(np.abs(machine.p - 0.5) >= loop.cfg.gan_confidence - 0.5 - 1e-6)  # confident only
+
+
+def test_audits_need_clear_evidence_before_a_fine_tune() -> None:
+    router = LabelerRouter(RouterConfig(human_initial=50, human_budget=500))
+    # 2 of 4 audits agree: a good discriminator can do that by chance; no fine-tune yet.
+    assert not router.record_audits(np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.9, 0.9, 0.1, 0.1]))
+    # 0 of 4 more: 2 of 8 is clearly below 0.6.
+    assert router.record_audits(np.array([1.0, 1.0, 0.0, 0.0]), np.array([0.1, 0.2, 0.9, 0.8]))

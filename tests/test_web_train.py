@@ -23,12 +23,43 @@ def free_port() -> int:
 
 def test_a_person_on_the_page_teaches_a_short_run(tmp_path: Path) -> None:
     run, port = tmp_path / "web", free_port()
-    cmd = [sys.executable, "-m", "gapref.cli", "train", "--env", "Hopper-v5",
-           "--method", "human-175", "--teacher", "web", "--task", "hop to the right",
-           "--steps", "800", "--num-envs", "2", "--learning-starts", "400",
-           "--labels-initial", "3", "--labels-per-round", "2", "--feedback-every", "400",
-           "--segment-length", "10", "--eval-every", "800", "--eval-episodes", "1",
-           "--port", str(port), "--out", str(run), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gapref.cli",
+        "train",
+        "--env",
+        "Hopper-v5",
+        "--method",
+        "human-175",
+        "--teacher",
+        "web",
+        "--task",
+        "hop to the right",
+        "--steps",
+        "800",
+        "--num-envs",
+        "2",
+        "--learning-starts",
+        "400",
+        "--labels-initial",
+        "3",
+        "--labels-per-round",
+        "2",
+        "--feedback-every",
+        "400",
+        "--segment-length",
+        "10",
+        "--eval-every",
+        "800",
+        "--eval-episodes",
+        "1",
+        "--port",
+        str(port),
+        "--out",
+        str(run),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert proc.stdout is not None
@@ -48,9 +79,17 @@ def test_a_person_on_the_page_teaches_a_short_run(tmp_path: Path) -> None:
             assert nxt["task"] == "hop to the right"
             clip = httpx.get(base + nxt["clip_a"], timeout=10)
             assert clip.status_code == 200 and clip.content[4:8] == b"ftyp"
-            reply = httpx.post(f"{base}/api/answer", headers=headers, timeout=10, json={
-                "query_id": nxt["query_id"], "choice": "left", "seconds": 2.5,
-                "labeler": "tester"})
+            reply = httpx.post(
+                f"{base}/api/answer",
+                headers=headers,
+                timeout=10,
+                json={
+                    "query_id": nxt["query_id"],
+                    "choice": "left",
+                    "seconds": 2.5,
+                    "labeler": "tester",
+                },
+            )
             assert reply.status_code == 200, reply.text
             answered += 1
         rest, _ = proc.communicate(timeout=240)

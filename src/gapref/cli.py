@@ -100,8 +100,12 @@ def evaluate(cfg: EvalConfig) -> int:
         from gapref.types import Segment
 
         h = len(states)
-        episode = Segment(obs=np.zeros((h, 1), np.float32), act=np.zeros((h, 1), np.float32),
-                          true_reward=np.zeros(h, np.float32), sim_state=np.stack(states))
+        episode = Segment(
+            obs=np.zeros((h, 1), np.float32),
+            act=np.zeros((h, 1), np.float32),
+            true_reward=np.zeros(h, np.float32),
+            sim_state=np.stack(states),
+        )
         with ClipRenderer(env_id) as renderer:
             renderer.write_mp4(episode, cfg.video)
         print(f"video of the first episode ({h} steps): {cfg.video}")

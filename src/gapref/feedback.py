@@ -11,13 +11,15 @@ The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
    of being guessed, and the rest are dropped.
 3. **Audits**: each round ``audits_per_round`` of the discriminator's pairs are also asked of
    the person. Their agreement over the last ``audit_window`` audits is the GAN-test figure
-   when no oracle exists (paper Fig. 3); when it falls below ``audit_threshold`` a fresh human
-   batch of ``finetune_size`` fine-tunes the discriminator and trust is judged again.
+   when no oracle exists (paper Fig. 3); when it is clearly below ``audit_threshold`` (the
+   upper end of its 90% Wilson interval is) a fresh human batch of ``finetune_size``
+   fine-tunes the discriminator on the recent answers, and trust is judged again.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +63,16 @@ class RouterConfig:
     """A fine-tune follows when audit agreement falls below this."""
     finetune_size: int = 25
     """Fresh human labels asked for a fine-tune (and for each retry before trust)."""
+
+
+def wilson_upper(successes: int, n: int, z: float = 1.645) -> float:
+    """Upper end of the Wilson score interval of a binomial share (z = 1.645: 90%, two-sided)."""
+    if n == 0:
+        return 1.0
+    share = successes / n
+    centre = share + z * z / (2 * n)
+    spread = z * math.sqrt(share * (1 - share) / n + z * z / (4 * n * n))
+    return (centre + spread) / (1 + z * z / n)
 
 
 @dataclass(frozen=True)
@@ -135,9 +147,13 @@ class LabelerRouter:
         for p, q in zip(human_p, machine_q, strict=True):
             if np.isfinite(p) and p != 0.5:
                 self._audits.append(bool((p > 0.5) == (q > 0.5)))
+        # Fine-tune only when agreement is *clearly* below the threshold: a few audits of a
+        # good discriminator by a person who makes mistakes disagree often by chance (2 of 4
+        # at 74% agreement: 28% of the time), so the test is the upper end of a 90% Wilson
+        # interval, not the raw share.
         needs = (
             len(self._audits) >= self.config.audit_min
-            and self.agreement < self.config.audit_threshold
+            and wilson_upper(sum(self._audits), len(self._audits)) < self.config.audit_threshold
         )
         return bool(needs) and self.human_left > 0
 
@@ -363,6 +379,10 @@ class FeedbackLoop:
                 # Fine-tune on the recent answers (the fresh batch and the audits that raised
                 # the alarm): if the person changed their mind, older labels say otherwise.
                 heldout = self._fit_discriminator(recent=fresh_batch + router.config.audit_window)
+                if not router.trusted:
+                    # The recent answers alone do not make a trustworthy discriminator (too
+                    # few, or the alarm was noise): fit on every human answer instead.
+                    heldout = self._fit_discriminator()
                 finetune = True
 
         fresh = sample_pairs(
