@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -49,18 +51,39 @@ class WebTeacher:
         self.console = console or Console(stderr=True)
         self.poll_seconds = poll_seconds
         self.should_stop = should_stop
-        self._renderer = None
+        self._jobs: queue.Queue[tuple[int, Segment, Segment]] = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self.render_error: BaseException | None = None
 
     def render(self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]) -> None:
-        """Render both clips of each query (``RUN/clips/<id>_a.mp4``, ``<id>_b.mp4``)."""
-        if self._renderer is None:
-            from gapref.render import ClipRenderer  # MuJoCo's GL context only when needed
+        """Queue both clips of each query for rendering, in order, in a background thread.
 
-            self._renderer = ClipRenderer(self.env_id)
+        The person can answer the first query while the next ones render (the page waits for
+        a query's clips to exist). Clips go to ``RUN/clips/<id>_a.mp4`` and ``<id>_b.mp4``.
+        """
         self.clips.mkdir(parents=True, exist_ok=True)
+        if self._worker is None:
+            self._worker = threading.Thread(
+                target=self._render_loop, daemon=True, name="gapref-clips"
+            )
+            self._worker.start()
         for query_id, (first, second) in zip(query_ids, pairs, strict=True):
             if not (self.clips / f"{query_id}_b.mp4").exists():
-                self._renderer.render_pair(first, second, self.clips, str(query_id))
+                self._jobs.put((query_id, first, second))
+
+    def _render_loop(self) -> None:
+        # The GL context belongs to the thread that made it: make and use it here only.
+        from gapref.render import ClipRenderer
+
+        try:
+            # No anti-aliasing: 2.4x faster clips (benchmarks/clip_render.py), a person at
+            # 320x240 hardly sees the difference.
+            renderer = ClipRenderer(self.env_id, multisamples=0)
+            while True:
+                query_id, first, second = self._jobs.get()
+                renderer.render_pair(first, second, self.clips, str(query_id))
+        except BaseException as err:  # surfaced by wait(), which would otherwise hang
+            self.render_error = err
 
     def wait(self, query_ids: Sequence[int], **status: object) -> list[Label]:
         """Block until the person has answered every query; their labels, in order."""
@@ -83,6 +106,10 @@ class WebTeacher:
                     break
                 if self.should_stop():
                     raise KeyboardInterrupt
+                if self.render_error is not None:
+                    raise RuntimeError(
+                        f"clips for the labeling page could not be rendered: {self.render_error}"
+                    ) from self.render_error
                 time.sleep(self.poll_seconds)
         write_status(self.run_dir, phase="training", needed=0, **status)
         return [answered[q] for q in query_ids]
