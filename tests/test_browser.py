@@ -103,6 +103,7 @@ def test_label_in_a_real_browser(labeling_run: tuple[Path, int]) -> None:
             label = wait_for_label(run, query_id)
             assert label.p == 0.0 and label.source == "human" and label.labeler == "Ada"
             assert label.seconds > 0
+            page.wait_for_selector("#undo:enabled", timeout=10_000)  # the page saw the reply
             page.keyboard.press("u")
             assert wait_until_pending(run, query_id)
             browser.close()
