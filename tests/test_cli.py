@@ -64,3 +64,15 @@ def test_unparseable_flag_value_exits_2(capsys: pytest.CaptureFixture[str]) -> N
         main(["train", "--steps", "many"])
     assert exc.value.code == 2
     assert "many" in capsys.readouterr().err
+
+
+def test_reproduce_and_plot_refuse_bad_input_in_one_sentence(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["reproduce", "--methods", "gan-9000", "--out", str(tmp_path / "grid")])
+    err = capsys.readouterr().err
+    assert code == 2 and "'gan-9000' is unknown" in err and "Traceback" not in err
+    assert not (tmp_path / "grid").exists()
+    code = main(["plot", str(tmp_path / "nothing")])
+    err = capsys.readouterr().err
+    assert code == 2 and "is not a directory" in err

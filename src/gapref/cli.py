@@ -23,6 +23,7 @@ from gapref.config import (
     task_of,
     validate_train,
 )
+from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -123,10 +124,41 @@ def label(cfg: LabelConfig) -> int:
     return 0
 
 
+def reproduce_grid(cfg: ReproduceConfig) -> int:
+    from gapref.experiments.reproduce import CellsFailed, reproduce
+
+    try:
+        outputs = reproduce(cfg)
+    except CellsFailed as err:
+        return _fail(str(err), code=1)
+    except KeyboardInterrupt:
+        print(
+            f"gapref: interrupted; finished cells are kept; run the same command to go on "
+            f"(into {cfg.out}).",
+            file=sys.stderr,
+        )
+        return 130
+    print("\n".join(str(p) for p in outputs))
+    return 0
+
+
+def plot_grid(cfg: PlotConfig) -> int:
+    from gapref.experiments.reproduce import plot
+
+    print("\n".join(str(p) for p in plot(cfg.grid)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = tyro.extras.subcommand_cli_from_dict(
-        {"train": TrainConfig, "label": LabelConfig, "eval": EvalConfig},
+        {
+            "train": TrainConfig,
+            "label": LabelConfig,
+            "eval": EvalConfig,
+            "reproduce": ReproduceConfig,
+            "plot": PlotConfig,
+        },
         args=argv,
         prog="gapref",
         description="Teach a simulated robot from pairwise preferences (GAN-assisted PbRL).",
@@ -141,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
             return train(cfg)
         if isinstance(cfg, LabelConfig):
             return label(cfg)
+        if isinstance(cfg, ReproduceConfig):
+            return reproduce_grid(cfg)
+        if isinstance(cfg, PlotConfig):
+            return plot_grid(cfg)
         return evaluate(cfg)
     except ConfigError as err:
         return _fail(str(err))

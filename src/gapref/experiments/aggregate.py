@@ -1,0 +1,424 @@
+"""A grid of runs as the paper's Table 1, Fig. 2 and Fig. 3, read only from the runs' files.
+
+A grid is a folder of ordinary run directories laid out as ``<grid>/<env>/<method>/s<seed>/``
+(``gapref reproduce`` writes one). Everything here reads only their ``metrics.jsonl`` files,
+so a grid can be tabulated and plotted again at any time, also while some cells still run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gapref.config import METHODS
+from gapref.experiments.report import (
+    EVAL_MEAN,
+    GAN_HUMAN_ASKED,
+    GAN_ORACLE_ACCURACY,
+    HUMAN_SECONDS,
+    _label_counts,
+    _new_figure,
+    _save,
+    _table,
+    read_metrics,
+    series,
+)
+from gapref.types import HUMAN_SOURCES
+
+#: Evaluations averaged into a run's final true return: one evaluation of 5 episodes is
+#: noisy, and the paper's curves are read off at their ends, not at one point.
+FINAL_RETURN_WINDOW = 3
+
+#: The paper's environments, in its column order (Swimmer, Hopper, Cheetah, Ant), as -v5 ids.
+PAPER_ENVS = ("Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Ant-v5")
+
+CHRISTIANO_ROW = "christiano (paper's citation)"
+
+
+def _paper_row(swimmer: int, hopper: int, cheetah: int, ant: int) -> dict[str, int]:
+    return dict(zip(PAPER_ENVS, (swimmer, hopper, cheetah, ant), strict=True))
+
+
+#: Zhan, Tao and Cao, Table 1: final true return per method (rows) and env (columns), as
+#: printed; the last row is the paper's citation of Christiano et al. (2017), not a run.
+PAPER_TABLE1: dict[str, dict[str, int]] = {
+    "real-reward": _paper_row(88, 3322, 1882, 8),
+    "synthetic-175": _paper_row(140, 4063, 5514, 617),
+    "human-175": _paper_row(107, 1462, 1158, -128),
+    "human-345": _paper_row(140, 2758, 2712, 292),
+    "gan-50": _paper_row(167, 3961, 3485, 808),
+    "gan-175": _paper_row(131, 4124, 8238, 878),
+    CHRISTIANO_ROW: _paper_row(100, 3900, 5600, -100),
+}
+
+#: How the paper names its rows.
+PAPER_NAMES = {
+    "real-reward": "Real Reward",
+    "synthetic-175": "Synthetic-175",
+    "human-175": "Human-175",
+    "human-345": "Human-345",
+    "gan-50": "GAN-assisted-50",
+    "gan-175": "GAN-assisted-175",
+    CHRISTIANO_ROW: "Christiano et al. (2017), as the paper cites it",
+}
+
+PAPER_HEADING = "The paper's numbers (Zhan, Tao and Cao, Table 1), for comparison — not ours"
+
+_SEED_DIR = re.compile(r"s(\d+)")
+
+
+# --------------------------------------------------------------------------------------
+# Numbers
+# --------------------------------------------------------------------------------------
+
+
+def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, Any]:
+    """What one run of the grid contributes to the table.
+
+    Args:
+        run_dir: a run directory holding ``metrics.jsonl``.
+        window: evaluations averaged into the final return (the final-return window).
+
+    Returns:
+        ``final_return`` (mean of the last ``window`` evaluations' ``eval/return_mean``; None
+        without any), ``best_return`` (None likewise), ``evaluations`` (how many),
+        ``steps_reached``, ``human_labels`` (human + simulated_human, from the last feedback
+        row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600)
+        and ``done`` (the run logged its final ``done`` row).
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`read_metrics`.
+    """
+    if window <= 0:
+        raise ValueError(f"The final-return window must be a positive integer, got {window}.")
+    rows = read_metrics(Path(run_dir) / "metrics.jsonl")
+    _, returns = series(rows, EVAL_MEAN)
+    _, counts = _label_counts(rows)
+    _, human_seconds = series(rows, HUMAN_SECONDS)
+    return {
+        "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
+        "best_return": float(returns.max()) if len(returns) else None,
+        "evaluations": len(returns),
+        "steps_reached": max((int(row["step"]) for row in rows), default=0),
+        "human_labels": sum(counts[source] for source in HUMAN_SOURCES),
+        "discriminator_labels": counts["discriminator"],
+        "human_hours": float(human_seconds[-1]) / 3600 if len(human_seconds) else 0.0,
+        "done": any(row.get("done") is True for row in rows),
+    }
+
+
+def _order(names: Sequence[str], known: Sequence[str]) -> list[str]:
+    """``names`` with the ``known`` ones first in their order, the rest sorted after them."""
+    return [n for n in known if n in names] + sorted(n for n in names if n not in known)
+
+
+def find_cells(grid_dir: Path) -> dict[str, dict[str, dict[int, Path]]]:
+    """The run directories of a grid: ``{env: {method: {seed: path}}}``.
+
+    A cell counts once it has written ``metrics.jsonl``; other folders are ignored.
+    """
+    found: dict[str, dict[str, dict[int, Path]]] = {}
+    for metrics in Path(grid_dir).glob("*/*/s*/metrics.jsonl"):
+        cell = metrics.parent
+        match = _SEED_DIR.fullmatch(cell.name)
+        if match is None:
+            continue
+        env, method = cell.parent.parent.name, cell.parent.name
+        found.setdefault(env, {}).setdefault(method, {})[int(match.group(1))] = cell
+    return {
+        env: {
+            method: dict(sorted(found[env][method].items()))
+            for method in _order(list(found[env]), list(METHODS))
+        }
+        for env in _order(list(found), PAPER_ENVS)
+    }
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def aggregate(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, Any]:
+    """Table 1's numbers for a grid: per (env, method), the final return over seeds.
+
+    Returns:
+        A JSON-ready dict: ``window``; ``envs`` and ``methods`` (table order); ``cells``:
+        ``{env: {method: {...}}}`` with ``final_return_mean`` and ``final_return_std``
+        (population std over the seeds that have evaluated; None when none has),
+        ``final_returns``, ``seeds`` (those seeds), ``seeds_without_eval``, ``unfinished``
+        (seeds not done), ``human_labels_mean``, ``discriminator_labels_mean``,
+        ``human_hours_mean`` (over every seed) and ``runs`` (each seed's
+        :func:`cell_summary`, keyed ``s<seed>``); ``per_method``: ``{method:
+        {"runs", "human_labels_mean", "human_hours_mean"}}`` over every env and seed.
+    """
+    grid = find_cells(grid_dir)
+    cells: dict[str, dict[str, Any]] = {}
+    per_run: dict[str, list[dict[str, Any]]] = {}
+    for env, methods in grid.items():
+        cells[env] = {}
+        for method, seeds in methods.items():
+            runs = {seed: cell_summary(path, window) for seed, path in seeds.items()}
+            per_run.setdefault(method, []).extend(runs.values())
+            evaluated = {
+                s: r["final_return"] for s, r in runs.items() if r["final_return"] is not None
+            }
+            finals = list(evaluated.values())
+            cells[env][method] = {
+                "final_return_mean": _mean(finals),
+                "final_return_std": float(np.std(finals)) if finals else None,
+                "final_returns": finals,
+                "seeds": list(evaluated),
+                "seeds_without_eval": [s for s in runs if s not in evaluated],
+                "unfinished": [s for s, r in runs.items() if not r["done"]],
+                "human_labels_mean": _mean([r["human_labels"] for r in runs.values()]),
+                "discriminator_labels_mean": _mean(
+                    [r["discriminator_labels"] for r in runs.values()]
+                ),
+                "human_hours_mean": _mean([r["human_hours"] for r in runs.values()]),
+                "runs": {f"s{s}": r for s, r in runs.items()},
+            }
+    methods_order = _order(list(per_run), list(METHODS))
+    per_method = {
+        method: {
+            "runs": len(per_run[method]),
+            "human_labels_mean": _mean([r["human_labels"] for r in per_run[method]]),
+            "human_hours_mean": _mean([r["human_hours"] for r in per_run[method]]),
+        }
+        for method in methods_order
+    }
+    return {
+        "window": window,
+        "envs": list(cells),
+        "methods": methods_order,
+        "cells": cells,
+        "per_method": per_method,
+    }
+
+
+# --------------------------------------------------------------------------------------
+# Curves over seeds
+# --------------------------------------------------------------------------------------
+
+
+def on_common_grid(
+    curves: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Seeds' curves on one step grid, by linear interpolation over the steps all reached.
+
+    Seeds evaluate at slightly different steps (and a running seed is behind the others), so
+    the grid is the union of their steps between the latest first step and the earliest last
+    one; no seed is extrapolated.
+
+    Args:
+        curves: per seed, ``([N_i]`` steps, ``[N_i]`` values``)``; seeds without points are
+            skipped.
+
+    Returns:
+        ``(steps, values)``: ``[G]`` int64 steps and ``[K, G]`` float64 values of the K seeds
+        with points (``G`` is 0 when their step ranges do not overlap).
+    """
+    kept = []
+    for steps, values in curves:
+        if len(steps):
+            order = np.argsort(steps, kind="stable")
+            kept.append((np.asarray(steps)[order], np.asarray(values, dtype=np.float64)[order]))
+    if not kept:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    lo = max(int(s[0]) for s, _ in kept)
+    hi = min(int(s[-1]) for s, _ in kept)
+    union = np.unique(np.concatenate([s for s, _ in kept]))
+    grid = union[(union >= lo) & (union <= hi)].astype(np.int64)
+    values = np.stack([np.interp(grid, s, v) for s, v in kept]) if len(grid) else np.zeros((0, 0))
+    return grid, values
+
+
+def _method_curves(
+    seeds: Mapping[int, Path], key: str
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[dict[str, Any]]]]:
+    rows = [read_metrics(path / "metrics.jsonl") for path in seeds.values()]
+    return [series(r, key) for r in rows], rows
+
+
+def plot_curves(env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Path) -> Path:
+    """Fig. 2 for one env: each method's mean eval return vs env steps, ±std over seeds."""
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    drawn = 0
+    for index, (method, seeds) in enumerate(methods.items()):
+        curves, _ = _method_curves(seeds, EVAL_MEAN)
+        steps, values = on_common_grid(curves)
+        if not len(steps):
+            continue
+        mean, std = values.mean(axis=0), values.std(axis=0)
+        color = f"C{index % 10}"
+        label = f"{method} ({len(values)} seed{'s' if len(values) != 1 else ''})"
+        ax.plot(steps, mean, color=color, marker="o", markersize=2, label=label)
+        ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
+        drawn += 1
+    if drawn:
+        ax.legend(loc="upper left", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "no evaluation recorded", transform=ax.transAxes, ha="center",
+                va="center", color="0.4")  # fmt: skip
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("true-reward return (eval)")
+    ax.set_title(f"{env}: mean over seeds, band ± std")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
+def plot_gan_tests(
+    env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Path
+) -> Path | None:
+    """Fig. 3 for one env: each GAN method's mean GAN-test vs steps, red dots where asked.
+
+    A red dot marks each step where the person was asked (``gan/human_asked`` > 0) in any
+    seed, on that method's mean line (at 0.02 outside the steps every seed reached).
+
+    Returns:
+        ``out_png``, or None (nothing written, a stale file removed) when no method of the
+        env logged ``gan/oracle_accuracy``.
+    """
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    drawn = 0
+    for index, (method, seeds) in enumerate(methods.items()):
+        curves, rows = _method_curves(seeds, GAN_ORACLE_ACCURACY)
+        steps, values = on_common_grid(curves)
+        if not len(steps):
+            continue
+        mean = values.mean(axis=0)
+        color = f"C{index % 10}"
+        ax.plot(steps, mean, color=color, marker="o", markersize=2, label=f"{method} GAN-test")
+        asked = np.unique(
+            np.concatenate([s[v > 0] for s, v in (series(r, GAN_HUMAN_ASKED) for r in rows)])
+        )
+        if len(asked):
+            inside = (asked >= steps[0]) & (asked <= steps[-1])
+            heights = np.where(inside, np.interp(asked, steps, mean), 0.02)
+            ax.scatter(asked, heights, color="red", s=24, zorder=3,
+                       label="person asked" if drawn == 0 else "_nolegend_")  # fmt: skip
+        drawn += 1
+    if not drawn:
+        Path(out_png).unlink(missing_ok=True)
+        return None
+    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("discriminator accuracy vs oracle")
+    ax.set_title(f"{env}: GAN-test, mean over seeds")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small")
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
+# --------------------------------------------------------------------------------------
+# The table
+# --------------------------------------------------------------------------------------
+
+
+def _number(value: float | None, digits: int = 1) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def _count(value: float | None) -> str:
+    if value is None:
+        return "—"
+    return f"{value:,.0f}" if float(value).is_integer() else f"{value:,.1f}"
+
+
+def format_cell(cell: Mapping[str, Any] | None) -> str:
+    """A Table 1 cell: ``"mean ± std (n seeds)"``, noting seeds that have not finished."""
+    if cell is None or cell["final_return_mean"] is None:
+        return "—"
+    n = len(cell["seeds"])
+    text = f"{cell['final_return_mean']:.1f} ± {cell['final_return_std']:.1f} "
+    text += f"({n} seed{'s' if n != 1 else ''}"
+    unfinished = len(cell["unfinished"])
+    return text + (f", {unfinished} unfinished)" if unfinished else ")")
+
+
+def table_lines(summary: Mapping[str, Any]) -> list[str]:
+    """``table.md``: our Table 1, then the paper's under a heading that says it is not ours."""
+    envs, methods = summary["envs"], summary["methods"]
+    ours = [
+        [
+            method,
+            *(format_cell(summary["cells"][env].get(method)) for env in envs),
+            _count(summary["per_method"][method]["human_labels_mean"]),
+            _number(summary["per_method"][method]["human_hours_mean"], 2),
+        ]
+        for method in methods
+    ]
+    header = ["method", *envs, "human labels", "human hours"]
+    window = summary["window"]
+    lines = [
+        "# Table 1, reproduced",
+        "",
+        f"Final true return: the mean `eval/return_mean` of each run's last {window} "
+        "evaluations (the final-return window), then mean ± population std over seeds. "
+        "Human labels (human + simulated human) and human hours: the mean per run over every "
+        "env and seed of the method.",
+        "",
+        *_table(header, ours),
+        "",
+        f"## {PAPER_HEADING}",
+        "",
+        "Final true return after training, as printed in the paper; its columns Swimmer, "
+        "Hopper, Cheetah and Ant are matched to the -v5 envs we run. The last row is the "
+        "paper's citation of Christiano et al. (2017), not a run of the paper's.",
+        "",
+    ]
+    paper = [
+        [
+            PAPER_NAMES[key] + ("" if key == CHRISTIANO_ROW else f" ({key})"),
+            *(str(row[env]) for env in PAPER_ENVS),
+        ]
+        for key, row in PAPER_TABLE1.items()
+    ]
+    return lines + [*_table(["method", *PAPER_ENVS], paper), ""]
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_outputs(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> list[Path]:
+    """Write ``table.md``, ``summary.json`` and the plots of a grid into ``grid_dir``.
+
+    ``summary.json`` holds :func:`aggregate`'s numbers (every number in the table) and the
+    paper's Table 1; ``curves_<env>.png`` is Fig. 2 for each env, ``gan_test_<env>.png``
+    Fig. 3 for each env where a method logged the GAN-test.
+
+    Returns:
+        The paths written, the table first.
+    """
+    grid_dir = Path(grid_dir)
+    summary = aggregate(grid_dir, window)
+    table = grid_dir / "table.md"
+    table.write_text("\n".join(table_lines(summary)), encoding="utf-8")
+    numbers = grid_dir / "summary.json"
+    payload = summary | {"paper_table1": PAPER_TABLE1, "paper_names": PAPER_NAMES}
+    numbers.write_text(json.dumps(_json_safe(payload), indent=2) + "\n", encoding="utf-8")
+    written = [table, numbers]
+    grid = find_cells(grid_dir)
+    for env, methods in grid.items():
+        written.append(plot_curves(env, methods, grid_dir / f"curves_{env}.png"))
+        gan = plot_gan_tests(env, methods, grid_dir / f"gan_test_{env}.png")
+        if gan is not None:
+            written.append(gan)
+    return written

@@ -1,0 +1,253 @@
+"""The Table 1 grid: aggregation of hand-made runs, cell states, overrides, one tiny real grid."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rich.console import Console
+
+from gapref.config import ConfigError, TrainConfig, run_dir
+from gapref.experiments.aggregate import (
+    PAPER_HEADING,
+    aggregate,
+    cell_summary,
+    on_common_grid,
+    write_outputs,
+)
+from gapref.experiments.reproduce import (
+    ReproduceConfig,
+    cell_state,
+    cells,
+    parse_extra,
+    plot,
+    reproduce,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ENV = "Hopper-v5"
+
+# Eval returns per (method, seed) at steps 1000, 2000, ...; the final-return window is 3.
+EVALS = {
+    ("real-reward", 0): [10.0, 20.0, 30.0, 40.0, 50.0],  # final (30+40+50)/3 = 40
+    ("real-reward", 1): [0.0, 10.0, 20.0, 60.0, 70.0],  # final (20+60+70)/3 = 50
+    ("gan-50", 0): [1.0, 2.0, 3.0, 4.0],  # final 3, steps to 4000 only
+    ("gan-50", 1): [5.0, 6.0, 7.0, 8.0, 9.0],  # final 8, not done
+}
+# gan-50's simulated-human labels and billed seconds (cumulative, the last row counts).
+GAN_FEEDBACK = {0: (50, 250.0, 120), 1: (70, 350.0, 300)}
+
+
+def write_run(grid: Path, method: str, seed: int) -> Path:
+    """A run directory as the trainer leaves it, with known eval and feedback rows."""
+    run = grid / ENV / method / f"s{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"env": ENV, "method": method, "seed": seed}))
+    rows: list[dict[str, Any]] = []
+    values = EVALS[(method, seed)]
+    for i, value in enumerate(values, start=1):
+        rows.append({"step": i * 1000, "time": i, "sac/alpha": 0.1})
+        rows.append({"step": i * 1000, "time": i, "eval/return_mean": value, "eval/return_std": 1})
+        if method == "gan-50":
+            human, seconds, disc = GAN_FEEDBACK[seed]
+            rows.append(
+                {
+                    "step": i * 1000,
+                    "time": i,
+                    "feedback/round": i,
+                    "feedback/labels_simulated_human": human * i // len(values),
+                    "feedback/labels_discriminator": disc * i // len(values),
+                    "feedback/human_seconds": seconds * i / len(values),
+                    "gan/oracle_accuracy": 0.5 + 0.1 * i,
+                    "gan/human_asked": 5 if i in (1, 3) else 0,
+                }
+            )
+    if (method, seed) != ("gan-50", 1):
+        rows.append({"step": len(values) * 1000, "time": 9, "done": True, "wall_seconds": 9.0})
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return run
+
+
+@pytest.fixture
+def grid(tmp_path: Path) -> Path:
+    root = tmp_path / "grid"
+    for method, seed in EVALS:
+        write_run(root, method, seed)
+    return root
+
+
+def test_cell_summary_reads_the_final_return_window(grid: Path) -> None:
+    s = cell_summary(grid / ENV / "gan-50" / "s1")
+    assert s["final_return"] == pytest.approx(8.0)
+    assert s["best_return"] == 9.0
+    assert s["evaluations"] == 5
+    assert s["steps_reached"] == 5000
+    assert s["human_labels"] == 70
+    assert s["discriminator_labels"] == 300
+    assert s["human_hours"] == pytest.approx(350.0 / 3600)
+    assert s["done"] is False
+    assert cell_summary(grid / ENV / "real-reward" / "s0", window=1)["final_return"] == 50.0
+    assert cell_summary(grid / ENV / "real-reward" / "s0")["done"] is True
+
+
+def test_aggregate_means_and_population_std(grid: Path) -> None:
+    summary = aggregate(grid)
+    assert summary["envs"] == [ENV]
+    assert summary["methods"] == ["real-reward", "gan-50"]  # METHODS order
+    real = summary["cells"][ENV]["real-reward"]
+    assert real["final_returns"] == pytest.approx([40.0, 50.0])
+    assert real["final_return_mean"] == pytest.approx(45.0)
+    assert real["final_return_std"] == pytest.approx(5.0)  # population std: ddof 0
+    assert real["seeds"] == [0, 1] and real["unfinished"] == []
+    gan = summary["cells"][ENV]["gan-50"]
+    assert gan["final_return_mean"] == pytest.approx(5.5)
+    assert gan["final_return_std"] == pytest.approx(2.5)
+    assert gan["unfinished"] == [1]
+    assert gan["human_labels_mean"] == pytest.approx(60.0)
+    assert gan["human_hours_mean"] == pytest.approx(300.0 / 3600)
+    assert summary["per_method"]["real-reward"]["human_labels_mean"] == 0
+
+
+def test_write_outputs_table_json_and_plots(grid: Path) -> None:
+    paths = write_outputs(grid)
+    names = {p.name for p in paths}
+    assert names == {"table.md", "summary.json", f"curves_{ENV}.png", f"gan_test_{ENV}.png"}
+    for path in paths:
+        if path.suffix == ".png":
+            assert path.read_bytes()[:8] == PNG_MAGIC and path.stat().st_size > 1000
+
+    table = (grid / "table.md").read_text()
+    ours, paper = table.split(PAPER_HEADING)
+    assert f"| method | {ENV} | human labels | human hours |" in ours
+    assert "| real-reward | 45.0 ± 5.0 (2 seeds) | 0 | 0.00 |" in ours
+    assert "| gan-50 | 5.5 ± 2.5 (2 seeds, 1 unfinished) | 60 | 0.08 |" in ours
+    assert "last 3 evaluations" in ours
+    assert "| Real Reward (real-reward) | 88 | 3322 | 1882 | 8 |" in paper
+    assert "| GAN-assisted-175 (gan-175) | 131 | 4124 | 8238 | 878 |" in paper
+    assert "| Human-175 (human-175) | 107 | 1462 | 1158 | -128 |" in paper
+    assert "Christiano et al. (2017)" in paper and "| 100 | 3900 | 5600 | -100 |" in paper
+
+    numbers = json.loads((grid / "summary.json").read_text())
+    cell = numbers["cells"][ENV]["real-reward"]
+    assert cell["final_return_mean"] == pytest.approx(45.0)
+    assert cell["final_return_std"] == pytest.approx(5.0)
+    assert numbers["per_method"]["gan-50"]["human_hours_mean"] == pytest.approx(300.0 / 3600)
+    assert numbers["paper_table1"]["synthetic-175"]["HalfCheetah-v5"] == 5514
+    assert numbers["paper_table1"]["christiano (paper's citation)"]["Ant-v5"] == -100
+
+
+def test_curves_meet_on_the_steps_every_seed_reached() -> None:
+    steps, values = on_common_grid(
+        [(np.array([0, 10, 20]), np.array([0.0, 10.0, 20.0])), (np.array([5, 15, 25]),
+         np.array([1.0, 3.0, 5.0]))]
+    )  # fmt: skip
+    assert steps.tolist() == [5, 10, 15, 20]
+    np.testing.assert_allclose(values, [[5, 10, 15, 20], [1, 2, 3, 4]])
+
+
+def test_plot_needs_a_grid(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="holds no runs"):
+        plot(tmp_path)
+
+
+def test_cell_state(grid: Path, tmp_path: Path) -> None:
+    def state(run: Path) -> str:
+        return cell_state(TrainConfig(out=run))
+
+    assert state(grid / ENV / "real-reward" / "s0") == "done"
+    assert state(grid / ENV / "gan-50" / "s1") == "partial"
+    assert state(tmp_path / "nothing-here") == "new"
+    torn = grid / ENV / "real-reward" / "s1" / "metrics.jsonl"
+    torn.write_text(torn.read_text().rsplit("\n", 2)[0] + '\n{"step": 6000, "ti')
+    assert state(torn.parent) == "partial"
+
+
+def one_sentence(err: pytest.ExceptionInfo[ConfigError]) -> str:
+    message = str(err.value)
+    assert message.endswith(".") and ". " not in message.rstrip(".").replace("e.g. ", "")
+    return message
+
+
+def test_cells_reject_a_bad_extra_override(tmp_path: Path) -> None:
+    base = ReproduceConfig(envs="InvertedPendulum-v5", methods="real-reward", out=tmp_path)
+    with pytest.raises(ConfigError) as err:
+        cells(replace(base, extra=("eval_evry=5000",)))
+    assert "'eval_evry' is not a setting of gapref train" in one_sentence(err)
+    with pytest.raises(ConfigError) as err:
+        cells(replace(base, extra=("eval_every=often",)))
+    assert "eval_every takes a value of type int" in one_sentence(err)
+    with pytest.raises(ConfigError) as err:
+        cells(replace(base, extra=("seed=4",)))
+    assert "--seeds" in one_sentence(err)
+    with pytest.raises(ConfigError, match="'Nope-v5' is not a Gymnasium MuJoCo env"):
+        cells(replace(base, envs="Nope-v5"))
+    assert parse_extra(["actor-hidden=32,32", "teacher_beta=inf", "progress=false"]) == {
+        "actor_hidden": (32, 32),
+        "teacher_beta": float("inf"),
+        "progress": False,
+    }
+    grid = cells(replace(base, seeds=2, extra=("eval_every=500",)))
+    assert [run_dir(c) for c in grid] == [
+        tmp_path / "InvertedPendulum-v5/real-reward/s0",
+        tmp_path / "InvertedPendulum-v5/real-reward/s1",
+    ]
+    assert all(c.eval_every == 500 and not c.progress and c.torch_threads == 1 for c in grid)
+
+
+def test_ray_backend_without_ray_says_how_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
+    cfg = ReproduceConfig(
+        envs="InvertedPendulum-v5", methods="real-reward", seeds=1, out=tmp_path, backend="ray"
+    )
+    with pytest.raises(
+        ConfigError, match=r"the Ray backend needs Ray: pip install 'gapref\[ray\]'"
+    ):
+        reproduce(cfg, console=Console(file=io.StringIO()))
+
+
+TINY = (
+    "steps=300",
+    "num_envs=1",
+    "learning_starts=100",
+    "labels_initial=5",
+    "labels_per_round=5",
+    "feedback_every=100",
+    "segment_length=5",
+    "eval_every=300",
+    "eval_episodes=1",
+    "log_every=100",
+    "checkpoint_every=300",
+)
+
+
+def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
+    cfg = ReproduceConfig(
+        envs="InvertedPendulum-v5",
+        methods="real-reward,synthetic-175",
+        seeds=1,
+        out=tmp_path / "grid",
+        workers=2,
+        extra=TINY,
+    )
+    log = io.StringIO()
+    paths = reproduce(cfg, console=Console(file=log, width=200))
+    assert log.getvalue().count(": trained") == 2, log.getvalue()
+    table = (cfg.out / "table.md").read_text()
+    assert "| real-reward | " in table and "| synthetic-175 | " in table
+    assert {p.name for p in paths} >= {"table.md", "summary.json", "curves_InvertedPendulum-v5.png"}
+    metrics = {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)}
+    assert all(cell_state(c) == "done" for c in cells(cfg))
+
+    log = io.StringIO()
+    reproduce(cfg, console=Console(file=log, width=200))
+    assert log.getvalue().count(": skipped (done)") == 2, log.getvalue()
+    assert ": trained" not in log.getvalue()
+    assert {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)} == metrics
