@@ -144,7 +144,8 @@ def main() -> None:
             "wall_seconds": [r["wall_seconds"] for r in runs],
         }
         print(f"{method:<15} {mean:>12.1f} ± {std:<6.1f} {labels:>13.0f} {seconds / 60:>8.1f} min")
-    name = f"learning_{args.env}_{args.steps}"
+    seeds = f"s{args.first_seed}-{args.first_seed + args.seeds - 1}"
+    name = f"learning_{args.env}_{args.steps}_{args.methods.replace(',', '+')}_{seeds}"
     path = save(name, {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary})
     print(f"results: {path}")
 
