@@ -251,3 +251,33 @@ def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
     assert log.getvalue().count(": skipped (done)") == 2, log.getvalue()
     assert ": trained" not in log.getvalue()
     assert {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)} == metrics
+
+
+@pytest.mark.slow  # starts Ray: minutes on two cores; `pip install -e '.[ray]'`, `pytest -m slow`
+def test_ray_local_mode_gives_the_same_table_as_the_local_backend(tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray")
+    import os
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    common = {
+        "envs": "InvertedPendulum-v5",
+        "methods": "real-reward,synthetic-175",
+        "seeds": 1,
+        "extra": TINY,
+    }
+    local = ReproduceConfig(**common, out=tmp_path / "local", workers=2)  # type: ignore[arg-type]
+    reproduce(local, console=Console(file=io.StringIO()))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        on_ray = ReproduceConfig(**common, out=tmp_path / "ray", backend="ray")  # type: ignore[arg-type]
+        reproduce(on_ray, console=Console(file=io.StringIO()))
+    finally:
+        ray.shutdown()
+
+    def returns(grid: Path) -> dict[str, object]:
+        cells_ = json.loads((grid / "summary.json").read_text())["cells"]["InvertedPendulum-v5"]
+        return {m: c["final_returns"] for m, c in cells_.items()}
+
+    assert returns(tmp_path / "ray") == returns(tmp_path / "local")
+    table = (tmp_path / "ray" / "table.md").read_text()
+    assert "| real-reward | " in table and "| synthetic-175 | " in table
