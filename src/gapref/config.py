@@ -8,6 +8,7 @@ here, never by mutating a config.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import json
 import math
 from dataclasses import dataclass
@@ -455,12 +456,21 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         )
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only: ``localhost`` or a loopback IP address."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # any other hostname may resolve to another machine
+
+
 def check_host(host: str, port: int, allow_remote: bool) -> None:
     """ConfigError unless the labeling page's address is loopback or explicitly allowed."""
     if not 0 < port < 65536:
         raise ConfigError(f"--port {port} is not accepted; use a port from 1 to 65535.")
-    loopback = host in ("localhost", "::1") or host.startswith("127.")
-    if not loopback and not allow_remote:
+    if not is_loopback(host) and not allow_remote:
         raise ConfigError(
             f"--host {host} is not a loopback address; pass --allow-remote to serve the labeling "
             f"page to other machines (every call still needs the run's token)."

@@ -95,11 +95,11 @@ def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
 
 def start_labeling_page(cfg: TrainConfig, out: Path, console: Console) -> object:
     """Serve the labeling page beside training, in a thread; prints its URL."""
-    from gapref.web.app import run_in_thread  # FastAPI only for web runs
+    from gapref.web.app import page_url, run_in_thread  # FastAPI only for web runs
 
     token = secrets.token_urlsafe(16)
-    server, _ = run_in_thread(out, cfg.host, cfg.port, token, task_of(cfg))
-    console.print(f"Label at http://{cfg.host}:{cfg.port}/?token={token}")
+    server, _ = run_in_thread(out, cfg.host, cfg.port, token, task_of(cfg), cfg.allow_remote)
+    console.print(f"Label at {page_url(cfg.host, cfg.port, token)}")
     write_status(out, phase="training", env_step=0, steps=cfg.steps)
     return server
 

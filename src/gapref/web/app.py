@@ -17,7 +17,6 @@ its own URL and sends it on each call.
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import json
 import secrets
 import threading
@@ -36,6 +35,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
+from gapref.config import is_loopback
 from gapref.store import MAX_LABELER_CHARS, PreferenceStore
 from gapref.types import Label
 
@@ -297,16 +297,6 @@ def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` only accepts connections from this machine."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # any other name may resolve to an outside address
 
 
 def _check_host(host: str, allow_remote: bool) -> None:
