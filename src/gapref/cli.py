@@ -86,7 +86,13 @@ def evaluate(cfg: EvalConfig) -> int:
     from gapref.train import load_policy
 
     env_id = json.loads((cfg.run / "config.json").read_text())["env"]
-    sac = load_policy(cfg.run, cfg.checkpoint)
+    try:
+        sac = load_policy(cfg.run, cfg.checkpoint)
+    except Exception as err:  # a torn, foreign or older-format file
+        return _fail(
+            f"{ckpt} is not a usable gapref policy checkpoint ({type(err).__name__}: "
+            f"{err}); try --checkpoint final or previous."
+        )
     env = make_env(env_id)
     states: list[np.ndarray] = []
     metrics = run_episodes(sac, env, cfg.episodes, cfg.seed, record=states)

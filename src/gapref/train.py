@@ -40,7 +40,6 @@ from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, make_teacher
 from gapref.teachers.discriminator import Discriminator
 from gapref.teachers.web import WebTeacher, write_status
-from gapref.types import HUMAN_SOURCES
 
 
 class StopRequest:
@@ -248,13 +247,22 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
     }
     recent_returns: list[float] = []
 
+    def policy_state() -> dict[str, object]:
+        """What `gapref eval` needs to rebuild the policy."""
+        return {
+            "sac": sac.state_dict(),
+            "obs_dim": obs_dim,
+            "act_low": act_space.low,
+            "act_high": act_space.high,
+            "sac_config": sac_config(cfg),
+        }
+
     def training_state() -> dict[str, object]:
         """Everything a resumed run needs, at the end of a vector step."""
-        return {
+        return policy_state() | {
             "step": counters["vstep"] * n,
             "counters": dict(counters),
             "recent_returns": recent_returns[-100:],
-            "sac": sac.state_dict(),
             "buffer": buffer.state_dict(),
             "feedback": feedback.state_dict() if feedback else None,
             "rng": rng.bit_generator.state,
@@ -400,22 +408,8 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
 
     # ---- Save the policy and write the report ----
     checkpoint.save(training_state(), ckpt_dir)
-    torch.save(
-        {
-            "sac": sac.state_dict(),
-            "obs_dim": obs_dim,
-            "act_low": act_space.low,
-            "act_high": act_space.high,
-            "sac_config": sac_config(cfg),
-            "reward_model": reward_model.state_dict() if reward_model else None,
-            "discriminator": (
-                feedback.discriminator.state_dict() if feedback and feedback.discriminator else None
-            ),
-            "router": feedback.router.state_dict() if feedback and feedback.router else None,
-            "step": step,
-        },
-        out / "checkpoints" / "final.pt",
-    )
+    # final.pt: the policy alone, for `gapref eval` (latest.pt holds everything else).
+    torch.save(policy_state() | {"step": step}, out / "checkpoints" / "final.pt")
     counts = store.label_counts()
     human_seconds = store.human_seconds()
     if server is not None:
@@ -433,14 +427,14 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
         report=report,
         final_return=float(counters["last_eval"]),
         labels={k: v for k, v in counts.items() if v},
-        human_seconds=human_seconds if any(counts[s] for s in HUMAN_SOURCES) else 0.0,
+        human_seconds=human_seconds,
         wall_seconds=wall,
     )
 
 
-def load_policy(run: Path, checkpoint: str = "final") -> SAC:
-    """The SAC learner saved in ``run/checkpoints/<checkpoint>.pt``."""
-    state = torch.load(run / "checkpoints" / f"{checkpoint}.pt", weights_only=False)
+def load_policy(run: Path, name: str = "final") -> SAC:
+    """The SAC learner saved in ``run/checkpoints/<name>.pt`` (final, latest or previous)."""
+    state = torch.load(run / "checkpoints" / f"{name}.pt", weights_only=False)
     sac = SAC(
         state["obs_dim"],
         state["act_low"],
