@@ -420,13 +420,13 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
     }.items():
         if not sizes or any(s <= 0 for s in sizes):
             raise ConfigError(f"{flag} {list(sizes)} is not accepted; give positive layer sizes.")
-    for flag, prob in {
+    for flag, eps in {
         "--teacher-eps-mistake": cfg.teacher_eps_mistake,
         "--teacher-eps-skip": cfg.teacher_eps_skip,
         "--teacher-eps-equal": cfg.teacher_eps_equal,
     }.items():
-        if prob is not None and not 0.0 <= prob <= 1.0:
-            raise ConfigError(f"{flag} {prob} is not accepted; it must lie in [0, 1].")
+        if eps is not None and not 0.0 <= eps <= 1.0:
+            raise ConfigError(f"{flag} {eps} is not accepted; it must lie in [0, 1].")
     if cfg.teacher_beta is not None and not cfg.teacher_beta > 0:
         raise ConfigError(
             f"--teacher-beta {cfg.teacher_beta} must be positive (inf: deterministic)."

@@ -8,6 +8,7 @@ output (see :mod:`gapref.replay`).
 from __future__ import annotations
 
 import os
+from typing import Any
 
 # MuJoCo picks its GL backend when first imported: headless EGL (Mesa) unless told otherwise.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -17,7 +18,7 @@ import numpy as np  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
 
-def make_env(env_id: str, render_mode: str | None = None, **kwargs: object) -> gym.Env:
+def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
     """One env copy."""
     return gym.make(env_id, render_mode=render_mode, **kwargs)
 

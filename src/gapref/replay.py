@@ -108,10 +108,10 @@ class ReplayBuffer:
             raise ValueError("the checkpoint's replay buffer has another shape than this run's")
         n = int(state["data"].shape[0])  # type: ignore[attr-defined]
         self.data[:n] = state["data"]  # type: ignore[assignment]
-        self.true_reward[:n] = state["true_reward"]
-        self.terminated[:n] = state["terminated"]
-        self.episode_step[:n] = state["episode_step"]
-        self.sim_state[:n] = state["sim_state"]
+        self.true_reward[:n] = np.asarray(state["true_reward"])
+        self.terminated[:n] = np.asarray(state["terminated"])
+        self.episode_step[:n] = np.asarray(state["episode_step"])
+        self.sim_state[:n] = np.asarray(state["sim_state"])
         self.steps_added = int(state["steps_added"])  # type: ignore[call-overload]
 
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:

@@ -79,6 +79,9 @@ class PreferenceBatch:
 class Actor(nn.Module):
     """Tanh-squashed diagonal Gaussian policy, rescaled to the action box."""
 
+    scale: torch.Tensor
+    bias: torch.Tensor
+
     def __init__(
         self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], low: np.ndarray, high: np.ndarray
     ) -> None:
@@ -211,8 +214,8 @@ class SAC:
             lr=config.lr,
             fused=True,
         )
-        self._critic_params = list(self.critic.parameters())
-        self._target_params = list(self.target_critic.parameters())
+        self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
+        self._target_params: list[torch.Tensor] = list(self.target_critic.parameters())
 
     def update(
         self, batch: Batch, preference: PreferenceBatch | None = None

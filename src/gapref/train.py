@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -92,7 +93,7 @@ def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
     )
 
 
-def start_labeling_page(cfg: TrainConfig, out: Path, console: Console) -> object:
+def start_labeling_page(cfg: TrainConfig, out: Path, console: Console) -> Any:
     """Serve the labeling page beside training, in a thread; prints its URL."""
     from gapref.web.app import page_url, run_in_thread  # FastAPI only for web runs
 
@@ -185,7 +186,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
 
     envs = make_vec_env(cfg.env, cfg.num_envs)
     eval_env = make_env(cfg.env)
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    obs_dim = int(np.prod(envs.single_observation_space.shape or ()))
     act_space = envs.single_action_space
     assert isinstance(act_space, gym.spaces.Box), "gapref needs a continuous action space"
     act_dim = int(np.prod(act_space.shape))
@@ -243,9 +244,9 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
         "next_eval": cfg.eval_every,
         "next_log": cfg.log_every,
         "next_checkpoint": cfg.checkpoint_every,
-        "last_eval": float("nan"),
     }
     recent_returns: list[float] = []
+    last_eval = float("nan")
 
     def policy_state() -> dict[str, object]:
         """What `gapref eval` needs to rebuild the policy."""
@@ -262,6 +263,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
         return policy_state() | {
             "step": counters["vstep"] * n,
             "counters": dict(counters),
+            "last_eval": last_eval,
             "recent_returns": recent_returns[-100:],
             "buffer": buffer.state_dict(),
             "feedback": feedback.state_dict() if feedback else None,
@@ -278,6 +280,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
             console.print(f"[yellow]{err} Starting from step 0; the store's labels are kept.")
         else:
             counters.update(state["counters"])  # type: ignore[arg-type]
+            last_eval = float(state.get("last_eval", float("nan")))  # type: ignore[arg-type]
             recent_returns.extend(state["recent_returns"])  # type: ignore[arg-type]
             sac.load_state_dict(state["sac"])  # type: ignore[arg-type]
             buffer.load_state_dict(state["buffer"])  # type: ignore[arg-type]
@@ -368,7 +371,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
                 progress.update(task, phase="eval")
                 ev = evaluate(sac, eval_env, cfg.eval_episodes, seed=10_000 + step)
                 logger.log(step, ev)
-                counters["last_eval"] = last_eval = ev["eval/return_mean"]
+                last_eval = ev["eval/return_mean"]
                 if cfg.progress and not console.is_terminal:
                     # No live bar in a log file: one plain line per evaluation instead.
                     console.print(
@@ -394,7 +397,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
                 counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
             if vstep % 16 == 0 or vstep == total_vsteps - 1:  # the bar costs ~20 µs a call
-                progress.update(task, completed=step, ret=f"{counters['last_eval']:.0f}")
+                progress.update(task, completed=step, ret=f"{last_eval:.0f}")
 
             # ---- Checkpoint: every --checkpoint-every steps, and on Ctrl-C ----
             counters["vstep"] = vstep + 1
@@ -425,7 +428,7 @@ def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) 
     return RunSummary(
         run_dir=out,
         report=report,
-        final_return=float(counters["last_eval"]),
+        final_return=last_eval,
         labels={k: v for k, v in counts.items() if v},
         human_seconds=human_seconds,
         wall_seconds=wall,

@@ -31,7 +31,8 @@ from gapref.types import Label, Segment
 class Teacher(Protocol):
     """Answers a batch of queries: one Label per pair (p is None for a skipped query)."""
 
-    source: str
+    @property
+    def source(self) -> str: ...
 
     def label(
         self, pairs: Sequence[tuple[Segment, Segment]], rng: np.random.Generator
