@@ -21,24 +21,13 @@ import torch
 from _common import save  # type: ignore[import-not-found]
 
 
-def parse_method(spec: str) -> tuple[str, dict[str, str]]:
-    """``gan-50@actor_objective=sac`` -> ("gan-50", {"actor_objective": "sac"})."""
-    name, *overrides = spec.split("@")
-    return name, dict(o.split("=", 1) for o in overrides)
-
-
 def run_gapref(env: str, spec: str, steps: int, seed: int, hidden: int, out: Path) -> dict:
-    import dataclasses
-
     from gapref.config import TrainConfig
+    from gapref.experiments.reproduce import parse_extra
     from gapref.train import run
 
-    method, overrides = parse_method(spec)
-    types = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
-    extra = {
-        k: (float(v) if "float" in str(types[k]) else int(v) if "int" in str(types[k]) else v)
-        for k, v in overrides.items()
-    }
+    method, *overrides = spec.split("@")
+    extra = parse_extra(overrides)
     cfg = TrainConfig(
         **extra,
         env=env,

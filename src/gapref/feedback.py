@@ -262,12 +262,7 @@ class FeedbackLoop:
             if self.discriminator is not None:
                 self._fit_discriminator()
             if stored:
-                counts = self.store.label_counts()
-                return self.fit_reward_model() | {
-                    "feedback/labels_total": stored,
-                    **{f"feedback/labels_{src}": c for src, c in counts.items()},
-                    "feedback/human_seconds": self.store.human_seconds(),
-                }
+                return self.fit_reward_model() | self.label_metrics()
         return {}
 
     def due(self, step: int) -> bool:
@@ -331,23 +326,22 @@ class FeedbackLoop:
             if self.discriminator is not None:
                 self._fit_discriminator()
             return self.fit_reward_model() | {"feedback/labels_total": self.labels_used}
+        fresh: list[Pair] | None = None
         if self.discriminator is None:
             wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
             self.ask_teacher(self._select(min(wanted, self.schedule.budget - self.labels_used)))
         else:
-            metrics |= self._gan_round()
-        metrics |= self.fit_reward_model()
-        counts = self.store.label_counts()
-        metrics |= {
-            "feedback/round": self.round_index + 1,
-            "feedback/labels_total": self.labels_used,
-            **{f"feedback/labels_{src}": c for src, c in counts.items()},
-            "feedback/human_seconds": self.store.human_seconds(),
-        }
+            # The GAN-test's fresh pairs serve the reward model's oracle accuracy too.
+            gan_metrics, fresh = self._gan_round()
+            metrics |= gan_metrics
+        metrics |= self.fit_reward_model(fresh)
+        metrics |= {"feedback/round": self.round_index + 1, **self.label_metrics()}
         self.round_index += 1
         return metrics
 
-    def _gan_round(self) -> dict[str, float | int | bool]:
+    def _gan_round(self) -> tuple[dict[str, float | int | bool], list[Pair]]:
+        """Who answers this round (module docstring); its metrics and the fresh pairs of its
+        GAN-test."""
         disc, router = self.discriminator, self.router
         assert disc is not None and router is not None
         human_before, finetune, coverage = router.human_used, False, float("nan")
@@ -385,13 +379,7 @@ class FeedbackLoop:
                     heldout = self._fit_discriminator()
                 finetune = True
 
-        fresh = sample_pairs(
-            self.buffer,
-            200,
-            self.cfg.segment_length,
-            self.rng,
-            self.cfg.query_window // self.buffer.n_envs,
-        )
+        fresh = self.fresh_pairs()
         return {
             "gan/oracle_accuracy": disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
             "gan/heldout_accuracy": heldout,
@@ -402,7 +390,7 @@ class FeedbackLoop:
             "gan/finetune": finetune,
             "gan/flagged_human_labels": len(self.flagged),
             "gan/temperature": disc.temperature,
-        }
+        }, fresh
 
     def _fit_discriminator(self, recent: int | None = None) -> float:
         """Fit on the human labels (the ``recent`` newest only, for a fine-tune); judge trust;
@@ -431,7 +419,26 @@ class FeedbackLoop:
             )
         return fit.heldout_accuracy
 
-    def fit_reward_model(self) -> dict[str, float]:
+    def fresh_pairs(self) -> list[Pair]:
+        """200 fresh pairs of recent segments, to measure accuracy against the oracle only."""
+        return sample_pairs(
+            self.buffer,
+            200,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+
+    def label_metrics(self) -> dict[str, float | int]:
+        """Labels used, labels by source and the human seconds spent, for the metrics row."""
+        counts = self.store.label_counts()
+        return {
+            "feedback/labels_total": self.labels_used,
+            **{f"feedback/labels_{src}": c for src, c in counts.items()},
+            "feedback/human_seconds": self.store.human_seconds(),
+        }
+
+    def fit_reward_model(self, fresh: list[Pair] | None = None) -> dict[str, float]:
         """Eq. 5 on the person's labels plus λ·eq. 6 on the discriminator's, then relabel."""
         data = self.store.labeled_pairs()
         if len(data) == 0:
@@ -445,14 +452,7 @@ class FeedbackLoop:
         fit = self.reward_model.fit(
             data, self.rng, self.cfg.reward_epochs, self.cfg.reward_batch, weights=weights
         )
-        fresh = sample_pairs(
-            self.buffer,
-            200,
-            self.cfg.segment_length,
-            self.rng,
-            self.cfg.query_window // self.buffer.n_envs,
-        )
-        oracle_accuracy = self.reward_model.oracle_accuracy(fresh)
+        oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
             *self.buffer.sample_obs_act(1024, torch.Generator().manual_seed(0))
         )

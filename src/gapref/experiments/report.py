@@ -235,6 +235,19 @@ def plot_learning_curve(rows: Sequence[Mapping[str, Any]], out_png: Path, title:
     return _save(fig, out_png)
 
 
+def _save_accuracy_plot(fig: Figure, ax: Any, ylabel: str, title: str, out_png: Path) -> Path:
+    """Finish an accuracy-vs-steps plot (y in [0, 1], a chance line at 0.5) and save it."""
+    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
 def plot_reward_accuracy(
     rows: Sequence[Mapping[str, Any]], out_png: Path, title: str
 ) -> Path | None:
@@ -264,15 +277,7 @@ def plot_reward_accuracy(
     for (steps, values), label, color in data:
         if len(steps):
             ax.plot(steps, values, color=color, marker="o", markersize=3, label=label)
-    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
-    ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("reward-model accuracy")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    return _save(fig, out_png)
+    return _save_accuracy_plot(fig, ax, "reward-model accuracy", title, out_png)
 
 
 def _flag(row: Mapping[str, Any], key: str) -> bool:
@@ -338,15 +343,7 @@ def plot_gan_test(rows: Sequence[Mapping[str, Any]], out_png: Path, title: str) 
     if len(asked_steps):
         # Above the lines (zorder 2), or a dot on the GAN-test line would be hidden by it.
         ax.scatter(asked_steps, asked_y, color="red", s=28, zorder=3, label="person asked")
-    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
-    ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("discriminator accuracy")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    return _save(fig, out_png)
+    return _save_accuracy_plot(fig, ax, "discriminator accuracy", title, out_png)
 
 
 # --------------------------------------------------------------------------------------
