@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -13,7 +17,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from gapref.config import ConfigError, TrainConfig, run_dir
+from gapref.config import ConfigError, TrainConfig, resume_config, run_dir
 from gapref.experiments.aggregate import (
     PAPER_HEADING,
     aggregate,
@@ -251,6 +255,83 @@ def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
     assert log.getvalue().count(": skipped (done)") == 2, log.getvalue()
     assert ": trained" not in log.getvalue()
     assert {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)} == metrics
+
+
+def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path: Path) -> None:
+    """kill -9 of the grid: its worker checkpoints and exits instead of training on unseen."""
+    args = ["--envs", "InvertedPendulum-v5", "--methods", "real-reward", "--seeds", "1"]
+    args += ["--steps", "3000", "--workers", "1", "--out", str(tmp_path / "grid")]
+    extra = ("num_envs=1", "learning_starts=100", "log_every=100", "eval_every=3000")
+    extra += ("eval_episodes=1", "checkpoint_every=100000")
+    grid = subprocess.Popen(
+        [sys.executable, "-m", "gapref.cli", "reproduce", *args, "--extra", *extra],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    cell = tmp_path / "grid" / "InvertedPendulum-v5" / "real-reward" / "s0"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and grid.poll() is None:
+        metrics = cell / "metrics.jsonl"
+        if metrics.exists() and '"sac/critic_loss"' in metrics.read_text():
+            break
+        time.sleep(0.05)
+    workers = subprocess.run(
+        ["pgrep", "-P", str(grid.pid)], capture_output=True, text=True, check=False
+    ).stdout.split()
+    assert grid.poll() is None and workers, "the cell finished before it could be killed"
+    os.kill(grid.pid, signal.SIGKILL)
+    grid.wait()
+
+    def alive(pid: str) -> bool:
+        try:
+            return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(alive(pid) for pid in workers):
+        time.sleep(0.1)
+    assert not any(alive(pid) for pid in workers), "the workers outlived their grid"
+    assert (cell / "checkpoints" / "latest.pt").exists()
+    assert cell_state(resume_config(cell)) == "partial"
+
+    cfg = ReproduceConfig(
+        envs="InvertedPendulum-v5",
+        methods="real-reward",
+        seeds=1,
+        steps=3000,
+        workers=1,
+        out=tmp_path / "grid",
+        extra=extra,
+    )
+    log = io.StringIO()
+    reproduce(cfg, console=Console(file=log, width=200))
+    assert "real-reward/s0: resumed and finished" in log.getvalue(), log.getvalue()
+    assert cell_state(cells(cfg)[0]) == "done"
+
+
+def test_a_run_directory_in_use_is_refused_with_one_sentence(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gapref.cli import main
+    from gapref.train import exclusive
+
+    cfg = ReproduceConfig(
+        envs="InvertedPendulum-v5", methods="real-reward", seeds=1, out=tmp_path, extra=TINY
+    )
+    reproduce(cfg, console=Console(file=io.StringIO()))
+    run = run_dir(cells(cfg)[0])
+    with exclusive(run):
+        busy = r"is in use by another gapref process \(pid \d+\)"
+        with pytest.raises(ConfigError, match=busy), exclusive(run):
+            pass
+        capsys.readouterr()
+        assert main(["train", "--resume", str(run)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("gapref: error: ") and "is in use by another gapref process" in err
+        assert err.count("\n") == 0, err
+    with exclusive(run):  # released with its holder
+        pass
 
 
 @pytest.mark.slow  # starts Ray: minutes on two cores; `pip install -e '.[ray]'`, `pytest -m slow`

@@ -39,6 +39,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
     out = run_dir(cfg)
     try:
         summary = run(cfg, resume=resume)
+    except ConfigError as err:  # another process trains in the same directory
+        return _fail(str(err))
     except NumericalError as err:
         return _fail(f"numerical fault: {err}", code=3)
     except StoreError as err:

@@ -9,8 +9,10 @@ evaluate the deterministic policy on the true reward
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import os
 import secrets
 import signal
 import threading
@@ -28,7 +30,15 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from gapref import checkpoint
-from gapref.config import Schedule, TrainConfig, resolve_schedule, run_dir, task_of, to_json
+from gapref.config import (
+    ConfigError,
+    Schedule,
+    TrainConfig,
+    resolve_schedule,
+    run_dir,
+    task_of,
+    to_json,
+)
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.experiments.report import write_report
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
@@ -162,12 +172,46 @@ def progress_bar(enabled: bool, total: int, console: Console) -> Iterator[Progre
         yield progress
 
 
+@contextmanager
+def exclusive(out: Path) -> Iterator[None]:
+    """Hold ``out/run.lock`` for as long as a process trains in ``out``.
+
+    A second process (a restarted grid while an old worker still runs, two ``--resume`` of
+    one run) would interleave its writes with the first's; it is refused with one sentence
+    instead. The lock is the kernel's (``flock``), so a killed process never leaves it held.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "run.lock").open("a+", encoding="utf-8") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "unknown"
+            raise ConfigError(
+                f"{out} is in use by another gapref process (pid {holder}); stop that "
+                f"process or wait for it to finish, then try again."
+            ) from None
+        lock.truncate(0)
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def run(cfg: TrainConfig, console: Console | None = None, resume: bool = False) -> RunSummary:
     """Train as ``cfg`` says, writing the run directory; ``cfg`` must have been validated.
 
     With ``resume``, the run continues from its newest complete checkpoint: every label in
     its store is kept and used, queries left pending are answered before new ones are made.
+    ConfigError (one sentence) if another process is training in the same directory.
     """
+    with exclusive(run_dir(cfg)):
+        return _train(cfg, console, resume)
+
+
+def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummary:
     console = console or Console(stderr=True)
     started = time.monotonic()
     schedule = resolve_schedule(cfg)

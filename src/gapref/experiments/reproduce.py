@@ -12,6 +12,8 @@ import concurrent.futures
 import json
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import types
 from collections import deque
@@ -238,11 +240,17 @@ def run_cell(cell: TrainConfig) -> str:
     out.mkdir(parents=True, exist_ok=True)
     with (out / "console.log").open("a", encoding="utf-8") as log:
         console = Console(file=log, width=100)
-        if state == "partial":
-            run(resume_config(out), console=console, resume=True)
-            return "resumed and finished"
-        run(cell, console=console)
-        return "trained"
+        try:
+            if state == "partial":
+                run(resume_config(out), console=console, resume=True)
+                return "resumed and finished"
+            run(cell, console=console)
+            return "trained"
+        except KeyboardInterrupt:
+            if _GRID_PARENT is not None and os.getppid() != _GRID_PARENT:
+                log.flush()
+                os._exit(130)  # the checkpoint is written; there is no grid left to tell
+            raise
 
 
 # --------------------------------------------------------------------------------------
@@ -266,13 +274,43 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
+#: The grid's process, in a local worker (None elsewhere), and how long a worker whose grid
+#: died may take to write its checkpoint before it exits regardless.
+_GRID_PARENT: int | None = None
+_ORPHAN_GRACE_SECONDS = 300.0
+
+
+def _stop_with_parent(parent: int) -> None:
+    """A worker's initializer: when the grid's process dies, stop as Ctrl-C would.
+
+    Without it, a grid killed with ``kill`` or ``kill -9`` leaves its workers training, and a
+    restarted grid would find them still writing in the cells it resumes. The worker gets
+    SIGINT instead, so its run writes a checkpoint and exits.
+    """
+
+    global _GRID_PARENT
+    _GRID_PARENT = parent
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(_ORPHAN_GRACE_SECONDS)  # a checkpoint is written in seconds
+        os._exit(130)
+
+    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
+
+
 class LocalBackend:
     """Worker processes on this machine (spawned: no forked torch or MuJoCo state)."""
 
     def __init__(self, cfg: ReproduceConfig) -> None:
         self.slots = cfg.workers or os.cpu_count() or 1
         self._pool = concurrent.futures.ProcessPoolExecutor(
-            max_workers=self.slots, mp_context=multiprocessing.get_context("spawn")
+            max_workers=self.slots,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_stop_with_parent,
+            initargs=(os.getpid(),),
         )
 
     def submit(self, cell: TrainConfig) -> concurrent.futures.Future[str]:
