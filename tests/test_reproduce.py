@@ -33,6 +33,7 @@ from gapref.experiments.reproduce import (
     plot,
     reproduce,
 )
+from procs import wait_for
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ENV = "Hopper-v5"
@@ -269,12 +270,8 @@ def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path
         stderr=subprocess.DEVNULL,
     )
     cell = tmp_path / "grid" / "InvertedPendulum-v5" / "real-reward" / "s0"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and grid.poll() is None:
-        metrics = cell / "metrics.jsonl"
-        if metrics.exists() and '"sac/critic_loss"' in metrics.read_text():
-            break
-        time.sleep(0.05)
+    metrics = cell / "metrics.jsonl"
+    wait_for(lambda: metrics.exists() and '"sac/critic_loss"' in metrics.read_text(), grid)
     workers = subprocess.run(
         ["pgrep", "-P", str(grid.pid)], capture_output=True, text=True, check=False
     ).stdout.split()

@@ -8,7 +8,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +18,7 @@ import torch
 from gapref import checkpoint
 from gapref.cli import main
 from gapref.metrics import truncate_metrics
+from procs import wait_for
 
 STEPS = 2400
 FLAGS = [
@@ -67,17 +67,6 @@ def start(run: Path) -> subprocess.Popen[bytes]:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-
-
-def wait_for(
-    condition: Callable[[], bool], proc: subprocess.Popen[bytes], timeout: float = 120
-) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and proc.poll() is None:
-        if condition():
-            return True
-        time.sleep(0.002)
-    return False
 
 
 def label_count(run: Path) -> int:
