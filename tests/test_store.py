@@ -284,3 +284,40 @@ def test_label_survives_a_crash(tmp_path: Path, rng: np.random.Generator) -> Non
         assert store.query(q).status == "answered"
         assert store.labeled_pairs().p.tolist() == [0.0]
         assert store.human_seconds() == pytest.approx(1.5)
+
+
+OUTSIDE_READER = """
+import sqlite3, sys
+path = sys.argv[1]
+for uri in (f"file:{path}?mode=ro", f"file:{path}?mode=rw"):
+    conn = sqlite3.connect(uri, uri=True)
+    conn.execute("SELECT COUNT(*) FROM labels").fetchone()
+    conn.close()  # it must not believe it is the last connection and remove the WAL
+"""
+
+
+def test_an_outside_reader_beside_two_stores_of_one_process_loses_no_label(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    # Issue K: the trainer and its page's thread each held the store; an outside reader's close
+    # then checkpointed and unlinked the WAL that the trainer went on committing into.
+    path = tmp_path / "prefs.sqlite"
+    with PreferenceStore(path) as store:
+        seg1, seg2 = store.add_segments([make_segment(rng), make_segment(rng)])
+        queries = store.add_queries([(seg1, seg2)] * 6, round=0)
+    child = textwrap.dedent(f"""
+        import os, subprocess, sys
+        from gapref.store import PreferenceStore
+        from gapref.types import Label
+        trainer = PreferenceStore({str(path)!r})
+        page = PreferenceStore({str(path)!r})  # the labeling page's thread, same process
+        for i, q in enumerate({queries!r}):
+            reader = subprocess.run([sys.executable, "-c", {OUTSIDE_READER!r}, {str(path)!r}])
+            assert reader.returncode == 0
+            store = trainer if i % 2 else page
+            assert store.answer(q, Label(p=1.0, source="human", seconds=1.0, labeler="ann"))
+        os._exit(0)  # as if killed: no close, no checkpoint
+    """)
+    result = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert len(label_rows(path)) == len(queries)

@@ -14,7 +14,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from gapref.store import PreferenceStore
-from gapref.types import Segment
+from gapref.types import Label, Segment
 from gapref.web.app import create_app, run_in_thread, serve, stop
 
 H, OBS, ACT, STATE = 5, 3, 2, 4
@@ -116,6 +116,62 @@ def test_undo_of_a_never_answered_query_is_a_conflict(client: TestClient, run_di
     assert response.status_code == 409
     assert "query 3" in response.json()["detail"]
     assert label_rows(run_dir) == []
+
+
+@pytest.mark.parametrize("source", ["discriminator", "oracle", "simulated_human"])
+def test_undo_of_a_machine_label_is_refused_and_changes_nothing(
+    client: TestClient, app: FastAPI, run_dir: Path, source: str
+) -> None:
+    store_of(app).answer(1, Label(p=1.0, source=source))
+    before = label_rows(run_dir)
+    response = client.post("/api/undo", json={"query_id": 1, "labeler": "Ada"}, headers=AUTH)
+    assert response.status_code == 409
+    detail = response.json()["detail"]
+    assert "query 1" in detail and "only a person's own answers can be undone" in detail
+    assert label_rows(run_dir) == before
+    assert store_of(app).query(1).status == "answered"
+
+
+def test_undo_of_another_persons_answer_is_refused(client: TestClient, run_dir: Path) -> None:
+    assert answer(client, 1, labeler="Ada").status_code == 200
+    response = client.post("/api/undo", json={"query_id": 1, "labeler": "Bob"}, headers=AUTH)
+    assert response.status_code == 409
+    assert response.json()["detail"] == (
+        "query 1 was answered by 'Ada', not by 'Bob'; only the person who gave an answer can "
+        "undo it."
+    )
+    assert [r[6] for r in label_rows(run_dir)] == [1]
+
+
+def test_a_full_disk_is_507_in_one_sentence_and_keeps_earlier_answers(
+    client: TestClient, app: FastAPI, run_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert answer(client, 1).status_code == 200
+    store = store_of(app)
+    real = store._conn
+
+    class FullDisk:
+        """The store's connection, but every COMMIT fails as SQLite does on a full disk."""
+
+        in_transaction = False
+
+        def execute(self, sql: str, *args: object) -> object:
+            if sql == "COMMIT":
+                self.in_transaction = real.in_transaction
+                raise sqlite3.OperationalError("database or disk is full")
+            return real.execute(sql, *args)
+
+    full = FullDisk()
+    monkeypatch.setattr(store, "_conn", full)
+    monkeypatch.setattr(sqlite3.OperationalError, "sqlite_errorname", "SQLITE_FULL", raising=False)
+    response = answer(client, 2)
+    assert response.status_code == 507
+    detail = response.json()["detail"]
+    assert "the disk is full" in detail and "prefs.sqlite" in detail and "answer again" in detail
+    monkeypatch.setattr(store, "_conn", real)
+    assert not real.in_transaction  # rolled back whole
+    assert [r[1] for r in label_rows(run_dir)] == [1]
+    assert answer(client, 2).status_code == 200  # space is back: the store works on
 
 
 def test_unknown_query_is_not_found(client: TestClient, run_dir: Path) -> None:

@@ -4,17 +4,29 @@ This is the one contract between the trainer and the labeling web page, and the 
 that touches SQL. A person's labels are the most precious data of a run, so every label is
 committed in its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer`
 returns, and no label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
+
+Safe with other readers and writers (issue K). SQLite's locks are POSIX advisory locks, which
+belong to the process and are all dropped when *any* descriptor of the file is closed in it
+("How To Corrupt An SQLite Database File", section 2.2). A process that lost its locks looks
+absent to others: an outside ``sqlite3 prefs.sqlite`` then checkpoints and unlinks the WAL on
+close while this process goes on committing into the unlinked file. So nothing here opens the
+database file except through SQLite (the file's kind is SQLite's own verdict, not a peek at
+its header), and a process keeps one store per run (the trainer hands its store to the page's
+thread). Other processes (``gapref label``, ``gapref export``, a notebook, the ``sqlite3``
+shell) may open the file at any time.
 """
 
 from __future__ import annotations
 
+import datetime
+import errno
 import io
 import math
 import numbers
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +42,6 @@ TARGETS = ("human", "machine")
 QUERY_STATUSES = ("pending", "answered")
 MAX_LABELER_CHARS = 100
 
-_SQLITE_HEADER = b"SQLite format 3\x00"
 _SCHEMA = (
     "CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT)",
     """CREATE TABLE IF NOT EXISTS segments(
@@ -51,6 +62,28 @@ _SCHEMA = (
 
 class StoreError(Exception):
     """A file that cannot be used as a gapref preference store."""
+
+
+class UndoRefused(Exception):
+    """An undo that would reopen an answer the caller may not take back (the message says why)."""
+
+
+#: The columns of :meth:`PreferenceStore.label_history`, in order.
+HISTORY_COLUMNS = (
+    "label_id",
+    "query_id",
+    "round",
+    "target",
+    "seg1",
+    "seg2",
+    "p",
+    "source",
+    "seconds",
+    "labeler",
+    "active",
+    "created",
+    "created_utc",
+)
 
 
 @dataclass(frozen=True)
@@ -116,6 +149,16 @@ def _insert(conn: sqlite3.Connection, sql: str, params: tuple) -> int:
     return int(row_id)
 
 
+def _as_os_error(err: sqlite3.OperationalError, path: Path) -> OSError | None:
+    """SQLite's "disk is full" and I/O errors as the OSError they are; None for others."""
+    name = getattr(err, "sqlite_errorname", "")
+    if name == "SQLITE_FULL":
+        return OSError(errno.ENOSPC, "the disk is full", str(path))
+    if name.startswith("SQLITE_IOERR"):
+        return OSError(errno.EIO, f"a write failed ({err})", str(path))
+    return None
+
+
 def _query_from_row(row: tuple) -> Query:
     return Query(int(row[0]), int(row[1]), int(row[2]), int(row[3]), str(row[4]), str(row[5]))
 
@@ -127,24 +170,40 @@ class PreferenceStore:
     lock for its whole body, so each call sees and leaves a consistent store.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, readonly: bool = False) -> None:
         """Create the store at ``path`` (and its parent folder), or open an existing one.
+
+        Args:
+            readonly: open an existing store for reading only (``gapref export``): nothing
+                is created or written, and a missing file is an error.
 
         Raises:
             StoreError: if ``path`` holds something that is not a gapref store (never
                 overwritten), is unreadable, or has a newer schema than this gapref knows.
         """
         self.path = Path(path)
+        self.readonly = readonly
         self._lock = threading.Lock()
         if self.path.is_dir():
             raise StoreError(f"{self.path} is a directory; pass a path to a .sqlite file.")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._check_header()
+        if readonly and not self.path.is_file():
+            raise StoreError(f"{self.path} does not exist; pass the store of a gapref run.")
+        if not readonly:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             # Autocommit mode: transactions are opened explicitly by _transaction().
-            self._conn = sqlite3.connect(
-                self.path, check_same_thread=False, isolation_level=None, timeout=30.0
-            )
+            if readonly:
+                self._conn = sqlite3.connect(
+                    self.path.resolve().as_uri() + "?mode=ro",
+                    uri=True,
+                    check_same_thread=False,
+                    isolation_level=None,
+                    timeout=30.0,
+                )
+            else:
+                self._conn = sqlite3.connect(
+                    self.path, check_same_thread=False, isolation_level=None, timeout=30.0
+                )
         except sqlite3.Error as err:
             raise StoreError(
                 f"{self.path} could not be opened ({err}); pass a readable path."
@@ -152,23 +211,26 @@ class PreferenceStore:
         try:
             # Checked before any PRAGMA or CREATE, which would write into a foreign file.
             self._check_not_foreign()
-            self._conn.execute("PRAGMA journal_mode=WAL")
-            self._conn.execute("PRAGMA synchronous=FULL")
-            self._conn.execute("PRAGMA foreign_keys=ON")
-            with self._transaction():
-                for statement in _SCHEMA:
-                    self._conn.execute(statement)
-                self._conn.executemany(
-                    "INSERT OR IGNORE INTO meta(key, value) VALUES (?, ?)",
-                    [("app", "gapref"), ("schema_version", str(SCHEMA_VERSION))],
-                )
+            if not readonly:
+                self._conn.execute("PRAGMA journal_mode=WAL")
+                self._conn.execute("PRAGMA synchronous=FULL")
+                self._conn.execute("PRAGMA foreign_keys=ON")
+                with self._transaction():
+                    for statement in _SCHEMA:
+                        self._conn.execute(statement)
+                    self._conn.executemany(
+                        "INSERT OR IGNORE INTO meta(key, value) VALUES (?, ?)",
+                        [("app", "gapref"), ("schema_version", str(SCHEMA_VERSION))],
+                    )
+            elif "labels" not in self._tables():
+                raise self._not_a_store("no labels table")
         except sqlite3.DatabaseError as err:
             self._conn.close()
             raise StoreError(
                 f"{self.path} is unreadable or corrupt ({err}); pass a new path or restore "
                 "the file from a backup."
             ) from err
-        except StoreError:
+        except (StoreError, OSError):
             self._conn.close()
             raise
 
@@ -178,26 +240,14 @@ class PreferenceStore:
             "store of a gapref run."
         )
 
-    def _check_header(self) -> None:
-        """Refuse a non-empty file that is not SQLite at all, without opening it as one."""
-        if not self.path.exists():
-            return
-        try:
-            with self.path.open("rb") as file:
-                header = file.read(len(_SQLITE_HEADER))
-        except OSError as err:
-            raise StoreError(
-                f"{self.path} could not be read ({err}); pass a readable path."
-            ) from err
-        if header and header != _SQLITE_HEADER:
-            raise self._not_a_store("not a SQLite database")
-
     def _check_not_foreign(self) -> None:
         """Refuse a SQLite file made by something else, or by a newer gapref."""
-        tables = {
-            row[0]
-            for row in self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
-        }
+        try:
+            tables = self._tables()
+        except sqlite3.DatabaseError as err:
+            if getattr(err, "sqlite_errorname", "") == "SQLITE_NOTADB":
+                raise self._not_a_store("not a SQLite database") from None
+            raise
         if not tables:
             return  # A new (or empty) database: nothing to overwrite.
         if "meta" not in tables:
@@ -214,17 +264,35 @@ class PreferenceStore:
                 f"{SCHEMA_VERSION} this gapref reads; open it with a newer gapref."
             )
 
+    def _tables(self) -> set[str]:
+        rows = self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+        return {row[0] for row in rows}
+
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
-        # IMMEDIATE takes the write lock up front, so a second process (a separate web
-        # server) waits instead of failing halfway through a read-then-write.
-        self._conn.execute("BEGIN IMMEDIATE")
+        """One write transaction: committed whole, or rolled back whole (a full disk too).
+
+        A full disk or a failed write is raised as OSError naming the file, the exception the
+        rest of gapref answers with "free space, then --resume".
+        """
+        if self.readonly:
+            raise StoreError(f"{self.path} is open read-only; nothing can be written to it.")
         try:
-            yield self._conn
-        except BaseException:
-            self._conn.execute("ROLLBACK")
-            raise
-        self._conn.execute("COMMIT")
+            # IMMEDIATE takes the write lock up front, so a second process (a separate web
+            # server) waits instead of failing halfway through a read-then-write.
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._conn
+                self._conn.execute("COMMIT")
+            except BaseException:
+                if self._conn.in_transaction:  # a failed COMMIT leaves it open
+                    self._conn.execute("ROLLBACK")
+                raise
+        except sqlite3.OperationalError as err:
+            converted = _as_os_error(err, self.path)
+            if converted is None:
+                raise
+            raise converted from err
 
     def _require(self, table: str, row_id: int) -> None:
         """Raise KeyError unless ``table`` (segments or queries) has a row ``row_id``."""
@@ -430,24 +498,72 @@ class PreferenceStore:
             for q, p, src, sec, who in rows
         }
 
-    def undo(self, query_id: int) -> bool:
+    def undo(
+        self,
+        query_id: int,
+        sources: Collection[str] | None = None,
+        labeler: str | None = None,
+    ) -> bool:
         """Deactivate the query's active label (kept as history) and reopen the query.
+
+        Args:
+            sources: undo only a label from one of these sources (the page passes
+                ``("human",)``: a machine's or a simulated person's label is not the page's
+                to take back); None allows any.
+            labeler: undo only a label this labeler gave; None allows anyone's.
 
         Returns:
             False if the query had no active label to undo.
 
         Raises:
             KeyError: if ``query_id`` is not in the store.
+            UndoRefused: if the active label's source or labeler is not the allowed one
+                (nothing is written).
         """
         with self._lock, self._transaction() as conn:
             self._require("queries", query_id)
-            undone = conn.execute(
-                "UPDATE labels SET active = 0 WHERE query_id = ? AND active = 1", (int(query_id),)
-            ).rowcount
-            if undone == 0:
+            row = conn.execute(
+                "SELECT id, source, labeler FROM labels WHERE query_id = ? AND active = 1",
+                (int(query_id),),
+            ).fetchone()
+            if row is None:
                 return False
+            label_id, source, who = int(row[0]), str(row[1]), row[2] or ""
+            if sources is not None and source not in sources:
+                raise UndoRefused(
+                    f"query {query_id} was answered by the {source.replace('_', ' ')} teacher, "
+                    "not by a person on the labeling page; only a person's own answers can be "
+                    "undone."
+                )
+            if labeler is not None and who != labeler:
+                raise UndoRefused(
+                    f"query {query_id} was answered by {who!r}, not by {labeler!r}; only the "
+                    "person who gave an answer can undo it."
+                )
+            conn.execute("UPDATE labels SET active = 0 WHERE id = ?", (label_id,))
             conn.execute("UPDATE queries SET status = 'pending' WHERE id = ?", (int(query_id),))
             return True
+
+    def label_history(self) -> list[dict[str, object]]:
+        """Every label row ever written, undone ones included, oldest first.
+
+        Each row has the keys of :data:`HISTORY_COLUMNS`. Read in one statement, so it is one
+        consistent snapshot even while a trainer and the page write (WAL readers never block
+        writers nor see half a transaction).
+        """
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT l.id, l.query_id, q.round, q.target, q.seg1, q.seg2, l.p, l.source,"
+                " l.seconds, l.labeler, l.active, l.created FROM labels l"
+                " JOIN queries q ON q.id = l.query_id ORDER BY l.id"
+            ).fetchall()
+        history = []
+        for row in rows:
+            created = float(row[11])
+            utc = datetime.datetime.fromtimestamp(created, tz=datetime.UTC)
+            values = (*row[:10], bool(row[10]), created, utc.isoformat(timespec="milliseconds"))
+            history.append(dict(zip(HISTORY_COLUMNS, values, strict=True)))
+        return history
 
     def labeled_pairs(self, sources: Iterable[str] | None = None) -> LabeledPairs:
         """Return the trainable labels (active, comparable) in label order.

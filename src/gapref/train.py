@@ -103,15 +103,22 @@ def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
     )
 
 
-def start_labeling_page(cfg: TrainConfig, out: Path, console: Console) -> Any:
-    """Serve the labeling page beside training, in a thread; prints its URL."""
+def start_labeling_page(
+    cfg: TrainConfig, out: Path, store: PreferenceStore, console: Console
+) -> tuple[Any, threading.Thread]:
+    """Serve the labeling page beside training, in a thread; prints its URL.
+
+    The page's thread uses the trainer's own store: one store per process (gapref.store).
+    """
     from gapref.web.app import page_url, run_in_thread  # FastAPI only for web runs
 
     token = secrets.token_urlsafe(16)
-    server, _ = run_in_thread(out, cfg.host, cfg.port, token, task_of(cfg), cfg.allow_remote)
+    server, thread = run_in_thread(
+        out, cfg.host, cfg.port, token, task_of(cfg), cfg.allow_remote, store=store
+    )
     console.print(f"Label at {page_url(cfg.host, cfg.port, token)}")
     write_status(out, phase="training", env_step=0, steps=cfg.steps)
-    return server
+    return server, thread
 
 
 def sac_config(cfg: TrainConfig) -> SACConfig:
@@ -244,7 +251,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     feedback: FeedbackLoop | None = None
     reward_model: RewardModel | None = None
     stop = StopRequest()
-    server = None
+    page: tuple[Any, threading.Thread] | None = None  # the labeling page's server, thread
     if schedule.uses_preferences:
         reward_model = RewardModel(
             obs_dim, act_dim, schedule.ensemble_size, cfg.reward_hidden, cfg.reward_lr, device
@@ -252,7 +259,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         teacher: OracleTeacher | WebTeacher
         if schedule.teacher == "web":
             teacher = WebTeacher(cfg.env, out, store, console, should_stop=lambda: stop.requested)
-            server = start_labeling_page(cfg, out, console)
+            page = start_labeling_page(cfg, out, store, console)
         else:
             teacher = make_teacher(
                 schedule.teacher,  # type: ignore[arg-type]
@@ -436,7 +443,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
                 check_finite(row, step)
                 logger.log(step, row)
-                if server is not None:
+                if page is not None:
                     write_status(out, phase="training", env_step=step, steps=cfg.steps)
                 counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
@@ -459,9 +466,11 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     torch.save(policy_state() | {"step": step}, out / "checkpoints" / "final.pt")
     counts = store.label_counts()
     human_seconds = store.human_seconds()
-    if server is not None:
+    if page is not None:
         write_status(out, phase="finished", env_step=step, steps=cfg.steps, needed=0)
-        server.should_exit = True
+        from gapref.web.app import stop as stop_page
+
+        stop_page(*page)  # before the store closes: no answer in flight meets a closed store
     store.close()
     wall = time.monotonic() - started
     logger.log(step, {"done": True, "wall_seconds": wall})

@@ -36,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
 from gapref.config import is_loopback
-from gapref.store import MAX_LABELER_CHARS, PreferenceStore
+from gapref.store import MAX_LABELER_CHARS, PreferenceStore, UndoRefused
 from gapref.types import Label
 
 STATIC_DIR = Path(__file__).parent / "static"
@@ -148,11 +148,15 @@ def _token_matches(given: str, token: str) -> bool:
     return secrets.compare_digest(given.encode(), token.encode())
 
 
-def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
+def create_app(
+    run_dir: Path, token: str, task: str, store: PreferenceStore | None = None
+) -> FastAPI:
     """The labeling app for the run in ``run_dir``, answering only calls that carry ``token``.
 
-    The store is opened now (so a bad store fails here, with its own sentence) and closed
-    when the app shuts down; an app serves once.
+    ``store``: the run's store when this process already holds it (the trainer serving the
+    page from a thread): one store per process, see :mod:`gapref.store`. Otherwise the store
+    is opened now (so a bad store fails here, with its own sentence) and closed when the app
+    shuts down; an app serves once.
 
     Raises:
         ValueError: if ``run_dir`` is not a folder or ``token`` is empty.
@@ -165,7 +169,9 @@ def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
         )
     if not token:
         raise ValueError("the token is empty; pass a token (or None to serve() for a new one).")
-    store = PreferenceStore(run_dir / "prefs.sqlite")
+    owns_store = store is None
+    if store is None:
+        store = PreferenceStore(run_dir / "prefs.sqlite")
     clips = run_dir / "clips"
 
     @contextlib.asynccontextmanager
@@ -173,7 +179,8 @@ def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
         try:
             yield
         finally:
-            store.close()  # every answer was committed as it arrived
+            if owns_store:  # the trainer closes its own
+                store.close()  # every answer was committed as it arrived
 
     # No /docs: the API is the page's, and every route but the page needs the token anyway.
     app = FastAPI(
@@ -195,6 +202,18 @@ def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
             if not _token_matches(given, token):
                 return JSONResponse({"detail": _WRONG_TOKEN}, status_code=403)
         return await call_next(request)
+
+    @app.exception_handler(OSError)
+    async def disk_trouble(request: Request, exc: OSError) -> JSONResponse:
+        # The store turns a full disk into OSError; the transaction was rolled back whole.
+        where = exc.filename or run_dir
+        return JSONResponse(
+            {
+                "detail": f"the answer was not stored: {exc.strerror or exc} at {where}; free "
+                "space there, then answer again (every earlier answer is kept)."
+            },
+            status_code=507,
+        )
 
     @app.exception_handler(RequestValidationError)
     async def one_sentence(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -286,11 +305,17 @@ def create_app(run_dir: Path, token: str, task: str) -> FastAPI:
 
     @app.post("/api/undo")
     def undo(body: UndoBody) -> dict[str, Any]:
-        """Reopen the query: its answer stays in the store as inactive history."""
+        """Reopen the person's own answer: it stays in the store as inactive history.
+
+        A machine's or a simulated person's label, or another person's answer, is refused
+        with 409: the page may take back only what this person gave on it.
+        """
         try:
-            reopened = store.undo(body.query_id)
+            reopened = store.undo(body.query_id, sources=("human",), labeler=body.labeler)
         except KeyError:
             raise unknown_query(body.query_id) from None
+        except UndoRefused as err:
+            raise HTTPException(409, str(err)) from None
         if not reopened:
             raise HTTPException(409, f"query {body.query_id} has no answer to undo.")
         return {"reopened": True, "query_id": body.query_id}
@@ -352,10 +377,12 @@ def run_in_thread(
     task: str = "",
     allow_remote: bool = False,
     start_timeout: float = 10.0,
+    store: PreferenceStore | None = None,
 ) -> tuple[uvicorn.Server, threading.Thread]:
     """Serve the labeling page from a daemon thread; returns once it accepts connections.
 
-    Stop it with :func:`stop` (or ``server.should_exit = True``).
+    Pass the process's ``store`` when it holds the run's store already (see
+    :func:`create_app`). Stop it with :func:`stop` (or ``server.should_exit = True``).
 
     Raises:
         ValueError: if ``host`` is not loopback and ``allow_remote`` is False.
@@ -363,7 +390,7 @@ def run_in_thread(
     """
     _check_host(host, allow_remote)
     token = token or secrets.token_urlsafe(16)
-    app = create_app(Path(run_dir), token, task)
+    app = create_app(Path(run_dir), token, task, store)
     server = _ThreadServer(uvicorn.Config(app, host=host, port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, name="gapref-labeling-page", daemon=True)
     thread.start()
