@@ -1,4 +1,4 @@
-"""The ``gapref`` command: ``gapref train`` and ``gapref eval``.
+"""The ``gapref`` command: ``train``, ``label``, ``eval``, ``export``, ``reproduce``, ``plot``.
 
 Bad values a user can give are caught here, at the edge, and answered with one sentence on
 stderr and exit status 2; nothing is written for a rejected command.
@@ -15,6 +15,7 @@ import tyro
 from gapref.config import (
     ConfigError,
     EvalConfig,
+    ExportConfig,
     LabelConfig,
     TrainConfig,
     check_host,
@@ -132,6 +133,24 @@ def label(cfg: LabelConfig) -> int:
     return 0
 
 
+def export(cfg: ExportConfig) -> int:
+    from gapref.export import check_export, export_labels
+    from gapref.store import StoreError
+
+    fmt = check_export(cfg.run, cfg.out, cfg.format, cfg.overwrite)
+    try:
+        summary = export_labels(cfg.run, cfg.out, fmt)
+    except StoreError as err:
+        return _fail(str(err))
+    except OSError as err:
+        return _fail(f"cannot write {err.filename or cfg.out} ({err.strerror or err}).")
+    print(
+        f"wrote {summary.labels} labels ({summary.active} active, the rest undone) of "
+        f"{cfg.run} to {summary.path} ({fmt})"
+    )
+    return 0
+
+
 def reproduce_grid(cfg: ReproduceConfig) -> int:
     from gapref.experiments.reproduce import CellsFailed, reproduce
 
@@ -164,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             "train": TrainConfig,
             "label": LabelConfig,
             "eval": EvalConfig,
+            "export": ExportConfig,
             "reproduce": ReproduceConfig,
             "plot": PlotConfig,
         },
@@ -185,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             return reproduce_grid(cfg)
         if isinstance(cfg, PlotConfig):
             return plot_grid(cfg)
+        if isinstance(cfg, ExportConfig):
+            return export(cfg)
         return evaluate(cfg)
     except ConfigError as err:
         return _fail(str(err))

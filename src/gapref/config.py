@@ -563,3 +563,17 @@ class EvalConfig:
     """Checkpoint name under RUN/checkpoints (without .pt)."""
     video: Path | None = None
     """Also write an MP4 of the first episode here, to watch what was learned."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Copy a run's labels to a file, safe while the run trains (no need to open the store)."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory of a gapref train run (finished or still training)."""
+    out: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")]
+    """File to write: every label with its query, segments' ids, source, seconds, labeler, time."""
+    format: str = "auto"
+    """jsonl (JSON Lines), csv, or auto: from OUT's suffix (.jsonl or .csv)."""
+    overwrite: bool = False
+    """Replace OUT if it exists (it is replaced whole, never half-written)."""

@@ -1,0 +1,147 @@
+"""`gapref export RUN OUT`: every label as JSON Lines or CSV, consistent while others write."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sqlite3
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gapref.cli import main
+from gapref.store import HISTORY_COLUMNS, PreferenceStore
+from gapref.types import Label, Segment
+
+
+def make_run(tmp_path: Path, queries: int) -> tuple[Path, list[int]]:
+    """A run folder whose store holds ``queries`` pending human queries."""
+    rng = np.random.default_rng(0)
+    run = tmp_path / "run"
+    segment = Segment(
+        rng.standard_normal((4, 3)).astype(np.float32),
+        rng.standard_normal((4, 2)).astype(np.float32),
+        np.zeros(4, np.float32),
+        np.zeros((4, 5)),
+    )
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        seg1, seg2 = store.add_segments([segment, segment])
+        ids = store.add_queries([(seg1, seg2)] * queries, round=0)
+    return run, ids
+
+
+def test_jsonl_and_csv_hold_every_label_with_its_history(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run, (q1, q2, q3) = make_run(tmp_path, 3)
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        store.answer(q1, Label(p=1.0, source="human", seconds=3.5, labeler="ann"))
+        store.answer(q2, Label(p=None, source="human", seconds=9.0, labeler="bob"))
+        store.undo(q1)
+        store.answer(q1, Label(p=0.0, source="human", seconds=2.0, labeler="ann"))
+        store.answer(q3, Label(p=0.5, source="discriminator"))
+
+    assert main(["export", str(run), str(tmp_path / "labels.jsonl")]) == 0
+    assert "wrote 4 labels (3 active" in capsys.readouterr().out
+    rows = [json.loads(x) for x in (tmp_path / "labels.jsonl").read_text().splitlines()]
+    assert [tuple(r) for r in rows] == [HISTORY_COLUMNS] * 4
+    assert [(r["query_id"], r["p"], r["source"], r["labeler"], r["active"]) for r in rows] == [
+        (q1, 1.0, "human", "ann", False),
+        (q2, None, "human", "bob", True),
+        (q1, 0.0, "human", "ann", True),
+        (q3, 0.5, "discriminator", "", True),
+    ]
+    assert rows[0]["seconds"] == 3.5 and (rows[0]["seg1"], rows[0]["seg2"]) == (1, 2)
+    assert rows[0]["created_utc"].endswith("+00:00")
+
+    assert main(["export", str(run), str(tmp_path / "labels.csv")]) == 0
+    with (tmp_path / "labels.csv").open(newline="") as file:
+        table = list(csv.DictReader(file))
+    assert [r["p"] for r in table] == ["1.0", "", "0.0", "0.5"]
+    assert [r["active"] for r in table] == ["False", "True", "True", "True"]
+
+
+WRITER = """
+import sys
+from gapref.store import PreferenceStore
+from gapref.types import Label
+store = PreferenceStore(sys.argv[1])
+for i, q in enumerate(range(1, int(sys.argv[2]) + 1)):
+    store.answer(q, Label(p=1.0, source="human", seconds=float(i), labeler="ann"))
+    if i == 10:
+        print("started", flush=True)
+"""
+
+
+def test_an_export_while_another_process_writes_is_a_consistent_snapshot(tmp_path: Path) -> None:
+    run, ids = make_run(tmp_path, 400)
+    writer = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(WRITER), str(run / "prefs.sqlite"), str(len(ids))],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert writer.stdout is not None and writer.stdout.readline().strip() == "started"
+    sizes = []
+    for k in range(6):
+        out = tmp_path / f"copy{k}.jsonl"
+        assert main(["export", str(run), str(out)]) == 0
+        rows = [json.loads(x) for x in out.read_text().splitlines()]
+        # A snapshot: a prefix of the writer's labels, none half-written, none skipped.
+        assert [r["label_id"] for r in rows] == list(range(1, len(rows) + 1))
+        assert [r["seconds"] for r in rows] == [float(i) for i in range(len(rows))]
+        sizes.append(len(rows))
+    assert writer.wait(timeout=120) == 0
+    assert sizes == sorted(sizes) and sizes[0] > 10
+    final = tmp_path / "final.csv"
+    assert main(["export", str(run), str(final)]) == 0
+    assert len(final.read_text().splitlines()) == len(ids) + 1  # the header, then every label
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["{tmp}/nothing", "{tmp}/out.csv"], "run directory {tmp}/nothing does not exist"),
+        (["{tmp}", "{tmp}/out.csv"], "holds no prefs.sqlite"),
+        (["{run}", "{tmp}/out.txt"], "cannot be told from its suffix '.txt'"),
+        (["{run}", "{tmp}/out"], "suffix '(none)'"),
+        (["{run}", "{tmp}/out.csv", "--format", "xml"], "--format 'xml' is not accepted"),
+        (["{run}", "{tmp}"], "is a directory"),
+        (["{run}", "{tmp}/missing/out.csv"], "the folder {tmp}/missing does not exist"),
+        (["{run}", "{tmp}/exists.csv"], "exists; pass --overwrite"),
+        (["{run}", "{run}/prefs.sqlite", "--format", "csv", "--overwrite"], "would replace"),
+    ],
+)
+def test_bad_exports_are_one_sentence_and_write_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+) -> None:
+    run, _ = make_run(tmp_path, 1)
+    (tmp_path / "exists.csv").write_text("keep me\n")
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    store_bytes = (run / "prefs.sqlite").read_bytes()
+    fill = {"tmp": str(tmp_path), "run": str(run)}
+    assert main(["export", *(a.format(**fill) for a in args)]) == 2
+    err = capsys.readouterr().err
+    assert needle.format(**fill) in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+    assert (tmp_path / "exists.csv").read_text() == "keep me\n"
+    assert (run / "prefs.sqlite").read_bytes() == store_bytes
+
+
+def test_a_foreign_database_is_refused_unchanged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    with sqlite3.connect(run / "prefs.sqlite") as conn:
+        conn.execute("CREATE TABLE notes(text TEXT)")
+    before = (run / "prefs.sqlite").read_bytes()
+    assert main(["export", str(run), str(tmp_path / "out.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "not a gapref preference store" in err and "Traceback" not in err
+    assert (run / "prefs.sqlite").read_bytes() == before
+    assert not (tmp_path / "out.csv").exists()
