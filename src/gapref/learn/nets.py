@@ -1,0 +1,94 @@
+"""Small flax (linen) networks shared by SAC, the reward model and the discriminator.
+
+An ensemble of ``n`` MLPs is one module whose parameters carry a leading ``[n]`` axis
+(``nn.vmap`` over :class:`MLP`): XLA evaluates every layer of all members as one batched
+matmul, so the twin critics cost one call per layer, not two.
+
+Initialisation follows torch's ``nn.Linear`` default, kernel and bias uniform in
+``±1/sqrt(fan_in)``, rather than flax's lecun-normal kernel with zero bias. The two differ by
+a factor sqrt(3) in the kernel's scale and in whether biases start at zero; neither is known
+to learn better for SAC on MuJoCo (SB3, CleanRL and this repo's torch learner use the torch
+default; SBX and CleanRL's JAX port the flax one). We keep the torch default so that the
+JAX port starts from the same distribution as the torch SAC whose learning curves are in
+``docs/results.md``: a difference between the two is then the port's, not the init's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+def torch_uniform_init(fan_in: int) -> nn.initializers.Initializer:
+    """``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``: torch ``nn.Linear``'s kernel and bias init."""
+    bound = 1.0 / float(fan_in) ** 0.5
+
+    def init(key: jax.Array, shape: Sequence[int], dtype: jnp.dtype = jnp.float32) -> jax.Array:
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init  # type: ignore[return-value]
+
+
+class Dense(nn.Module):
+    """Affine layer ``[..., in] -> [..., features]`` with torch's default initialisation.
+
+    flax's ``nn.Dense`` hands its bias initialiser only the bias shape, so it cannot draw a
+    bias scaled by ``fan_in``; this layer can.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        fan_in = x.shape[-1]
+        init = torch_uniform_init(fan_in)
+        kernel = self.param("kernel", init, (fan_in, self.features))
+        bias = self.param("bias", init, (self.features,))
+        return x @ kernel + bias
+
+
+class MLP(nn.Module):
+    """ReLU MLP: ``x`` ``[..., in]`` -> ``[..., out_dim]`` (no activation on the output)."""
+
+    hidden: Sequence[int]
+    """Hidden layer sizes."""
+    out_dim: int
+    """Output size."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for size in self.hidden:
+            x = nn.relu(Dense(size)(x))
+        return Dense(self.out_dim)(x)
+
+
+class EnsembleMLP(nn.Module):
+    """``n`` independent ReLU MLPs of one shape, evaluated in one pass.
+
+    Input ``[B, in]`` (one batch shared by every member, as SAC's twin critics see it) or
+    ``[n, B, in]`` (a batch per member, as a bootstrapped reward ensemble sees it); output
+    ``[n, B, out_dim]``. Parameters carry a leading ``[n]`` axis, each member drawn
+    independently.
+    """
+
+    n: int
+    """Number of members."""
+    hidden: Sequence[int]
+    """Hidden layer sizes of each member."""
+    out_dim: int
+    """Output size of each member."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        members = nn.vmap(
+            MLP,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None if x.ndim == 2 else 0,
+            out_axes=0,
+            axis_size=self.n,
+        )
+        return members(tuple(self.hidden), self.out_dim, name="members")(x)
