@@ -7,6 +7,7 @@ and a truncated or corrupt ``latest.pt`` falls back to ``previous.pt`` with a wa
 
 from __future__ import annotations
 
+import errno
 import os
 import warnings
 from pathlib import Path
@@ -33,10 +34,15 @@ def save(state: dict[str, Any], directory: Path) -> Path:
     """Write ``state`` as ``directory/latest.pt``, keeping the one before as ``previous.pt``."""
     directory.mkdir(parents=True, exist_ok=True)
     tmp = directory / f".{LATEST}.tmp"
-    with tmp.open("wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with tmp.open("wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+    except (OSError, RuntimeError) as err:  # torch reports a failed write as RuntimeError
+        tmp.unlink(missing_ok=True)  # latest.pt and previous.pt stay as they were
+        code = getattr(err, "errno", None) or errno.EIO
+        raise OSError(code, getattr(err, "strerror", None) or str(err), str(tmp)) from err
     latest = directory / LATEST
     if latest.exists():
         os.replace(latest, directory / PREVIOUS)

@@ -38,9 +38,12 @@ class MetricsLogger:
                 row[key] = None
             else:
                 row[key] = value
-        self._file.write(json.dumps(row) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._file.write(json.dumps(row) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as err:  # a full disk: name the file (a torn line is dropped on resume)
+            raise OSError(err.errno, err.strerror, str(self.path)) from err
         if self._tb is not None:
             for key, value in metrics.items():
                 if (
