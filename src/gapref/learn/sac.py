@@ -351,8 +351,12 @@ def _adam(spec: SACSpec) -> optax.GradientTransformation:
     return optax.adam(spec.config.lr)
 
 
+@partial(jax.jit, static_argnums=(0,))
 def init_state(spec: SACSpec, key: jax.Array) -> SACState:
-    """Fresh networks (target critics = critics), alpha = ``init_alpha``, Adam moments zero."""
+    """Fresh networks (target critics = critics), alpha = ``init_alpha``, Adam moments zero.
+
+    Jitted: run eagerly, flax's initialisers would compile one small program per operation.
+    """
     actor_key, critic_key = jax.random.split(key)
     obs = jnp.zeros((1, spec.obs_dim), jnp.float32)
     actor_params = spec.actor.init(actor_key, obs)
@@ -521,8 +525,8 @@ def replay_add(
     next_obs: jax.Array,
 ) -> Replay:
     """Store N rows (one vector step): obs/next_obs ``[N, O]``, act ``[N, A]``, reward/terminal
-    ``[N]``; the oldest rows are overwritten once full. ``replay`` is donated (updated in
-    place)."""
+    ``[N]``, N <= capacity; the oldest rows are overwritten once full. ``replay`` is donated
+    (updated in place)."""
     return _replay_add(replay, obs, act, reward, terminal, next_obs)
 
 
@@ -551,6 +555,7 @@ def replay_from_numpy(saved: dict[str, Any]) -> Replay:
     )
 
 
+@partial(jax.jit, static_argnames=("batch_size",))
 def sample_batch(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
     """``batch_size`` rows drawn uniformly, with replacement, from rows ``[0, size)``.
 
@@ -566,6 +571,7 @@ def sample_batch(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
     )
 
 
+@partial(jax.jit, static_argnames=("batch_size",))
 def sample_preference_batch(
     labeled: LabeledStates, key: jax.Array, batch_size: int
 ) -> PreferenceBatch:
