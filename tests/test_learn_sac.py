@@ -58,10 +58,10 @@ def _columns(replay: S.Replay) -> tuple[jax.Array, ...]:
 
 
 def _labeled(rng: np.random.Generator) -> S.LabeledStates:
-    return S.LabeledStates(
-        preferred_obs=jnp.asarray(rng.normal(size=(40, OBS)), jnp.float32),
-        nonpreferred_obs=jnp.asarray(rng.normal(size=(30, OBS)), jnp.float32),
-        nonpreferred_act=jnp.asarray(rng.uniform(LOW, HIGH, size=(30, ACT)), jnp.float32),
+    return S.LabeledStates.from_arrays(
+        rng.normal(size=(40, OBS)),
+        rng.normal(size=(30, OBS)),
+        rng.uniform(LOW, HIGH, size=(30, ACT)),
     )
 
 
@@ -357,3 +357,16 @@ def test_replay_numpy_round_trip(rng: np.random.Generator) -> None:
     saved = pickle.loads(pickle.dumps(S.replay_to_numpy(replay)))
     back = S.replay_from_numpy(saved)
     _assert_trees_close(back, replay, atol=0.0)
+
+
+def test_labeled_states_are_padded_and_only_real_rows_are_sampled(
+    rng: np.random.Generator,
+) -> None:
+    labeled = _labeled(rng)
+    assert labeled.preferred_obs.shape == (64, OBS)  # 40 and 30 rows, padded to 64
+    batch = S.sample_preference_batch(labeled, jax.random.key(0), 512)
+    real = {tuple(np.round(r, 5)) for r in np.asarray(labeled.nonpreferred_obs[:30])}
+    assert {tuple(np.round(r, 5)) for r in np.asarray(batch.nonpreferred_obs)} <= real
+    assert (np.abs(np.asarray(batch.preferred_obs)).sum(-1) > 0).all()  # no padding drawn
+    with pytest.raises(ValueError, match="non-preferred"):
+        S.LabeledStates.from_arrays(np.zeros((3, OBS)), np.zeros((0, OBS)), np.zeros((0, ACT)))

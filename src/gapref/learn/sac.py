@@ -6,14 +6,15 @@ buffer lives on the device (:class:`Replay`), so :func:`update_many` can sample 
 of the N gradient steps of one vector step and take those steps in one jitted call, and
 :func:`add_update_act` goes one further: store the vector step, take its N updates and draw the
 next actions, one dispatch and one device-to-host copy per env step. Small networks on a CPU
-are bound by per-call overhead, not arithmetic; that is where the speed comes from.
+are bound by per-call overhead, which this removes; at 2x256 the update itself runs near the
+CPU's matmul peak (benchmarks/jax_sac_throughput.py).
 
 Order of one step (as CleanRL and SBX): critic step, then the actor step against the
 just-updated critics, then the temperature step on the entropy the actor step measured, then
 the Polyak update of the target critics. (The torch learner shares one backward pass across
 the three instead, i.e. its actor sees the critics of the start of the step.)
 
-Every jitted function donates the state (and the replay buffer where it returns one): an
+The updating functions donate the state (and the replay buffer where they return one): an
 argument passed in is invalid afterwards; keep the returned one.
 """
 
@@ -112,13 +113,52 @@ class PreferenceBatch:
 class LabeledStates:
     """Every labeled state, on the device, to draw :class:`PreferenceBatch` es from in a jit.
 
-    preferred_obs ``[P, O]``; nonpreferred_obs ``[Q, O]`` and nonpreferred_act ``[Q, A]``
-    (both non-empty). Built once per feedback round, outside the hot loop.
+    preferred_obs ``[P, O]``; nonpreferred_obs ``[Q, O]`` and nonpreferred_act ``[Q, A]``,
+    of which the first ``preferred_count`` / ``nonpreferred_count`` rows (0-d int32, both
+    positive) are real and the rest padding. Build it with :meth:`from_arrays`, once per
+    feedback round: padding to a capacity keeps the shapes, so a round's new labels do not
+    recompile the jitted updates.
     """
 
     preferred_obs: jax.Array
     nonpreferred_obs: jax.Array
     nonpreferred_act: jax.Array
+    preferred_count: jax.Array
+    nonpreferred_count: jax.Array
+
+    @classmethod
+    def from_arrays(
+        cls,
+        preferred_obs: np.ndarray,
+        nonpreferred_obs: np.ndarray,
+        nonpreferred_act: np.ndarray,
+        capacity: int | None = None,
+    ) -> LabeledStates:
+        """Pad ``[P, O]``, ``[Q, O]``, ``[Q, A]`` to ``capacity`` rows (default: the next power
+        of two above max(P, Q), so shapes change, and the updates recompile, rarely)."""
+        p, q = len(preferred_obs), len(nonpreferred_obs)
+        if p == 0 or q == 0 or len(nonpreferred_act) != q:
+            raise ValueError(
+                f"labeled states need preferred and non-preferred rows (got {p} preferred, "
+                f"{q} non-preferred states and {len(nonpreferred_act)} actions)"
+            )
+        rows = capacity if capacity is not None else 1 << (max(p, q) - 1).bit_length()
+        if rows < max(p, q):
+            raise ValueError(f"capacity {rows} is below the {max(p, q)} labeled states given")
+
+        def pad(a: np.ndarray) -> jax.Array:
+            a = np.asarray(a, np.float32)
+            return jnp.asarray(
+                np.concatenate([a, np.zeros((rows - len(a), *a.shape[1:]), a.dtype)])
+            )
+
+        return cls(
+            preferred_obs=pad(preferred_obs),
+            nonpreferred_obs=pad(nonpreferred_obs),
+            nonpreferred_act=pad(nonpreferred_act),
+            preferred_count=jnp.asarray(p, jnp.int32),
+            nonpreferred_count=jnp.asarray(q, jnp.int32),
+        )
 
 
 class Actor(nn.Module):
@@ -576,10 +616,10 @@ def sample_preference_batch(
     labeled: LabeledStates, key: jax.Array, batch_size: int
 ) -> PreferenceBatch:
     """``batch_size`` preferred states and, independently, ``batch_size`` non-preferred
-    state-action pairs, uniform with replacement."""
+    state-action pairs, uniform with replacement from the real (unpadded) rows."""
     i_key, j_key = jax.random.split(key)
-    i = jax.random.randint(i_key, (batch_size,), 0, labeled.preferred_obs.shape[0])
-    j = jax.random.randint(j_key, (batch_size,), 0, labeled.nonpreferred_obs.shape[0])
+    i = jax.random.randint(i_key, (batch_size,), 0, labeled.preferred_count)
+    j = jax.random.randint(j_key, (batch_size,), 0, labeled.nonpreferred_count)
     return PreferenceBatch(
         preferred_obs=labeled.preferred_obs[i],
         nonpreferred_obs=labeled.nonpreferred_obs[j],
@@ -783,7 +823,7 @@ class SAC:
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Actions ``[N, A]`` for observations ``[N, O]``."""
         action, self._key = _act_split(
-            self.spec, self.state.actor_params, jnp.asarray(obs), self._key, deterministic
+            self.spec, self.state.actor_params, obs, self._key, deterministic
         )
         return np.asarray(action)
 
@@ -841,7 +881,9 @@ class SAC:
             )
         self.state = jax.tree.map(jnp.asarray, restored)
         data = jnp.asarray(saved["key"])
-        self._key = jax.random.wrap_key_data(data) if _is_typed_key(self._key) else data
+        if _is_typed_key(self._key):
+            data = jax.random.wrap_key_data(data, impl=jax.random.key_impl(self._key))
+        self._key = data
 
 
 def _is_typed_key(key: jax.Array) -> bool:
