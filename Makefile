@@ -4,8 +4,10 @@
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
+RUNTIME := $(VENV)/.runtime
 STAMP := $(VENV)/.installed
-# A CPU build of torch; an unpinned torch would pull a multi-GB CUDA build.
+# torch only for the Stable-Baselines3 comparisons (dev): its CPU build, since an unpinned
+# torch would pull a multi-GB CUDA build.
 TORCH := torch==2.13.0
 DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
@@ -14,7 +16,8 @@ DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 # Debian packages: Chromium for the browser test, Mesa's EGL for MuJoCo's offscreen clips.
 DEB_PACKAGES := chromium libegl1 libegl-mesa0 libgl1-mesa-dri
 
-$(STAMP): pyproject.toml
+# gapref itself: JAX's CPU wheels and the rest of pyproject.toml's dependencies.
+$(RUNTIME): pyproject.toml
 	@if ! command -v chromium >/dev/null 2>&1 || ! ldconfig -p | grep -q libEGL_mesa; then \
 		if [ "$$(id -u)" = 0 ]; then \
 			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEB_PACKAGES); \
@@ -24,12 +27,17 @@ $(STAMP): pyproject.toml
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
+	touch $(RUNTIME)
+
+# The tests and benchmarks: pytest, linters, and torch with SB3 and SBX to compare against.
+$(STAMP): $(RUNTIME)
 	$(PY) -m pip install --quiet $(TORCH)
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
 ## demo: a short GAN-assisted run on Hopper-v5 with a simulated person; ends with its report
-demo: $(STAMP)
+demo: $(RUNTIME)
 	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method gan-50 \
 		--steps 40000 --feedback-every 5000 --eval-every 5000 --out $(DEMO_OUT)
 
@@ -37,7 +45,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
-## bench: the SAC throughput benchmark against Stable-Baselines3
+## bench: the SAC throughput benchmark against Stable-Baselines3 and SBX
 bench: $(STAMP)
 	cd benchmarks && ../$(PY) sac_throughput.py
 

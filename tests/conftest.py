@@ -6,10 +6,11 @@ import os
 
 import numpy as np
 import pytest
-import torch
+
+from gapref.config import limit_xla_threads
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-torch.set_num_threads(1)
+limit_xla_threads(1)  # before JAX is imported; subprocesses inherit it
 
 
 @pytest.fixture

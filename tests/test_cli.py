@@ -24,6 +24,11 @@ from gapref.cli import main
         (["--teacher-eps-mistake", "1.5"], "--teacher-eps-mistake 1.5"),
         (["--query-selection", "best"], "'best' is unknown"),
         (["--gamma", "1.5"], "--gamma 1.5"),
+        (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper"),
+        (["--critic-hidden", "64", "0"], "--critic-hidden [64, 0]"),
+        (["--threads", "0"], "--threads 0"),
+        # Below the random warm-up a run would train nothing and ask no label.
+        (["--steps", "4000"], "--steps 4000 is not above --learning-starts 5000"),
     ],
 )
 def test_bad_train_flags_exit_2_with_one_sentence(
@@ -76,3 +81,20 @@ def test_reproduce_and_plot_refuse_bad_input_in_one_sentence(
     code = main(["plot", str(tmp_path / "nothing")])
     err = capsys.readouterr().err
     assert code == 2 and "is not a directory" in err
+
+
+def test_a_torch_era_run_is_named_as_such(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A run of gapref 0.1 (the torch learner) gets a sentence, not an unpickling traceback."""
+    run = tmp_path / "old"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text('{"env": "Hopper-v5", "method": "real-reward"}')
+    (run / "checkpoints" / "final.pt").write_bytes(b"PK\x03\x04 torch zip")
+    (run / "checkpoints" / "latest.pt").write_bytes(b"PK\x03\x04 torch zip")
+    assert main(["eval", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "written by gapref 0.1 (the torch learner)" in err and "Traceback" not in err
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "written by gapref 0.1 (the torch learner)" in err and "Traceback" not in err

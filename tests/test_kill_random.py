@@ -21,9 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from procs import wait_for
-from test_resume import FLAGS, STEPS
+from test_resume import FLAGS
 
 KILLS = 12
+# Twice test_resume's budget: every kill sends the run back to its last checkpoint, and twelve
+# of them must land before it can finish.
+STEPS = 4800
+RUN_FLAGS = [*FLAGS[: FLAGS.index("--steps")], "--steps", str(STEPS)]
+RUN_FLAGS += FLAGS[FLAGS.index("--steps") + 2 :]
 
 
 def label_rows(run: Path) -> dict[int, tuple]:
@@ -50,7 +55,7 @@ def sac_step(run: Path) -> int:
 def trigger(phase: str, run: Path) -> Callable[[], bool]:
     """When ``phase`` is under way in the process training in ``run``, judged from outside."""
     if phase == "checkpoint write":
-        return lambda: (run / "checkpoints" / ".latest.pt.tmp").exists()
+        return lambda: (run / "checkpoints" / ".latest.ckpt.tmp").exists()
     if phase == "SAC updates":
         seen = sac_step(run)
         return lambda: sac_step(run) > seen
@@ -69,7 +74,7 @@ PHASES = {  # phase -> the random delay, in seconds, between its trigger and the
 def test_kill_9_at_random_moments_in_every_phase_loses_nothing(tmp_path: Path) -> None:
     rng = np.random.default_rng(2026)
     run = tmp_path / "run"
-    first = [sys.executable, "-m", "gapref.cli", "train", *FLAGS, "--out", str(run)]
+    first = [sys.executable, "-m", "gapref.cli", "train", *RUN_FLAGS, "--out", str(run)]
     again = [sys.executable, "-m", "gapref.cli", "train", "--resume", str(run), "--no-progress"]
     seen: dict[int, tuple] = {}
     hit: list[str] = []
@@ -84,7 +89,7 @@ def test_kill_9_at_random_moments_in_every_phase_loses_nothing(tmp_path: Path) -
         # Wait until the process runs (its config is read and the store is open) to judge
         # the phase from what it has written so far.
         wait_for(lambda: (run / "run.lock").exists(), proc, timeout=60)
-        reached = wait_for(trigger(phase, run), proc, timeout=30)
+        reached = wait_for(trigger(phase, run), proc, timeout=10)
         if reached:
             low, high = PHASES[phase]
             time.sleep(rng.uniform(low, high))

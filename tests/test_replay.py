@@ -2,31 +2,27 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
-import torch
 
+from gapref.learn.sac import replay_add, sample_batch
 from gapref.replay import NoSegmentsError, ReplayBuffer
 
 
 def filled_buffer(episode_lengths: list[int], terminal: bool, capacity: int = 500) -> ReplayBuffer:
     """One env copy; obs[0] is the global step, true reward 1 per step; episodes back to back."""
-    buf = ReplayBuffer(capacity, 1, 2, 1, 3, torch.device("cpu"))
+    buf = ReplayBuffer(capacity, 1, 2, 1, 3)
     step = 0
     for length in episode_lengths:
         for t in range(length):
             last = t == length - 1
             obs = np.array([[step, t]], np.float32)
-            buf.add(
-                obs,
-                np.full((1, 1), 0.5),
-                np.zeros(1),
-                np.ones(1),
-                np.array([last and terminal]),
-                obs + 1,
-                np.full((1, 3), float(step)),
-                np.array([t]),
-            )
+            act, ended = np.full((1, 1), 0.5, np.float32), np.array([last and terminal])
+            buf.add(obs, act, np.ones(1), ended, obs + 1, np.full((1, 3), float(step)), [t])
+            # The learner's columns, as the trainer's fused step writes them.
+            buf.learner = replay_add(buf.learner, obs, act, np.zeros(1), ended, obs + 1)
             step += 1
     return buf
 
@@ -61,15 +57,35 @@ def test_time_limit_resets_are_not_padded(rng: np.random.Generator) -> None:
 def test_relabel_overwrites_the_learner_reward_only() -> None:
     buf = filled_buffer([50], terminal=False)
     buf.relabel(lambda obs, act: obs[:, 0] * 2 + act[:, 0])
-    batch = buf.sample(64, torch.Generator().manual_seed(0))
-    assert torch.allclose(batch.reward, batch.obs[:, 0] * 2 + 0.5)
+    batch = sample_batch(buf.learner, jax.random.key(0), 64)
+    np.testing.assert_allclose(batch.reward, batch.obs[:, 0] * 2 + 0.5)
     assert np.all(buf.true_reward[:50] == 1.0)  # the oracle's column is untouched
+
+
+def test_the_host_and_the_learner_hold_the_same_rows_and_a_round_trip_keeps_both(
+    rng: np.random.Generator,
+) -> None:
+    buf = filled_buffer([70, 70], terminal=True, capacity=100)
+    np.testing.assert_array_equal(np.asarray(buf.learner.obs), buf.obs)
+    np.testing.assert_array_equal(np.asarray(buf.learner.next_obs), buf.next_obs)
+    back = ReplayBuffer(100, 1, 2, 1, 3)
+    back.load_state_dict(buf.state_dict())
+    for name in ("obs", "act", "next_obs", "true_reward", "terminated", "sim_state"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(buf, name), err_msg=name)
+    for name in ("obs", "reward", "terminal"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(back.learner, name)), np.asarray(getattr(buf.learner, name))
+        )
+    assert int(back.learner.pos) == int(buf.learner.pos) and back.steps_added == 140
+    assert [s.obs[0, 0] for s in back.sample_segments(5, 10, np.random.default_rng(3))] == [
+        s.obs[0, 0] for s in buf.sample_segments(5, 10, np.random.default_rng(3))
+    ]
 
 
 def test_circular_buffer_keeps_only_the_newest(rng: np.random.Generator) -> None:
     buf = filled_buffer([100, 100, 100], terminal=False, capacity=120)
     assert len(buf) == 120
-    batch = buf.sample(256, torch.Generator().manual_seed(0))
-    assert float(batch.obs[:, 0].min()) >= 300 - 120
+    batch = sample_batch(buf.learner, jax.random.key(0), 256)
+    assert float(jnp.min(batch.obs[:, 0])) >= 300 - 120
     for seg in buf.sample_segments(50, 20, rng):
         assert seg.obs[0, 0] >= 180 and np.all(np.diff(seg.obs[:, 1]) == 1)

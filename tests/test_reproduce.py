@@ -202,7 +202,7 @@ def test_cells_reject_a_bad_extra_override(tmp_path: Path) -> None:
         tmp_path / "InvertedPendulum-v5/real-reward/s0",
         tmp_path / "InvertedPendulum-v5/real-reward/s1",
     ]
-    assert all(c.eval_every == 500 and not c.progress and c.torch_threads == 1 for c in grid)
+    assert all(c.eval_every == 500 and not c.progress and c.threads == 1 for c in grid)
 
 
 def test_ray_backend_without_ray_says_how_to_install(
@@ -289,7 +289,7 @@ def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path
     while time.monotonic() < deadline and any(alive(pid) for pid in workers):
         time.sleep(0.1)
     assert not any(alive(pid) for pid in workers), "the workers outlived their grid"
-    assert (cell / "checkpoints" / "latest.pt").exists()
+    assert (cell / "checkpoints" / "latest.ckpt").exists()
     assert cell_state(resume_config(cell)) == "partial"
 
     cfg = ReproduceConfig(

@@ -12,8 +12,8 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
-import torch
 
 from gapref import checkpoint
 from gapref.cli import main
@@ -84,7 +84,7 @@ def in_sac_updates(run: Path) -> bool:
 KILL_POINTS: dict[str, Callable[[Path], bool]] = {
     "during SAC updates": in_sac_updates,
     "right after labels were stored": lambda run: label_count(run) >= 30,
-    "during a checkpoint write": lambda run: (run / "checkpoints" / ".latest.pt.tmp").exists(),
+    "during a checkpoint write": lambda run: (run / "checkpoints" / ".latest.ckpt.tmp").exists(),
 }
 
 
@@ -125,8 +125,8 @@ def test_kill_9_then_resume_keeps_every_label(tmp_path: Path, moment: str) -> No
 
 
 def test_a_torn_checkpoint_falls_back_to_the_previous(tmp_path: Path) -> None:
-    checkpoint.save({"step": 1, "x": torch.zeros(3)}, tmp_path)
-    checkpoint.save({"step": 2, "x": torch.ones(3)}, tmp_path)
+    checkpoint.save({"step": 1, "x": np.zeros(3)}, tmp_path)
+    checkpoint.save({"step": 2, "x": np.ones(3)}, tmp_path)
     latest = tmp_path / checkpoint.LATEST
     latest.write_bytes(latest.read_bytes()[:40])  # torn by a crash
     with pytest.warns(RuntimeWarning, match="unreadable"):
@@ -159,11 +159,11 @@ def test_resume_of_a_directory_without_a_run_is_refused(
 def test_nan_in_the_reward_model_stops_the_run_with_a_diagnostic(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from gapref.reward_model import RewardModel
+    from gapref.learn.reward_model import RewardModel
 
     real = RewardModel.reward
 
-    def poisoned(self: RewardModel, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    def poisoned(self: RewardModel, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         return real(self, obs, act) * float("nan") if self.fitted else real(self, obs, act)
 
     monkeypatch.setattr(RewardModel, "reward", poisoned)

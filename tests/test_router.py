@@ -8,16 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from gapref.config import TrainConfig, resolve_schedule
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.learn.discriminator import Discriminator
+from gapref.learn.reward_model import RewardModel
 from gapref.replay import ReplayBuffer
-from gapref.reward_model import RewardModel
 from gapref.segments import UniformSelector
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher
-from gapref.teachers.discriminator import Discriminator
 from gapref.train import router_config
 from gapref.types import Label, Segment
 
@@ -47,19 +46,18 @@ class FlippingTeacher:
 
 
 def toy_buffer(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
-    buf = ReplayBuffer(steps, 1, 3, 1, 1, torch.device("cpu"))
+    buf = ReplayBuffer(steps, 1, 3, 1, 1)
     for t in range(steps):
         obs = rng.normal(size=(1, 3)).astype(np.float32)
         act = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
-        buf.add(
-            obs, act, np.zeros(1), obs @ W, np.zeros(1, bool), obs, np.zeros((1, 1)), np.array([t])
-        )
+        buf.add(obs, act, obs @ W, np.zeros(1, bool), obs, np.zeros((1, 1)), np.array([t]))
+    # The learner's columns in one write (the trainer's fused step writes them step by step).
+    buf.learner = buf.learner.replace(obs=buf.obs.copy(), act=buf.act.copy())
     return buf
 
 
 def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> FeedbackLoop:
     rng = np.random.default_rng(0)
-    torch.manual_seed(0)
     cfg = TrainConfig(
         method="gan-50",
         segment_length=10,
@@ -81,7 +79,7 @@ def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> Feed
         selector=UniformSelector(),
         reward_model=RewardModel(3, 1, ensemble_size=2),
         rng=rng,
-        discriminator=Discriminator(3, 1, lr=1e-3),
+        discriminator=Discriminator(3, 1, lr=1e-3, label_form=cfg.discriminator_label),
         router=router,
         run_dir=tmp_path,
     )
@@ -142,7 +140,6 @@ def test_audits_catch_a_change_of_mind_and_a_fine_tune_follows(tmp_path: Path) -
 @pytest.mark.parametrize("form", ["pairwise", "literal"])
 def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None:
     loop = make_loop(tmp_path, FlippingTeacher(), discriminator_label=form)
-    loop.discriminator.label_form = form  # type: ignore[union-attr]
     loop.run_round()
     machine = loop.store.labeled_pairs(["discriminator"])
     assert len(machine) > 0

@@ -82,7 +82,7 @@ def test_outputs_and_report(smoke_run: Path) -> None:
     assert (
         config["method"] == "christiano" and config["schedule"]["query_selection"] == "disagreement"
     )
-    assert (smoke_run / "checkpoints" / "final.pt").is_file()
+    assert (smoke_run / "checkpoints" / "final.ckpt").is_file()
     assert any((smoke_run / "tb").iterdir())
     report = (smoke_run / "report.md").read_text()
     assert "Hopper-v5" in report and "simulated_human | 40" in report

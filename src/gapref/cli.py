@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import tyro
 
+from gapref.checkpoint import CheckpointError, check_not_torch_era, torch_era_error
 from gapref.config import (
     ConfigError,
     EvalConfig,
@@ -19,6 +20,7 @@ from gapref.config import (
     LabelConfig,
     TrainConfig,
     check_host,
+    limit_xla_threads,
     resume_config,
     run_dir,
     task_of,
@@ -33,9 +35,10 @@ def _fail(message: str, code: int = 2) -> int:
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> int:
+    limit_xla_threads(cfg.threads)  # before JAX is imported
     from gapref.metrics import NumericalError
     from gapref.store import StoreError
-    from gapref.train import run  # heavy imports (torch, mujoco) only once the flags are good
+    from gapref.train import run  # heavy imports (JAX, MuJoCo) only once the flags are good
 
     out = run_dir(cfg)
     try:
@@ -44,7 +47,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
         return _fail(str(err))
     except NumericalError as err:
         return _fail(f"numerical fault: {err}", code=3)
-    except StoreError as err:
+    except (StoreError, CheckpointError) as err:
         return _fail(str(err))
     except OSError as err:
         where = err.filename or out
@@ -70,12 +73,14 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
 
 
 def evaluate(cfg: EvalConfig) -> int:
-    ckpt = cfg.run / "checkpoints" / f"{cfg.checkpoint}.pt"
+    ckpt = cfg.run / "checkpoints" / f"{cfg.checkpoint}.ckpt"
     if not cfg.run.is_dir():
         return _fail(
             f"run directory {cfg.run} does not exist; pass the --out of a gapref train run."
         )
     if not ckpt.is_file():
+        if ckpt.with_suffix(".pt").is_file():
+            return _fail(str(torch_era_error(ckpt.with_suffix(".pt"))))
         return _fail(
             f"{ckpt} does not exist; the run has no checkpoint named {cfg.checkpoint!r} "
             f"(has it finished?)."
@@ -84,6 +89,7 @@ def evaluate(cfg: EvalConfig) -> int:
         return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
     import json
 
+    limit_xla_threads(1)  # before JAX is imported
     from gapref.envs import make_env
     from gapref.train import evaluate as run_episodes
     from gapref.train import load_policy
@@ -91,7 +97,9 @@ def evaluate(cfg: EvalConfig) -> int:
     env_id = json.loads((cfg.run / "config.json").read_text())["env"]
     try:
         sac = load_policy(cfg.run, cfg.checkpoint)
-    except Exception as err:  # a torn, foreign or older-format file
+    except CheckpointError as err:
+        return _fail(str(err))
+    except Exception as err:  # a torn or corrupt file
         return _fail(
             f"{ckpt} is not a usable gapref policy checkpoint ({type(err).__name__}: "
             f"{err}); try --checkpoint final or previous."
@@ -194,8 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if isinstance(cfg, TrainConfig):
             if cfg.resume is not None:
-                cfg = resume_config(cfg.resume)
+                run = cfg.resume
+                cfg = resume_config(run)
                 validate_train(cfg, resuming=True)
+                check_not_torch_era(run / "checkpoints")
                 return train(cfg, resume=True)
             validate_train(cfg)
             return train(cfg)
@@ -208,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(cfg, ExportConfig):
             return export(cfg)
         return evaluate(cfg)
-    except ConfigError as err:
+    except (ConfigError, CheckpointError) as err:
         return _fail(str(err))
     except KeyboardInterrupt:
         print(

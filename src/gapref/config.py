@@ -11,6 +11,7 @@ import dataclasses
 import ipaddress
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -113,6 +114,27 @@ METHODS: dict[str, MethodPreset] = {
     ),
 }
 
+@dataclass(frozen=True)
+class NetSizes:
+    """Hidden layer sizes of every network of a run."""
+
+    actor: tuple[int, ...]
+    critic: tuple[int, ...]
+    reward: tuple[int, ...]
+    discriminator: tuple[int, ...]
+
+
+NETS: dict[str, NetSizes] = {
+    # The usual SAC (CleanRL, SB3, Tianshou, SBX) and PEBBLE/SURF-sized reward models: what
+    # learns best per env step (docs/results.md has the measurement). The discriminator keeps
+    # the paper's size: it is trained on 50-250 labels only.
+    "default": NetSizes(
+        actor=(256, 256), critic=(256, 256), reward=(256, 256), discriminator=(64, 64)
+    ),
+    # The paper as written: actor 2 x 64, critics 1 x 64, reward model and discriminator 2 x 64.
+    "paper": NetSizes(actor=(64, 64), critic=(64,), reward=(64, 64), discriminator=(64, 64)),
+}
+
 TEACHER_NAMES = ("oracle", "simulated_human", "web")
 QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
 ACTOR_OBJECTIVES = ("sac", "preference")
@@ -197,11 +219,23 @@ class TrainConfig:
     preference_weight: float = 0.5
     """Weight of the eq. 8 actor term when --actor-objective preference."""
 
+    # --- networks ---
+    nets: str = "default"
+    """Network sizes: default (actor and critics 256 256, reward model 256 256,
+    discriminator 64 64) or paper (actor 64 64, critics 64, reward model and discriminator
+    64 64). The --*-hidden flags override single networks."""
+    actor_hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of the actor (default: --nets's)."""
+    critic_hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of each of the two critics (default: --nets's)."""
+    reward_hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of each reward-model member (default: --nets's)."""
+    discriminator_hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of the discriminator (default: --nets's)."""
+
     # --- reward model ---
     reward_ensemble: int | None = None
     """Members of the reward-model ensemble (default: the method's, 3)."""
-    reward_hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of each reward-model member (the paper: 2 x 64)."""
     reward_lr: float = 3e-4
     """Adam learning rate of the reward model."""
     reward_epochs: int = 100
@@ -210,10 +244,6 @@ class TrainConfig:
     """Labeled pairs per reward-model minibatch."""
 
     # --- SAC ---
-    actor_hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of the actor (the paper: 2 x 64; the usual SAC: 256 256)."""
-    critic_hidden: tuple[int, ...] = (64,)
-    """Hidden layer sizes of each critic (the paper: one layer of 64; the usual SAC: 256 256)."""
     batch_size: int = 256
     """SAC minibatch size."""
     lr: float = 3e-4
@@ -252,10 +282,9 @@ class TrainConfig:
     """Episodes per evaluation."""
     log_every: int = 1_000
     """Env steps between rows of metrics.jsonl."""
-    torch_threads: int = 1
-    """Torch intra-op threads (small nets run fastest on one)."""
-    device: str = "cpu"
-    """Torch device."""
+    threads: int = 1
+    """CPU threads of the JAX (XLA) learner in this process; small nets run fastest on one
+    (docs/results.md), and a grid worker always uses one."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -300,6 +329,33 @@ def resolve_schedule(cfg: TrainConfig) -> Schedule:
         human_budget=pick(cfg.human_budget, m.human_budget),  # type: ignore[arg-type]
         actor_objective=pick(cfg.actor_objective, m.actor_objective),  # type: ignore[arg-type]
     )
+
+
+def net_sizes(cfg: TrainConfig) -> NetSizes:
+    """The run's network sizes: --nets's, with each --*-hidden flag that was given."""
+    preset = NETS[cfg.nets]
+    return NetSizes(
+        actor=cfg.actor_hidden or preset.actor,
+        critic=cfg.critic_hidden or preset.critic,
+        reward=cfg.reward_hidden or preset.reward,
+        discriminator=cfg.discriminator_hidden or preset.discriminator,
+    )
+
+
+def limit_xla_threads(threads: int) -> None:
+    """Give this process's JAX CPU learner ``threads`` threads (XLA_FLAGS).
+
+    Must run before JAX is imported (XLA reads the flags once); a thread count the user put
+    in XLA_FLAGS already is left alone.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "intra_op_parallelism_threads" in flags:
+        return
+    ours = (
+        f"--xla_cpu_multi_thread_eigen={'true' if threads > 1 else 'false'} "
+        f"intra_op_parallelism_threads={threads}"
+    )
+    os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
 
 
 def run_dir(cfg: TrainConfig) -> Path:
@@ -386,7 +442,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         "--buffer-size": cfg.buffer_size,
         "--candidates-per-query": cfg.candidates_per_query,
         "--query-window": cfg.query_window,
-        "--torch-threads": cfg.torch_threads,
+        "--threads": cfg.threads,
         "--labels-initial": cfg.labels_initial,
         "--labels-per-round": cfg.labels_per_round,
         "--feedback-every": cfg.feedback_every,
@@ -413,13 +469,22 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
     if not 0.0 < cfg.tau <= 1.0:
         raise ConfigError(f"--tau {cfg.tau} is not accepted; it must lie in (0, 1].")
+    if cfg.nets not in NETS:
+        raise ConfigError(f"--nets {cfg.nets!r} is unknown; accepted: {_names(NETS)}.")
     for flag, sizes in {
         "--actor-hidden": cfg.actor_hidden,
         "--critic-hidden": cfg.critic_hidden,
         "--reward-hidden": cfg.reward_hidden,
+        "--discriminator-hidden": cfg.discriminator_hidden,
     }.items():
-        if not sizes or any(s <= 0 for s in sizes):
+        if sizes is not None and (not sizes or any(s <= 0 for s in sizes)):
             raise ConfigError(f"{flag} {list(sizes)} is not accepted; give positive layer sizes.")
+    if cfg.steps <= cfg.learning_starts:
+        raise ConfigError(
+            f"--steps {cfg.steps} is not above --learning-starts {cfg.learning_starts}: the run "
+            "would take random actions only and ask no label; pass more --steps or a lower "
+            "--learning-starts."
+        )
     for flag, eps in {
         "--teacher-eps-mistake": cfg.teacher_eps_mistake,
         "--teacher-eps-skip": cfg.teacher_eps_skip,
@@ -444,8 +509,6 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"--segment-length {cfg.segment_length} is longer than an episode of {cfg.env} can "
             f"be ({max_len} steps); use at most {max_len}."
         )
-    if cfg.device != "cpu" and not cfg.device.startswith(("cuda", "mps")):
-        raise ConfigError(f"--device {cfg.device!r} is not accepted; use cpu, cuda or cuda:N.")
     out = run_dir(cfg)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a directory; choose another path.")
@@ -515,7 +578,7 @@ def resume_config(run: Path) -> TrainConfig:
     for key, value in data.items():
         if key not in fields:
             continue  # e.g. the resolved schedule, which is derived again
-        if key.endswith("hidden"):
+        if key.endswith("hidden") and value is not None:
             value = tuple(value)
         elif isinstance(value, str) and value in ("inf", "-inf", "nan"):
             value = float(value)

@@ -25,15 +25,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from gapref.config import Schedule, TrainConfig
+from gapref.learn.discriminator import Discriminator
+from gapref.learn.reward_model import RewardModel
 from gapref.metrics import NumericalError
 from gapref.replay import ReplayBuffer
-from gapref.reward_model import RewardModel
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.store import PreferenceStore
-from gapref.teachers.discriminator import Discriminator
 from gapref.teachers.oracle import Teacher
 from gapref.teachers.web import WebTeacher
 from gapref.types import HUMAN_SOURCES, Label
@@ -454,16 +453,15 @@ class FeedbackLoop:
         )
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
-            *self.buffer.sample_obs_act(1024, torch.Generator().manual_seed(0))
+            *self.buffer.sample_obs_act(1024, np.random.default_rng(0))
         )
-        if not torch.isfinite(probe).all():
+        if not np.isfinite(probe).all():
             raise NumericalError(
                 f"the reward model's output is not finite after the fit on {len(data)} labels "
                 f"(round {self.round_index + 1}); the run stopped and its last good checkpoint "
                 f"is kept."
             )
         # Relabel the whole replay buffer with the normalised r̂.
-        gen = torch.Generator(device=self.buffer.device).manual_seed(int(self.rng.integers(2**31)))
-        self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, gen))
-        self.buffer.relabel(self.reward_model.reward)
+        self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
+        self.buffer.relabel(self.reward_model.relabel)
         return fit.metrics() | {"reward/oracle_accuracy": oracle_accuracy}

@@ -1,23 +1,26 @@
 """Replay buffer of a vector env: transitions for SAC, segments for preference queries.
 
 Rows are laid out time-major, ``row = (t % capacity) * n_envs + env``, so that the H steps of
-one env copy's episode can be read back as a segment. The learner samples one flat float32
-tensor ``[obs | act | reward | done | next_obs]`` with a single index call; the true reward,
-MuJoCo states and episode bookkeeping live beside it, out of the learner's reach.
+one env copy's episode can be read back as a segment. The learner's columns (obs, act, reward,
+terminal, next_obs) live on the JAX device as :class:`gapref.learn.sac.Replay`, in the same
+layout, so that SAC samples its minibatches inside its jitted update and a relabel is one
+batched call; the host copy (numpy) keeps what segments and the oracle need: observations and
+actions, the true reward, MuJoCo states and episode bookkeeping, out of the learner's reach.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
+import jax
 import numpy as np
-import torch
 
-from gapref.sac import Batch, PreferenceBatch
+from gapref.learn.sac import LabeledStates, Replay, replay_from_numpy, replay_init, replay_to_numpy
 from gapref.types import LabeledPairs, Segment
 
-RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-"""Maps obs ``[B, O]`` and act ``[B, A]`` to reward ``[B]`` (no gradient)."""
+RewardFn = Callable[[jax.Array, jax.Array], jax.Array]
+"""Maps obs ``[C, O]`` and act ``[C, A]`` to reward ``[C]``, on the device, in one call."""
 
 
 class NoSegmentsError(RuntimeError):
@@ -25,33 +28,29 @@ class NoSegmentsError(RuntimeError):
 
 
 class ReplayBuffer:
-    """Fixed-capacity circular buffer of ``capacity`` vector steps of ``n_envs`` copies."""
+    """Fixed-capacity circular buffer of ``capacity`` vector steps of ``n_envs`` copies.
+
+    ``learner`` is the device-held buffer SAC trains from; the trainer's fused step
+    (:meth:`gapref.learn.sac.SAC.add_update_act`) writes its rows and hands back a new one,
+    which the trainer assigns to ``learner``; :meth:`add` writes the host columns of the same
+    vector step.
+    """
 
     def __init__(
-        self,
-        capacity: int,
-        n_envs: int,
-        obs_dim: int,
-        act_dim: int,
-        state_dim: int,
-        device: torch.device,
+        self, capacity: int, n_envs: int, obs_dim: int, act_dim: int, state_dim: int
     ) -> None:
         self.capacity, self.n_envs = capacity, n_envs
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        o, a = obs_dim, act_dim
-        self._obs = slice(0, o)
-        self._act = slice(o, o + a)
-        self._reward = o + a
-        self._done = o + a + 1
-        self._next_obs = slice(o + a + 2, 2 * o + a + 2)
         rows = capacity * n_envs
-        self.data = torch.zeros(rows, 2 * o + a + 2, dtype=torch.float32, device=device)
+        self.learner: Replay = replay_init(rows, obs_dim, act_dim)
+        self.obs = np.zeros((rows, obs_dim), dtype=np.float32)
+        self.act = np.zeros((rows, act_dim), dtype=np.float32)
+        self.next_obs = np.zeros((rows, obs_dim), dtype=np.float32)
         self.true_reward = np.zeros(rows, dtype=np.float32)
         self.terminated = np.zeros(rows, dtype=bool)
         self.episode_step = np.zeros(rows, dtype=np.int64)
         self.sim_state = np.zeros((rows, state_dim), dtype=np.float64)
         self.steps_added = 0  # vector steps ever added
-        self.device = device
 
     @property
     def size(self) -> int:
@@ -66,24 +65,22 @@ class ReplayBuffer:
         self,
         obs: np.ndarray,
         act: np.ndarray,
-        reward: np.ndarray,
         true_reward: np.ndarray,
         terminated: np.ndarray,
         next_obs: np.ndarray,
         sim_state: np.ndarray,
         episode_step: np.ndarray,
     ) -> None:
-        """Store one vector step; every argument has a leading ``[n_envs]`` axis.
+        """Store the host columns of one vector step; each has a leading ``[n_envs]`` axis.
 
-        ``reward`` is what the learner trains on (the reward model's, or the true one for the
-        ``real-reward`` method); ``true_reward`` is kept for the oracle and evaluation only.
+        ``true_reward`` is kept for the oracle and evaluation only; the reward the learner
+        trains on goes to :attr:`learner` (see the class docstring).
         """
         t = self.steps_added % self.capacity
         rows = slice(t * self.n_envs, (t + 1) * self.n_envs)
-        block = np.concatenate(
-            [obs, act, reward[:, None], terminated[:, None], next_obs], axis=1, dtype=np.float32
-        )
-        self.data[rows] = torch.from_numpy(block)
+        self.obs[rows] = obs
+        self.act[rows] = act
+        self.next_obs[rows] = next_obs
         self.true_reward[rows] = true_reward
         self.terminated[rows] = terminated
         self.episode_step[rows] = episode_step
@@ -96,52 +93,37 @@ class ReplayBuffer:
             "capacity": self.capacity,
             "n_envs": self.n_envs,
             "steps_added": self.steps_added,
-            "data": self.data[:n].clone(),
-            "true_reward": self.true_reward[:n].copy(),
-            "terminated": self.terminated[:n].copy(),
-            "episode_step": self.episode_step[:n].copy(),
-            "sim_state": self.sim_state[:n].copy(),
+            "learner": replay_to_numpy(self.learner),
+            **{
+                name: getattr(self, name)[:n].copy()
+                for name in ("true_reward", "terminated", "episode_step", "sim_state")
+            },
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         if (state["capacity"], state["n_envs"]) != (self.capacity, self.n_envs):
             raise ValueError("the checkpoint's replay buffer has another shape than this run's")
-        n = int(state["data"].shape[0])  # type: ignore[attr-defined]
-        self.data[:n] = state["data"]  # type: ignore[assignment]
-        self.true_reward[:n] = np.asarray(state["true_reward"])
-        self.terminated[:n] = np.asarray(state["terminated"])
-        self.episode_step[:n] = np.asarray(state["episode_step"])
-        self.sim_state[:n] = np.asarray(state["sim_state"])
+        learner = state["learner"]
+        assert isinstance(learner, dict)
+        self.learner = replay_from_numpy(learner)
+        n = int(learner["size"])
+        # The host's obs and actions are the learner's: one copy in the checkpoint.
+        self.obs[:n] = learner["obs"]
+        self.act[:n] = learner["act"]
+        self.next_obs[:n] = learner["next_obs"]
+        for name in ("true_reward", "terminated", "episode_step", "sim_state"):
+            getattr(self, name)[:n] = np.asarray(state[name])
         self.steps_added = int(state["steps_added"])  # type: ignore[call-overload]
 
-    def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
-        """Uniform minibatch of transitions for SAC."""
-        idx = torch.randint(len(self), (batch_size,), generator=generator, device=self.device)
-        rows = self.data[idx]
-        return Batch(
-            obs=rows[:, self._obs],
-            act=rows[:, self._act],
-            reward=rows[:, self._reward],
-            done=rows[:, self._done],
-            next_obs=rows[:, self._next_obs],
-        )
-
-    def sample_obs_act(
-        self, n: int, generator: torch.Generator
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample_obs_act(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` random stored obs ``[n, O]`` and act ``[n, A]`` (to set a reward scale)."""
-        idx = torch.randint(
-            len(self), (min(n, len(self)),), generator=generator, device=self.device
-        )
-        rows = self.data[idx]
-        return rows[:, self._obs], rows[:, self._act]
+        idx = rng.integers(0, len(self), size=min(n, len(self)))
+        return self.obs[idx], self.act[idx]
 
-    @torch.no_grad()
-    def relabel(self, reward_fn: RewardFn, chunk: int = 65536) -> None:
-        """Overwrite the learner's reward of every stored transition with ``reward_fn``."""
-        for start in range(0, len(self), chunk):
-            rows = self.data[start : start + chunk]
-            rows[:, self._reward] = reward_fn(rows[:, self._obs], rows[:, self._act])
+    def relabel(self, reward_fn: RewardFn) -> None:
+        """Overwrite the learner's reward of every row with ``reward_fn``, in one device call."""
+        reward = reward_fn(self.learner.obs, self.learner.act)
+        self.learner = dataclasses.replace(self.learner, reward=reward)
 
     def sample_segments(
         self, n: int, length: int, rng: np.random.Generator, window: int | None = None
@@ -199,14 +181,13 @@ class ReplayBuffer:
     def _segment(self, g: int, env: int, real_len: int, length: int) -> Segment:
         steps = g + np.arange(real_len)
         rows = (steps % self.capacity) * self.n_envs + env
-        data = self.data[torch.as_tensor(rows, device=self.device)].cpu().numpy()
-        obs, act = data[:, self._obs], data[:, self._act]
+        obs, act = self.obs[rows], self.act[rows]
         true_reward = self.true_reward[rows]
         sim_state = self.sim_state[rows]
         pad = length - real_len
         if pad:
             # Hold the terminal state: next_obs of the last real step, zero action.
-            terminal_obs = data[-1, self._next_obs]
+            terminal_obs = self.next_obs[rows[-1]]
             obs = np.concatenate([obs, np.repeat(terminal_obs[None], pad, 0)])
             act = np.concatenate([act, np.zeros((pad, self.act_dim), np.float32)])
             true_reward = np.concatenate([true_reward, np.zeros(pad, np.float32)])
@@ -221,35 +202,22 @@ class ReplayBuffer:
         )
 
 
-class LabeledStates:
+def labeled_states(data: LabeledPairs) -> LabeledStates | None:
     """States of labeled segments, split by preference, for the eq. 8 actor term.
 
     From each decided pair the preferred segment gives its states; the other gives its states
-    and the actions taken. "Equal" pairs give nothing.
+    and the actions taken. "Equal" pairs give nothing; None when no pair is decided.
     """
+    first = data.p > 0.5
+    second = data.p < 0.5
+    if not (first.any() or second.any()):
+        return None
 
-    def __init__(self, data: LabeledPairs, device: torch.device) -> None:
-        first = data.p > 0.5
-        second = data.p < 0.5
+    def steps(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1, a.shape[-1])
 
-        def steps(a: np.ndarray) -> torch.Tensor:
-            return torch.as_tensor(a.reshape(-1, a.shape[-1]), dtype=torch.float32, device=device)
-
-        self.preferred_obs = steps(np.concatenate([data.obs1[first], data.obs2[second]]))
-        self.nonpreferred_obs = steps(np.concatenate([data.obs2[first], data.obs1[second]]))
-        self.nonpreferred_act = steps(np.concatenate([data.act2[first], data.act1[second]]))
-        self.device = device
-
-    def __len__(self) -> int:
-        return int(self.preferred_obs.shape[0])
-
-    def sample(self, batch_size: int, generator: torch.Generator) -> PreferenceBatch:
-        i = torch.randint(len(self), (batch_size,), generator=generator, device=self.device)
-        j = torch.randint(
-            self.nonpreferred_obs.shape[0], (batch_size,), generator=generator, device=self.device
-        )
-        return PreferenceBatch(
-            preferred_obs=self.preferred_obs[i],
-            nonpreferred_obs=self.nonpreferred_obs[j],
-            nonpreferred_act=self.nonpreferred_act[j],
-        )
+    return LabeledStates.from_arrays(
+        steps(np.concatenate([data.obs1[first], data.obs2[second]])),
+        steps(np.concatenate([data.obs2[first], data.obs1[second]])),
+        steps(np.concatenate([data.act2[first], data.act1[second]])),
+    )

@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import jax
 import numpy as np
-import torch
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -34,6 +34,7 @@ from gapref.config import (
     ConfigError,
     Schedule,
     TrainConfig,
+    net_sizes,
     resolve_schedule,
     run_dir,
     task_of,
@@ -42,14 +43,14 @@ from gapref.config import (
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.experiments.report import write_report
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.learn.discriminator import Discriminator, DiscriminatorConfig
+from gapref.learn.reward_model import RewardModel, RewardModelConfig
+from gapref.learn.sac import SAC, LabeledStates, SACConfig
 from gapref.metrics import MetricsLogger, check_finite, truncate_metrics
-from gapref.replay import LabeledStates, ReplayBuffer
-from gapref.reward_model import RewardModel
-from gapref.sac import SAC, SACConfig
+from gapref.replay import ReplayBuffer, labeled_states
 from gapref.segments import SELECTORS
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, make_teacher
-from gapref.teachers.discriminator import Discriminator
 from gapref.teachers.web import WebTeacher, write_status
 
 
@@ -122,10 +123,11 @@ def start_labeling_page(
 
 
 def sac_config(cfg: TrainConfig) -> SACConfig:
+    sizes = net_sizes(cfg)
     return SACConfig(
         preference_weight=cfg.preference_weight,
-        actor_hidden=cfg.actor_hidden,
-        critic_hidden=cfg.critic_hidden,
+        actor_hidden=sizes.actor,
+        critic_hidden=sizes.critic,
         gamma=cfg.gamma,
         tau=cfg.tau,
         lr=cfg.lr,
@@ -229,11 +231,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         (out / "config.json").write_text(
             json.dumps(to_json(cfg) | {"schedule": to_json(schedule)}, indent=2) + "\n"
         )
-    torch.set_num_threads(cfg.torch_threads)
-    device = torch.device(cfg.device)
     rng = np.random.default_rng(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    sample_gen = torch.Generator(device=device).manual_seed(cfg.seed)
 
     envs = make_vec_env(cfg.env, cfg.num_envs)
     eval_env = make_env(cfg.env)
@@ -245,8 +243,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     n = cfg.num_envs
     capacity = max(1, min(cfg.buffer_size, cfg.steps) // n)
 
-    sac = SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), device)
-    buffer = ReplayBuffer(capacity, n, obs_dim, act_dim, state_dim, device)
+    sac = SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), jax.random.key(cfg.seed))
+    buffer = ReplayBuffer(capacity, n, obs_dim, act_dim, state_dim)
     store = PreferenceStore(out / "prefs.sqlite")
     feedback: FeedbackLoop | None = None
     reward_model: RewardModel | None = None
@@ -254,7 +252,12 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     page: tuple[Any, threading.Thread] | None = None  # the labeling page's server, thread
     if schedule.uses_preferences:
         reward_model = RewardModel(
-            obs_dim, act_dim, schedule.ensemble_size, cfg.reward_hidden, cfg.reward_lr, device
+            obs_dim,
+            act_dim,
+            seed=cfg.seed + 1,
+            config=RewardModelConfig(
+                ensemble_size=schedule.ensemble_size, hidden=net_sizes(cfg).reward, lr=cfg.reward_lr
+            ),
         )
         teacher: OracleTeacher | WebTeacher
         if schedule.teacher == "web":
@@ -273,7 +276,12 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         discriminator = router = None
         if schedule.discriminator:
             discriminator = Discriminator(
-                obs_dim, act_dim, label_form=cfg.discriminator_label, device=device
+                obs_dim,
+                act_dim,
+                seed=cfg.seed + 2,
+                config=DiscriminatorConfig(
+                    hidden=net_sizes(cfg).discriminator, label_form=cfg.discriminator_label
+                ),
             )
             router = LabelerRouter(router_config(cfg, schedule))
         feedback = FeedbackLoop(
@@ -319,14 +327,14 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             "buffer": buffer.state_dict(),
             "feedback": feedback.state_dict() if feedback else None,
             "rng": rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-            "sample_gen": sample_gen.get_state(),
         }
 
-    labeled_states: LabeledStates | None = None
+    labeled: LabeledStates | None = None  # the eq. 8 term's states, once there are labels
     if resume:
         try:
             state, path = checkpoint.load(ckpt_dir)
+        except checkpoint.IncompatibleCheckpoint:
+            raise  # another gapref's run: say so rather than train it again from step 0
         except checkpoint.CheckpointError as err:
             console.print(f"[yellow]{err} Starting from step 0; the store's labels are kept.")
         else:
@@ -338,8 +346,6 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             if feedback is not None:
                 feedback.load_state_dict(state["feedback"])  # type: ignore[arg-type]
             rng.bit_generator.state = state["rng"]
-            torch.set_rng_state(state["torch_rng"])  # type: ignore[arg-type]
-            sample_gen.set_state(state["sample_gen"])  # type: ignore[arg-type]
             console.print(f"resuming {out} from step {state['step']} ({path.name})")
         truncate_metrics(out / "metrics.jsonl", counters["vstep"] * n)
     logger = MetricsLogger(out, purge_step=counters["vstep"] * n if resume else None)
@@ -349,13 +355,14 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         if caught_up:
             logger.log(counters["vstep"] * n, caught_up)
         if schedule.actor_objective == "preference":
-            labeled_states = LabeledStates(store.labeled_pairs(), device)
+            labeled = labeled_states(store.labeled_pairs())
     obs, _ = envs.reset(seed=cfg.seed + counters["vstep"])
     act_space.seed(cfg.seed + counters["vstep"])
     states = vec_sim_states(envs)
     episode_step = np.zeros(n, dtype=np.int64)
     episode_return = np.zeros(n)
-    sac_metrics: dict[str, torch.Tensor] = {}
+    sac_metrics: dict[str, jax.Array] = {}
+    policy_act: np.ndarray | None = None  # the actions the learner drew for ``obs``
     total_vsteps = math.ceil(cfg.steps / n)
     tick, tick_step = time.monotonic(), counters["vstep"] * n
     step = counters["vstep"] * n
@@ -369,7 +376,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             if step < cfg.learning_starts:
                 act = np.stack([act_space.sample() for _ in range(n)])
             else:
-                act = sac.act(obs)
+                act = sac.act(obs) if policy_act is None else policy_act
             next_obs, true_reward, terminated, truncated, info = envs.step(act)
             done = terminated | truncated
             real_next_obs = next_obs.copy()
@@ -378,17 +385,24 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             if reward_model is None:
                 reward = true_reward.astype(np.float32)
             else:
-                reward = (
-                    reward_model.reward(
-                        torch.as_tensor(obs, dtype=torch.float32, device=device),
-                        torch.as_tensor(act, dtype=torch.float32, device=device),
-                    )
-                    .cpu()
-                    .numpy()
-                )
-            buffer.add(
-                obs, act, reward, true_reward, terminated, real_next_obs, states, episode_step
+                reward = reward_model.reward(obs, act)
+            buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
+            # ---- SAC: store the step, one gradient step per env step on r̂, next actions:
+            # ---- one jitted call (the learner's buffer stays on the device) ----
+            updates = n if step + n >= cfg.learning_starts else 0
+            buffer.learner, policy_act, metrics = sac.add_update_act(
+                buffer.learner,
+                obs,
+                act,
+                reward,
+                terminated,
+                real_next_obs,
+                next_obs,
+                updates,
+                labeled,
             )
+            if updates:
+                sac_metrics = metrics
             episode_return += true_reward
             for i in np.flatnonzero(done):
                 recent_returns.append(float(episode_return[i]))
@@ -404,18 +418,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 progress.update(task, phase="feedback round")
                 logger.log(step, feedback.run_round())
                 if schedule.actor_objective == "preference":
-                    labeled_states = LabeledStates(store.labeled_pairs(), device)
+                    labeled = labeled_states(store.labeled_pairs())
                 progress.update(task, labels=feedback.labels_used, phase="")
-
-            # ---- SAC: one gradient step per env step, on r̂ ----
-            if step >= cfg.learning_starts:
-                for _ in range(n):
-                    pref = (
-                        labeled_states.sample(cfg.batch_size, sample_gen)
-                        if labeled_states is not None and len(labeled_states)
-                        else None
-                    )
-                    sac_metrics = sac.update(buffer.sample(cfg.batch_size, sample_gen), pref)
 
             # ---- Evaluate the deterministic policy on the true reward ----
             if step >= counters["next_eval"] or vstep == total_vsteps - 1:
@@ -462,8 +466,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
 
     # ---- Save the policy and write the report ----
     checkpoint.save(training_state(), ckpt_dir)
-    # final.pt: the policy alone, for `gapref eval` (latest.pt holds everything else).
-    torch.save(policy_state() | {"step": step}, out / "checkpoints" / "final.pt")
+    # final.ckpt: the policy alone, for `gapref eval` (latest.ckpt holds everything else).
+    checkpoint.write(policy_state() | {"step": step}, ckpt_dir / checkpoint.FINAL)
     counts = store.label_counts()
     human_seconds = store.human_seconds()
     if page is not None:
@@ -489,14 +493,18 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
 
 
 def load_policy(run: Path, name: str = "final") -> SAC:
-    """The SAC learner saved in ``run/checkpoints/<name>.pt`` (final, latest or previous)."""
-    state = torch.load(run / "checkpoints" / f"{name}.pt", weights_only=False)
+    """The SAC learner saved in ``run/checkpoints/<name>.ckpt`` (final, latest or previous).
+
+    Raises:
+        CheckpointError: one sentence, for a checkpoint of another gapref (the torch one).
+    """
+    state = checkpoint.read(run / "checkpoints" / f"{name}{checkpoint.SUFFIX}")
     sac = SAC(
         state["obs_dim"],
         state["act_low"],
         state["act_high"],
         state["sac_config"],
-        torch.device("cpu"),
+        jax.random.key(0),
     )
     sac.load_state_dict(state["sac"])
     return sac

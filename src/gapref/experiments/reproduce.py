@@ -32,6 +32,7 @@ from rich.text import Text
 from gapref.config import (
     ConfigError,
     TrainConfig,
+    limit_xla_threads,
     resume_config,
     run_dir,
     to_json,
@@ -174,7 +175,7 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
         )
     if cfg.backend not in BACKENDS:
         raise ConfigError(f"--backend {cfg.backend!r} is unknown; accepted: local, ray.")
-    overrides: dict[str, object] = {"steps": cfg.steps, "progress": False, "torch_threads": 1}
+    overrides: dict[str, object] = {"steps": cfg.steps, "progress": False, "threads": 1}
     overrides |= parse_extra(cfg.extra)
     grid: list[TrainConfig] = []
     for env in _split("--envs", cfg.envs):
@@ -231,7 +232,8 @@ def run_cell(cell: TrainConfig) -> str:
     A top-level function, so that worker processes and Ray can pickle it. The run's console
     output goes to its ``console.log``, not into the grid's display.
     """
-    from gapref.train import run  # torch and MuJoCo only in the workers
+    limit_xla_threads(cell.threads)  # before JAX is imported in this worker
+    from gapref.train import run  # JAX and MuJoCo only in the workers
 
     state = cell_state(cell)
     if state == "done":
@@ -302,7 +304,7 @@ def _stop_with_parent(parent: int) -> None:
 
 
 class LocalBackend:
-    """Worker processes on this machine (spawned: no forked torch or MuJoCo state)."""
+    """Worker processes on this machine (spawned: no forked JAX or MuJoCo state)."""
 
     def __init__(self, cfg: ReproduceConfig) -> None:
         self.slots = cfg.workers or os.cpu_count() or 1
