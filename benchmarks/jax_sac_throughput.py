@@ -2,11 +2,13 @@
 
 Every side trains on Hopper-v5's true reward with the same networks (actor and both critics
 two hidden layers of the given size), batch 256, one gradient step per env step and the same
-learning start, one env copy. Throughput is env steps per second over a measured window that
-starts after the random-action warm-up and after a few hundred untimed learning steps (JIT
-compilation included there), so it counts acting, stepping MuJoCo, storing, sampling and the
-SAC update. Each side runs in its own process, with XLA on one thread (JAX sides) and torch
-on one thread (SB3), so none inherits another's thread pools or compiled code.
+learning start (random actions until then), one env copy. Throughput is env steps per second
+over a measured window that starts after the warm-up and a few hundred untimed learning steps
+(JIT compilation included there), so it counts acting, stepping MuJoCo, storing, sampling
+and the SAC update. Each side runs in its own process, with XLA on one thread (JAX sides) and
+torch on one thread (SB3), so none inherits another's thread pools or compiled code. The
+sides take turns of ``--chunk`` env steps each, the others idle, so that load from outside
+the command slows every side alike rather than whichever ran while it lasted.
 
 gapref's variants: ``gapref`` is the training loop as it should be written, one fused jitted
 call per env step (``SAC.add_update_act``: store the step, update, sample the next action);
@@ -14,24 +16,26 @@ call per env step (``SAC.add_update_act``: store the step, update, sample the ne
 ``update_many(n=1)``; ``gapref_vec4`` is the fused loop on a 4-copy vector env with 4 updates
 per vector step (env steps counted over all copies). Ratios use ``gapref``.
 
-    python benchmarks/jax_sac_throughput.py [--steps 3000] [--warmup 1000] [--sizes 64 256]
-                                            [--threads] [--repeats 1]
+    python benchmarks/jax_sac_throughput.py [--steps 2000] [--warmup 1000] [--sizes 64 256]
+                                            [--chunk 200] [--threads]
 
-The last line is ``speedup_vs_sb3=<gapref / SB3 at the first size>``. Results also go to
-``benchmarks/results/jax_sac_throughput.json``.
+The last line is ``speedup_vs_sb3=<gapref / SB3 at the first size>``. Results, with every
+chunk's rate, also go to ``benchmarks/results/jax_sac_throughput.json``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+import numpy as np
 
 ENV_ID = "Hopper-v5"
 BATCH_SIZE = 256
@@ -40,181 +44,251 @@ UNTIMED_LEARNING_STEPS = 300
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 XLA_TWO_THREADS = "--xla_cpu_multi_thread_eigen=true intra_op_parallelism_threads=2"
 SIDES = ("gapref", "gapref_unfused", "gapref_vec4", "sbx", "sb3")
-RESULT_PREFIX = "RESULT "
 
 
-# --- Workers: each runs in its own process (python this.py --worker SIDE ...) --------------
+# --- Runners: one side, built and warmed up in its own process -----------------------------
 
 
-def _gapref_fused(hidden: int, steps: int, warmup: int, seed: int, num_envs: int) -> float:
-    import gymnasium as gym
-    import jax
-    import numpy as np
+def _flat_size(space: Any) -> int:
+    return int(np.prod(space.shape))
 
-    from gapref.learn import sac as S
 
-    envs = gym.vector.SyncVectorEnv(
-        [lambda: gym.make(ENV_ID) for _ in range(num_envs)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-    )
-    envs.action_space.seed(seed)
-    obs, _ = envs.reset(seed=seed)
-    obs_dim = envs.single_observation_space.shape[0]
-    box = envs.single_action_space
-    config = S.SACConfig(
-        actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
-    )
-    agent = S.SAC(obs_dim, box.low, box.high, config, jax.random.key(seed))
-    replay = S.replay_init(1_000_000 // num_envs * num_envs, obs_dim, box.shape[0])
+class Runner(Protocol):
+    def run(self, env_steps: int) -> None:
+        """Train on ``env_steps`` more env steps (summed over copies)."""
 
-    # Env steps (over all copies) before learning starts, as SB3's learning_starts counts them.
-    warmup_vec = warmup // num_envs
-    total_vec = warmup_vec + (UNTIMED_LEARNING_STEPS + steps) // num_envs
-    timed_from = total_vec - steps // num_envs
-    act = envs.action_space.sample().astype(np.float32)
-    start = 0.0
-    for t in range(total_vec):
-        if t == timed_from:
-            start = time.perf_counter()
-        next_obs, reward, terminated, truncated, info = envs.step(act)
-        real_next_obs = next_obs
-        done = terminated | truncated
-        if done.any():  # SAME_STEP autoreset: next_obs is already the reset obs there
-            real_next_obs = next_obs.copy()
-            real_next_obs[done] = np.stack(info["final_obs"][done])
-        learning = t >= warmup_vec
-        replay, policy_act, _ = agent.add_update_act(
-            replay,
-            obs,
-            act,
-            reward.astype(np.float32),
-            terminated.astype(np.float32),
-            real_next_obs,
-            next_obs,
-            num_envs if learning else 0,
+
+class GaprefFused:
+    """The fused loop: one ``SAC.add_update_act`` call per (vector) env step."""
+
+    def __init__(self, hidden: int, warmup: int, seed: int, num_envs: int) -> None:
+        import gymnasium as gym
+        import jax
+
+        from gapref.learn import sac as S
+
+        self.envs = gym.vector.SyncVectorEnv(
+            [lambda: gym.make(ENV_ID) for _ in range(num_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
         )
-        act = policy_act if t + 1 >= warmup_vec else envs.action_space.sample()
-        obs = next_obs
-    elapsed = time.perf_counter() - start
-    return (total_vec - timed_from) * num_envs / elapsed
+        self.envs.action_space.seed(seed)
+        self.obs, _ = self.envs.reset(seed=seed)
+        obs_dim = _flat_size(self.envs.single_observation_space)
+        box = self.envs.single_action_space
+        assert isinstance(box, gym.spaces.Box)
+        config = S.SACConfig(
+            actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
+        )
+        self.agent = S.SAC(obs_dim, box.low, box.high, config, jax.random.key(seed))
+        self.replay = S.replay_init(1_000_000 // num_envs * num_envs, obs_dim, _flat_size(box))
+        self.num_envs = num_envs
+        # Env steps (over all copies) before learning starts, as SB3's learning_starts.
+        self.warmup_vec = warmup // num_envs
+        self.t = 0
+        self.act = self.envs.action_space.sample()
+        self.run(warmup + UNTIMED_LEARNING_STEPS)
+
+    def run(self, env_steps: int) -> None:
+        for _ in range(env_steps // self.num_envs):
+            next_obs, reward, terminated, truncated, info = self.envs.step(self.act)
+            real_next_obs = next_obs
+            done = terminated | truncated
+            if done.any():  # SAME_STEP autoreset: next_obs is already the reset obs there
+                real_next_obs = next_obs.copy()
+                real_next_obs[done] = np.stack(info["final_obs"][done])
+            learning = self.t >= self.warmup_vec
+            self.replay, policy_act, _ = self.agent.add_update_act(
+                self.replay,
+                self.obs,
+                self.act,
+                reward.astype(np.float32),
+                terminated.astype(np.float32),
+                real_next_obs,
+                next_obs,
+                self.num_envs if learning else 0,
+            )
+            self.t += 1
+            random = self.t < self.warmup_vec
+            self.act = self.envs.action_space.sample() if random else policy_act
+            self.obs = next_obs
 
 
-def _gapref_unfused(hidden: int, steps: int, warmup: int, seed: int) -> float:
-    import gymnasium as gym
-    import jax
-    import numpy as np
+class GaprefUnfused:
+    """The plain loop: ``act``, ``env.step``, ``replay_add``, ``update_many(n=1)``."""
 
-    from gapref.learn import sac as S
+    def __init__(self, hidden: int, warmup: int, seed: int) -> None:
+        import gymnasium as gym
+        import jax
 
-    env = gym.make(ENV_ID)
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    config = S.SACConfig(
-        actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
-    )
-    spec = S.SACSpec.from_box(obs_dim, env.action_space.low, env.action_space.high, config)
-    key, init_key = jax.random.split(jax.random.key(seed))
-    state = S.init_state(spec, init_key)
-    replay = S.replay_init(1_000_000, obs_dim, act_dim)
-    total = warmup + UNTIMED_LEARNING_STEPS + steps
-    start = 0.0
-    for t in range(total):
-        if t == total - steps:
-            start = time.perf_counter()
-        key, act_key, update_key = jax.random.split(key, 3)
-        if t < warmup:
-            act = env.action_space.sample()
+        from gapref.learn import sac as S
+
+        self.S = S
+        self.env = gym.make(ENV_ID)
+        self.env.action_space.seed(seed)
+        self.obs, _ = self.env.reset(seed=seed)
+        box = self.env.action_space
+        assert isinstance(box, gym.spaces.Box)
+        obs_dim, act_dim = _flat_size(self.env.observation_space), _flat_size(box)
+        config = S.SACConfig(
+            actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
+        )
+        self.spec = S.SACSpec.from_box(obs_dim, box.low, box.high, config)
+        self.key, init_key = jax.random.split(jax.random.key(seed))
+        self.state = S.init_state(self.spec, init_key)
+        self.replay = S.replay_init(1_000_000, obs_dim, act_dim)
+        self.warmup = warmup
+        self.t = 0
+        self.run(warmup + UNTIMED_LEARNING_STEPS)
+
+    def run(self, env_steps: int) -> None:
+        import jax
+
+        S = self.S
+        for _ in range(env_steps):
+            self.key, act_key, update_key = jax.random.split(self.key, 3)
+            if self.t < self.warmup:
+                act = self.env.action_space.sample()
+            else:
+                act = np.asarray(
+                    S.act(self.spec, self.state.actor_params, self.obs[None], act_key)
+                )[0]
+            next_obs, reward, terminated, truncated, _ = self.env.step(act)
+            self.replay = S.replay_add(
+                self.replay,
+                self.obs[None],
+                act[None],
+                np.array([reward], np.float32),
+                np.array([terminated], np.float32),
+                next_obs[None],
+            )
+            if self.t >= self.warmup:
+                self.state, _ = S.update_many(self.state, self.replay, update_key, 1)
+            self.obs = self.env.reset()[0] if terminated or truncated else next_obs
+            self.t += 1
+        jax.block_until_ready(self.state)
+
+
+class SB3Like:
+    """Stable-Baselines3's SAC (torch, one thread) or SBX's (JAX), through ``learn``."""
+
+    def __init__(self, side: str, hidden: int, warmup: int, seed: int) -> None:
+        import gymnasium as gym
+
+        if side == "sb3":
+            import torch
+            from stable_baselines3 import SAC
+
+            torch.set_num_threads(1)
+            kwargs: dict[str, Any] = {"device": "cpu"}
         else:
-            act = np.asarray(S.act(spec, state.actor_params, obs[None], act_key))[0]
-        next_obs, reward, terminated, truncated, _ = env.step(act)
-        replay = S.replay_add(
-            replay,
-            obs[None],
-            act[None],
-            np.array([reward], np.float32),
-            np.array([terminated], np.float32),
-            next_obs[None],
+            from sbx import SAC  # type: ignore[assignment]
+
+            kwargs = {}
+        self.model = SAC(
+            "MlpPolicy",
+            gym.make(ENV_ID),
+            policy_kwargs={"net_arch": [hidden, hidden]},
+            batch_size=BATCH_SIZE,
+            learning_starts=warmup,
+            train_freq=1,
+            gradient_steps=1,
+            seed=seed,
+            verbose=0,
+            **kwargs,
         )
-        if t >= warmup:
-            state, _ = S.update_many(state, replay, update_key, 1)
-        obs = env.reset()[0] if terminated or truncated else next_obs
-    jax.block_until_ready(state)
-    return steps / (time.perf_counter() - start)
+        self.model.learn(warmup + UNTIMED_LEARNING_STEPS)
+
+    def run(self, env_steps: int) -> None:
+        self.model.learn(env_steps, reset_num_timesteps=False)
 
 
-def _sb3_like(side: str, hidden: int, steps: int, warmup: int, seed: int) -> float:
-    import gymnasium as gym
-
-    if side == "sb3":
-        import torch
-        from stable_baselines3 import SAC
-
-        torch.set_num_threads(1)
-        kwargs: dict[str, Any] = {"device": "cpu"}
-    else:
-        from sbx import SAC  # type: ignore[no-redef]
-
-        kwargs = {}
-    model = SAC(
-        "MlpPolicy",
-        gym.make(ENV_ID),
-        policy_kwargs={"net_arch": [hidden, hidden]},
-        batch_size=BATCH_SIZE,
-        learning_starts=warmup,
-        train_freq=1,
-        gradient_steps=1,
-        seed=seed,
-        verbose=0,
-        **kwargs,
-    )
-    model.learn(warmup + UNTIMED_LEARNING_STEPS)  # warm-up and first updates, untimed
-    start = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    return steps / (time.perf_counter() - start)
-
-
-def worker(side: str, hidden: int, steps: int, warmup: int, seed: int) -> float:
-    """Env steps per second of one side at one network size."""
+def make_runner(side: str, hidden: int, warmup: int, seed: int) -> Runner:
     if side == "gapref":
-        return _gapref_fused(hidden, steps, warmup, seed, num_envs=1)
+        return GaprefFused(hidden, warmup, seed, num_envs=1)
     if side == "gapref_vec4":
-        return _gapref_fused(hidden, steps, warmup, seed, num_envs=4)
+        return GaprefFused(hidden, warmup, seed, num_envs=4)
     if side == "gapref_unfused":
-        return _gapref_unfused(hidden, steps, warmup, seed)
-    return _sb3_like(side, hidden, steps, warmup, seed)
+        return GaprefUnfused(hidden, warmup, seed)
+    return SB3Like(side, hidden, warmup, seed)
+
+
+def serve(side: str, hidden: int, warmup: int, seed: int) -> None:
+    """A worker: build and warm up, then time each ``RUN n`` read from stdin."""
+    runner = make_runner(side, hidden, warmup, seed)
+    print("READY", flush=True)
+    for line in sys.stdin:
+        command, *rest = line.split()
+        if command == "QUIT":
+            return
+        start = time.perf_counter()
+        runner.run(int(rest[0]))
+        print(f"DONE {time.perf_counter() - start}", flush=True)
 
 
 # --- The driver ----------------------------------------------------------------------------
 
 
-def run_side(
-    side: str, hidden: int, args: argparse.Namespace, xla_flags: str = XLA_ONE_THREAD
-) -> float:
-    """Run one side in a fresh process (XLA_FLAGS must be set before jax is imported)."""
-    cmd = [
-        sys.executable,
-        str(Path(__file__).resolve()),
-        "--worker",
-        side,
-        "--hidden",
-        str(hidden),
-        "--steps",
-        str(args.steps),
-        "--warmup",
-        str(args.warmup),
-        "--seed",
-        str(args.seed),
-    ]
-    env = os.environ | {"XLA_FLAGS": xla_flags, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
-    line = next(ln for ln in out.splitlines() if ln.startswith(RESULT_PREFIX))
-    return float(json.loads(line[len(RESULT_PREFIX) :])["steps_per_second"])
+class Worker:
+    """One side's process, driven over its stdin and stdout."""
+
+    def __init__(self, name: str, side: str, hidden: int, args: argparse.Namespace, xla: str):
+        self.name = name
+        self.log = tempfile.TemporaryFile("w+")  # noqa: SIM115 (closed in close())
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", side]
+        cmd += ["--hidden", str(hidden), "--warmup", str(args.warmup), "--seed", str(args.seed)]
+        env = os.environ | {"XLA_FLAGS": xla, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen(
+            cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, text=True
+        )
+
+    def expect(self, word: str) -> str:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith(word):
+                return line[len(word) :].strip()
+        self.log.seek(0)
+        raise RuntimeError(f"the {self.name} worker stopped:\n{self.log.read()[-4000:]}")
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        self.send("QUIT")
+        self.proc.wait()
+        self.log.close()
+
+
+def measure(
+    runs: list[tuple[str, str, str]], hidden: int, args: argparse.Namespace
+) -> dict[str, list[float]]:
+    """Seconds of each chunk of ``args.chunk`` env steps, per run, in rotating turns.
+
+    Every worker builds and warms up first (at once: that part is untimed); then they take
+    turns, one chunk each, the others idle, so that load from outside this command falls on
+    every side alike instead of on whichever happened to run while it lasted.
+    """
+    workers = [Worker(name, side, hidden, args, xla) for side, name, xla in runs]
+    try:
+        for w in workers:
+            w.expect("READY")
+        seconds: dict[str, list[float]] = {w.name: [] for w in workers}
+        for turn in range(args.steps // args.chunk):
+            shift = turn % len(workers)
+            for w in workers[shift:] + workers[:shift]:
+                w.send(f"RUN {args.chunk}")
+                seconds[w.name].append(float(w.expect("DONE ")))
+    finally:
+        for w in workers:
+            if w.proc.poll() is None:
+                w.close()
+    return seconds
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=3000, help="timed env steps per run")
+    parser.add_argument("--steps", type=int, default=2000, help="timed env steps per side")
     parser.add_argument(
         "--warmup", type=int, default=1000, help="random-action env steps first (learning_starts)"
     )
@@ -230,11 +304,7 @@ def main() -> None:
         help="also run the JAX sides (gapref, sbx) with XLA on 2 threads instead of 1",
     )
     parser.add_argument(
-        "--repeats",
-        type=int,
-        default=1,
-        help="run every side this many times, interleaved, and keep each side's best (on a "
-        "shared machine other work only ever slows a run down)",
+        "--chunk", type=int, default=200, help="env steps per turn (a multiple of 4)"
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--worker", choices=SIDES, help=argparse.SUPPRESS)
@@ -242,34 +312,32 @@ def main() -> None:
     args = parser.parse_args()
 
     if args.worker:
-        sps = worker(args.worker, args.hidden, args.steps, args.warmup, args.seed)
-        print(RESULT_PREFIX + json.dumps({"steps_per_second": sps}), flush=True)
+        serve(args.worker, args.hidden, args.warmup, args.seed)
         return
+    if args.chunk % 4 or args.steps < args.chunk:
+        parser.error(f"--chunk {args.chunk} must be a multiple of 4 and at most --steps")
 
     began = time.perf_counter()
     results: dict[str, dict[str, float]] = {}
+    chunks: dict[str, dict[str, list[float]]] = {}
     for hidden in args.sizes:
         tag = f"2x{hidden}"
-        runs: list[tuple[str, str, str]] = [(side, side, XLA_ONE_THREAD) for side in args.sides]
+        runs = [(side, side, XLA_ONE_THREAD) for side in args.sides]
         if args.threads:
             runs += [
                 (side, f"{side}_xla2threads", XLA_TWO_THREADS)
                 for side in ("gapref", "sbx")
                 if side in args.sides
             ]
-        row: dict[str, float] = {}
-        for _ in range(args.repeats):
-            for side, name, flags in runs:
-                sps = run_side(side, hidden, args, flags)
-                row[name] = max(sps, row.get(name, 0.0))
-                print(f"{name}_sps_{tag}={sps:.1f}", flush=True)
-        if args.repeats > 1:
-            for _, name, _ in runs:
-                print(f"best {name}_sps_{tag}={row[name]:.1f}", flush=True)
+        seconds = measure(runs, hidden, args)
+        row = {name: args.chunk * len(s) / sum(s) for name, s in seconds.items()}
+        for name, sps in row.items():
+            print(f"{name}_sps_{tag}={sps:.1f}", flush=True)
         for base in ("sbx", "sb3"):
             if "gapref" in row and base in row:
                 row[f"speedup_vs_{base}"] = row["gapref"] / row[base]
         results[tag] = row
+        chunks[tag] = {name: [args.chunk / x for x in s] for name, s in seconds.items()}
 
     from _common import save  # type: ignore[import-not-found]
 
@@ -283,6 +351,7 @@ def main() -> None:
             "xla_flags": XLA_ONE_THREAD,
             "versions": {p: metadata.version(p) for p in ("jax", "sbx-rl", "stable_baselines3")},
             "results": results,
+            "chunk_steps_per_second": chunks,
             "wall_seconds": time.perf_counter() - began,
         },
     )

@@ -12,6 +12,7 @@ os.environ.setdefault(
 
 import pickle  # noqa: E402
 from functools import partial  # noqa: E402
+from typing import Any  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -68,7 +69,7 @@ def _labeled(rng: np.random.Generator) -> S.LabeledStates:
 def _assert_trees_close(a: object, b: object, atol: float = 1e-5) -> None:
     leaves_a, tree_a = jax.tree.flatten(a)
     leaves_b, tree_b = jax.tree.flatten(b)
-    assert tree_a == tree_b
+    assert str(tree_a) == str(tree_b)
     for x, y in zip(leaves_a, leaves_b, strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=atol)
 
@@ -84,9 +85,11 @@ def test_ensemble_members_differ_and_match_a_plain_mlp_each() -> None:
     assert out.shape == (2, 5, 1)
     assert not np.allclose(out[0], out[1])  # independently drawn members
     member = jax.tree.map(lambda p: p[1], params["params"]["members"])
-    np.testing.assert_allclose(out[1], MLP((8,), 1).apply({"params": member}, x), rtol=1e-6)
+    alone = np.asarray(MLP((8,), 1).apply({"params": member}, x))
+    np.testing.assert_allclose(out[1], alone, rtol=1e-6)
     # A batch per member gives the same as the shared batch when the batches agree.
-    np.testing.assert_allclose(net.apply(params, jnp.stack([x, x])), out, rtol=1e-6)
+    per_member = np.asarray(net.apply(params, jnp.stack([x, x])))
+    np.testing.assert_allclose(per_member, out, rtol=1e-6)
 
 
 def test_init_is_torch_linear_default() -> None:
@@ -294,10 +297,10 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = jax.random.normal(jax.random.key(1), (256, OBS)) * 2.0
     act, log_prob = S.sample_action(spec, params, obs, jax.random.key(2))
-    mean, log_std = spec.actor.apply(params, obs)
+    mean, log_std = S._actor_outputs(spec, params, obs)
     scale, centre = (HIGH - LOW) / 2, (HIGH + LOW) / 2
 
-    def t64(x: object) -> object:
+    def t64(x: object) -> Any:
         return torch.as_tensor(np.asarray(x, np.float64))
 
     dist = dist_lib.TransformedDistribution(
@@ -318,7 +321,8 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
 def test_log_std_is_soft_clamped() -> None:
     spec = _spec()
     params = S.init_state(spec, jax.random.key(0)).actor_params
-    _, log_std = spec.actor.apply(params, 1e4 * jax.random.normal(jax.random.key(1), (64, OBS)))
+    obs = 1e4 * jax.random.normal(jax.random.key(1), (64, OBS))
+    log_std = np.asarray(S._actor_outputs(spec, params, obs)[1])
     assert (log_std >= S.LOG_STD_MIN).all() and (log_std <= S.LOG_STD_MAX).all()
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import flax.linen as nn
 import flax.serialization
@@ -81,8 +81,7 @@ def paper_config(**overrides: Any) -> SACConfig:
     return SACConfig(**(sizes | overrides))
 
 
-@struct.dataclass
-class Batch:
+class Batch(struct.PyTreeNode):
     """A minibatch of transitions.
 
     obs/next_obs ``[B, O]``, act ``[B, A]``, reward ``[B]``, terminal ``[B]`` (1.0 where the
@@ -96,8 +95,7 @@ class Batch:
     next_obs: jax.Array
 
 
-@struct.dataclass
-class PreferenceBatch:
+class PreferenceBatch(struct.PyTreeNode):
     """States of labeled segments for the preference-shaped actor term (paper eq. 8).
 
     preferred_obs ``[B, O]``: states of preferred segments; nonpreferred_obs ``[B, O]`` and
@@ -109,8 +107,7 @@ class PreferenceBatch:
     nonpreferred_act: jax.Array
 
 
-@struct.dataclass
-class LabeledStates:
+class LabeledStates(struct.PyTreeNode):
     """Every labeled state, on the device, to draw :class:`PreferenceBatch` es from in a jit.
 
     preferred_obs ``[P, O]``; nonpreferred_obs ``[Q, O]`` and nonpreferred_act ``[Q, A]``,
@@ -231,6 +228,13 @@ class SACSpec:
 # --- The policy's distribution -------------------------------------------------------------
 
 
+def _actor_outputs(
+    spec: SACSpec, actor_params: Params, obs: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Mean and log-std ``[B, A]`` of the pre-tanh Gaussian."""
+    return cast(tuple[jax.Array, jax.Array], spec.actor.apply(actor_params, obs))
+
+
 def _squashed_log_prob(
     u: jax.Array, z: jax.Array, log_std: jax.Array, log_scale_sum: float
 ) -> jax.Array:
@@ -247,7 +251,7 @@ def sample_action(
     spec: SACSpec, actor_params: Params, obs: jax.Array, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """A reparameterised action ``[B, A]`` in the action box and its log-density ``[B]``."""
-    mean, log_std = spec.actor.apply(actor_params, obs)
+    mean, log_std = _actor_outputs(spec, actor_params, obs)
     scale, centre, log_scale_sum = spec.box()
     eps = jax.random.normal(key, mean.shape, mean.dtype)
     u = mean + jnp.exp(log_std) * eps
@@ -258,7 +262,7 @@ def action_log_prob(
     spec: SACSpec, actor_params: Params, obs: jax.Array, act: jax.Array
 ) -> jax.Array:
     """log pi(act | obs) ``[B]`` of given actions ``[B, A]`` (clipped off the box's edges)."""
-    mean, log_std = spec.actor.apply(actor_params, obs)
+    mean, log_std = _actor_outputs(spec, actor_params, obs)
     scale, centre, log_scale_sum = spec.box()
     y = jnp.clip((act - centre) / scale, -1.0 + 1e-4, 1.0 - 1e-4)
     u = jnp.arctanh(y)
@@ -267,14 +271,15 @@ def action_log_prob(
 
 def deterministic_action(spec: SACSpec, actor_params: Params, obs: jax.Array) -> jax.Array:
     """The squashed mean action ``[B, A]`` (for evaluation)."""
-    mean, _ = spec.actor.apply(actor_params, obs)
+    mean, _ = _actor_outputs(spec, actor_params, obs)
     scale, centre, _ = spec.box()
     return jnp.tanh(mean) * scale + centre
 
 
 def q_values(spec: SACSpec, critic_params: Params, obs: jax.Array, act: jax.Array) -> jax.Array:
     """Every critic's Q(obs, act): ``[N_CRITICS, B]``."""
-    return spec.critic.apply(critic_params, jnp.concatenate([obs, act], -1))[..., 0]
+    q = cast(jax.Array, spec.critic.apply(critic_params, jnp.concatenate([obs, act], -1)))
+    return q[..., 0]
 
 
 # --- The losses ----------------------------------------------------------------------------
@@ -370,8 +375,7 @@ def alpha_loss(
 # --- State and one update ------------------------------------------------------------------
 
 
-@struct.dataclass
-class SACState:
+class SACState(struct.PyTreeNode):
     """Everything an update changes; ``spec`` rides along as static (non-array) data."""
 
     actor_params: Params
@@ -493,8 +497,7 @@ def update(
 # --- The device-held replay buffer ---------------------------------------------------------
 
 
-@struct.dataclass
-class Replay:
+class Replay(struct.PyTreeNode):
     """Circular buffer of the learner's columns, on the device; capacity ``C`` rows.
 
     obs/next_obs ``[C, O]``, act ``[C, A]``, reward ``[C]`` (what the learner trains on: set it
@@ -697,7 +700,7 @@ def _add_update_act(
     next_obs: jax.Array,
     policy_obs: jax.Array,
     key: jax.Array,
-    num_updates: jax.Array,
+    num_updates: int | jax.Array,
     labeled: LabeledStates | None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     update_key, act_key = jax.random.split(key)
