@@ -297,7 +297,7 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = jax.random.normal(jax.random.key(1), (256, OBS)) * 2.0
     act, log_prob = S.sample_action(spec, params, obs, jax.random.key(2))
-    mean, log_std = S._actor_outputs(spec, params, obs)
+    mean, log_std = S.pre_tanh_gaussian(spec, params, obs)
     scale, centre = (HIGH - LOW) / 2, (HIGH + LOW) / 2
 
     def t64(x: object) -> Any:
@@ -318,11 +318,16 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
     assert ((np.asarray(act) >= LOW) & (np.asarray(act) <= HIGH)).all()
 
 
+def test_an_unbounded_action_space_is_refused_in_one_sentence() -> None:
+    with pytest.raises(ValueError, match="bounded box"):
+        S.SACSpec.from_box(OBS, np.array([-np.inf, 0.0]), np.array([np.inf, 1.0]), SMALL)
+
+
 def test_log_std_is_soft_clamped() -> None:
     spec = _spec()
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = 1e4 * jax.random.normal(jax.random.key(1), (64, OBS))
-    log_std = np.asarray(S._actor_outputs(spec, params, obs)[1])
+    log_std = np.asarray(S.pre_tanh_gaussian(spec, params, obs)[1])
     assert (log_std >= S.LOG_STD_MIN).all() and (log_std <= S.LOG_STD_MAX).all()
 
 

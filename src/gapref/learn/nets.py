@@ -8,9 +8,11 @@ Initialisation follows torch's ``nn.Linear`` default, kernel and bias uniform in
 ``±1/sqrt(fan_in)``, rather than flax's lecun-normal kernel with zero bias. The two differ by
 a factor sqrt(3) in the kernel's scale and in whether biases start at zero; neither is known
 to learn better for SAC on MuJoCo (SB3, CleanRL and this repo's torch learner use the torch
-default; SBX and CleanRL's JAX port the flax one). We keep the torch default so that the
-JAX port starts from the same distribution as the torch SAC whose learning curves are in
-``docs/results.md``: a difference between the two is then the port's, not the init's.
+default; SBX and CleanRL's JAX port the flax one), and one seed each on Hopper-v5 (2x64,
+40k steps, deterministic return over 5 episodes) gave 268 for the torch default and 226 for
+lecun/zero: no evidence either way. We keep the torch default so that the JAX port starts
+from the same distribution as the torch SAC whose learning curves are in ``docs/results.md``:
+a difference between the two is then the port's, not the init's.
 """
 
 from __future__ import annotations

@@ -131,8 +131,8 @@ class LabeledStates(struct.PyTreeNode):
         nonpreferred_act: np.ndarray,
         capacity: int | None = None,
     ) -> LabeledStates:
-        """Pad ``[P, O]``, ``[Q, O]``, ``[Q, A]`` to ``capacity`` rows (default: the next power
-        of two above max(P, Q), so shapes change, and the updates recompile, rarely)."""
+        """Pad ``[P, O]``, ``[Q, O]``, ``[Q, A]`` to ``capacity`` rows (default: the smallest
+        power of two >= max(P, Q), so shapes change, and the updates recompile, rarely)."""
         p, q = len(preferred_obs), len(nonpreferred_obs)
         if p == 0 or q == 0 or len(nonpreferred_act) != q:
             raise ValueError(
@@ -190,9 +190,13 @@ class SACSpec:
         cls, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, config: SACConfig
     ) -> SACSpec:
         """A spec for a flat ``Box`` action space with bounds ``act_low``/``act_high`` ``[A]``."""
-        low = tuple(float(x) for x in np.asarray(act_low).reshape(-1))
-        high = tuple(float(x) for x in np.asarray(act_high).reshape(-1))
-        return cls(obs_dim, low, high, config)
+        low, high = np.asarray(act_low, float).reshape(-1), np.asarray(act_high, float).reshape(-1)
+        if not (np.isfinite(low).all() and np.isfinite(high).all() and (high > low).all()):
+            raise ValueError(
+                f"SAC squashes actions into a bounded box; this action space's bounds "
+                f"low={low.tolist()} high={high.tolist()} are not finite with high > low"
+            )
+        return cls(obs_dim, tuple(low.tolist()), tuple(high.tolist()), config)
 
     @property
     def act_dim(self) -> int:
@@ -228,7 +232,7 @@ class SACSpec:
 # --- The policy's distribution -------------------------------------------------------------
 
 
-def _actor_outputs(
+def pre_tanh_gaussian(
     spec: SACSpec, actor_params: Params, obs: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """Mean and log-std ``[B, A]`` of the pre-tanh Gaussian."""
@@ -251,7 +255,7 @@ def sample_action(
     spec: SACSpec, actor_params: Params, obs: jax.Array, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """A reparameterised action ``[B, A]`` in the action box and its log-density ``[B]``."""
-    mean, log_std = _actor_outputs(spec, actor_params, obs)
+    mean, log_std = pre_tanh_gaussian(spec, actor_params, obs)
     scale, centre, log_scale_sum = spec.box()
     eps = jax.random.normal(key, mean.shape, mean.dtype)
     u = mean + jnp.exp(log_std) * eps
@@ -262,7 +266,7 @@ def action_log_prob(
     spec: SACSpec, actor_params: Params, obs: jax.Array, act: jax.Array
 ) -> jax.Array:
     """log pi(act | obs) ``[B]`` of given actions ``[B, A]`` (clipped off the box's edges)."""
-    mean, log_std = _actor_outputs(spec, actor_params, obs)
+    mean, log_std = pre_tanh_gaussian(spec, actor_params, obs)
     scale, centre, log_scale_sum = spec.box()
     y = jnp.clip((act - centre) / scale, -1.0 + 1e-4, 1.0 - 1e-4)
     u = jnp.arctanh(y)
@@ -271,7 +275,7 @@ def action_log_prob(
 
 def deterministic_action(spec: SACSpec, actor_params: Params, obs: jax.Array) -> jax.Array:
     """The squashed mean action ``[B, A]`` (for evaluation)."""
-    mean, _ = _actor_outputs(spec, actor_params, obs)
+    mean, _ = pre_tanh_gaussian(spec, actor_params, obs)
     scale, centre, _ = spec.box()
     return jnp.tanh(mean) * scale + centre
 
