@@ -1,0 +1,440 @@
+"""The paper's "adversarial neural network" (criterion C2) in JAX: it answers for the person.
+
+``Y(τ) = σ(ℓ(τ))`` with ``ℓ(τ)`` the mean over the segment's steps of an MLP on (s, a), two
+hidden layers of 64 as in the paper. It is trained on human labels only, with eq. 1's binary
+cross-entropy: the preferred segment of a pair is a positive (target 1), the other a negative
+(target 0); "equal" answers are left out. It sees few labels, so it is regularised (dropout,
+weight decay) and early-stopped on held-out human pairs, and then calibrated: a temperature T
+is fitted on the held-out pairs so that its pairwise probability
+
+    q(τ1 ≻ τ2) = σ((ℓ(τ1) − ℓ(τ2)) / T)
+
+means what it says. The paper's literal label (eq. 6 with independent ``Y(τ1)``, ``Y(τ2)``) is
+``label_form="literal"``; see ``docs/method.md`` for why it is the soft label
+``(1 + Y(τ1) − Y(τ2)) / 2`` up to a constant.
+
+The port of :mod:`gapref.teachers.discriminator` (torch): same maths, same fit (the shared
+:mod:`gapref.learn.fit` loop), numpy at the boundary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from functools import partial
+from typing import Any, cast
+
+import flax.linen as nn
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from gapref.learn.fit import (
+    PairData,
+    Params,
+    bucket,
+    fit_early_stopped,
+    init_torch_uniform,
+    pad_rows,
+)
+from gapref.learn.nets import Dense
+from gapref.types import LabeledPairs, Segment, oracle_agreement
+
+LABEL_FORMS = ("pairwise", "literal")
+#: Label smoothing used when calibrating the temperature on held-out human pairs.
+CALIBRATION_SMOOTHING = 0.05
+_TEMPERATURES = np.exp(np.linspace(np.log(0.05), np.log(20.0), 60))
+SEGMENT_CHUNK = 256
+"""Segments per chunk when predicting logits (padding below it goes by buckets)."""
+
+
+@dataclass(frozen=True)
+class DiscriminatorConfig:
+    """The discriminator's sizes, regularisation, label form and fit schedule (defaults: the
+    torch discriminator's)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the per-step MLP (the paper's: 64 64)."""
+    lr: float = 3e-4
+    """AdamW learning rate."""
+    weight_decay: float = 1e-3
+    """AdamW's decoupled weight decay (it sees few labels)."""
+    dropout: float = 0.1
+    """Dropout rate after each hidden layer while training (it sees few labels)."""
+    label_form: str = "pairwise"
+    """Its label for a pair: ``pairwise``, the calibrated q = σ((ℓ1 − ℓ2)/T); or ``literal``,
+    (1 + Y(τ1) − Y(τ2)) / 2, what the paper's eq. 6 amounts to."""
+    max_epochs: int = 400
+    """Most epochs of one fit."""
+    batch_size: int = 32
+    """Labeled pairs per minibatch."""
+    heldout_fraction: float = 0.2
+    """Share of the decided human pairs held out to early-stop, calibrate T and judge trust
+    (at least one; none below 5 pairs)."""
+    patience: int = 40
+    """A fit stops after this many epochs without a lower held-out loss."""
+
+    def __post_init__(self) -> None:
+        if self.label_form not in LABEL_FORMS:
+            raise ValueError(f"label_form {self.label_form!r} is unknown; accepted: {LABEL_FORMS}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout {self.dropout!r} is not a rate; accepted: 0 <= dropout < 1")
+
+
+@dataclass(frozen=True)
+class DiscriminatorFit:
+    """What one discriminator fit did. Accuracies are pairwise (which segment is preferred)."""
+
+    train_accuracy: float
+    heldout_accuracy: float
+    temperature: float
+    num_labels: int
+    num_heldout: int
+    epochs: int
+
+
+def discriminator_loss(
+    logits: tuple[jax.Array, jax.Array], p: jax.Array, mask: jax.Array | None = None
+) -> jax.Array:
+    """Eq. 1 as a loss: −E_{D_p} log Y(τ) − E_{D_np} log(1 − Y(τ)).
+
+    For each decided pair, the preferred segment (first if p = 1, second if p = 0) is a
+    positive and the other a negative; both terms are means over the batch's segments.
+    ``logits`` are (ℓ(τ1), ℓ(τ2)), each ``[N]``, ``p`` ``[N]``; ``mask`` ``[N]`` (1.0 real,
+    0.0 padding) drops padded pairs from the means.
+    """
+    l1, l2 = logits
+    first_preferred = (p > 0.5).astype(l1.dtype)
+    ce = optax.sigmoid_binary_cross_entropy(l1, first_preferred) + (
+        optax.sigmoid_binary_cross_entropy(l2, 1.0 - first_preferred)
+    )
+    if mask is None:
+        return ce.mean() / 2.0
+    return (ce * mask).sum() / (2.0 * jnp.maximum(mask.sum(), 1.0))
+
+
+def _lowbias32(x: jax.Array) -> jax.Array:
+    """C. Wellons' "lowbias32" integer hash: a bijection of uint32 with near-ideal avalanche."""
+    x = (x ^ (x >> 16)) * jnp.uint32(0x7FEB352D)
+    x = (x ^ (x >> 15)) * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def dropout_noise(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Uniform-looking uint32 bits ``shape`` for dropout masks, drawn from ``key``.
+
+    One threefry draw makes a 32-bit seed; each element's bits are then
+    ``lowbias32(lowbias32(index) ^ seed)``. Why not ``jax.random.bits`` for all of them:
+    threefry costs about 20 ns a number on one CPU core, and a minibatch of 32 pairs of
+    50-step segments needs 410k of them per step, 8 ms, more than the network's own forward
+    and backward pass (3.5 ms); the hash costs under 1 ns a number. Dropout needs
+    independent-looking bits, not a cryptographic generator.
+    """
+    seed = jax.random.bits(key, (), jnp.uint32)
+    index = jax.lax.iota(jnp.uint32, math.prod(shape)).reshape(shape)
+    return _lowbias32(_lowbias32(index) ^ seed)
+
+
+class DropoutMLP(nn.Module):
+    """ReLU MLP with dropout after each hidden layer: ``[..., in]`` -> ``[..., 1]``.
+
+    :class:`gapref.learn.nets.MLP` has no dropout. The dropout noise is an input, ``noise``
+    ``[..., sum(hidden)]`` uint32 from :func:`dropout_noise` (``None``: no dropout), rather
+    than ``nn.Dropout``'s threefry draw per layer (see :func:`dropout_noise` for why). A unit
+    is dropped with probability ``dropout`` and the rest scaled by 1 / (1 − dropout), as
+    torch's ``Dropout`` does.
+    """
+
+    hidden: tuple[int, ...]
+    """Hidden layer sizes."""
+    dropout: float
+    """Dropout rate while training."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array, noise: jax.Array | None = None) -> jax.Array:
+        threshold = jnp.uint32(min(round(self.dropout * 2.0**32), 2**32 - 1))
+        start = 0
+        for size in self.hidden:
+            x = nn.relu(Dense(size)(x))
+            if noise is not None and self.dropout > 0.0:
+                keep = noise[..., start : start + size] >= threshold
+                x = jnp.where(keep, x / (1.0 - self.dropout), 0.0)
+            start += size
+        return Dense(1)(x)
+
+
+@dataclass(frozen=True)
+class DiscriminatorSpec:
+    """What jit treats as a constant (hashable); also the fit's
+    :class:`gapref.learn.fit.Objective`."""
+
+    in_dim: int
+    hidden: tuple[int, ...]
+    dropout: float
+    lr: float
+    weight_decay: float
+
+    @property
+    def net(self) -> DropoutMLP:
+        return DropoutMLP(self.hidden, self.dropout)
+
+    def optimizer(self) -> optax.GradientTransformation:
+        # Decoupled weight decay scaled by lr, as torch's AdamW.
+        return optax.adamw(self.lr, weight_decay=self.weight_decay)
+
+    def logits(self, params: Params, x: jax.Array, key: jax.Array | None = None) -> jax.Array:
+        """ℓ(τ) ``[N]`` for segments ``x`` ``[N, H, O + A]``: the mean per-step logit.
+        With ``key`` dropout is on (training), without it off."""
+        noise = None if key is None else dropout_noise(key, (*x.shape[:-1], sum(self.hidden)))
+        out = cast(jax.Array, self.net.apply(params, x, noise))
+        return out[..., 0].mean(-1)
+
+    def loss(
+        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array, key: jax.Array
+    ) -> jax.Array:
+        """Eq. 1 on the minibatch of pairs ``idx`` ``[B]``, dropout on."""
+        both = jnp.concatenate([data.x1[idx], data.x2[idx]])  # one pass: [2B, H, D]
+        l1, l2 = jnp.split(self.logits(params, both, key), 2)
+        return discriminator_loss((l1, l2), data.p[idx], mask)
+
+    def watch_loss(
+        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array
+    ) -> jax.Array:
+        """The pairwise NLL of σ(ℓ1 − ℓ2) (T = 1) on the held-out pairs ``idx`` ``[W]``."""
+        l1 = self.logits(params, data.x1[idx])
+        l2 = self.logits(params, data.x2[idx])
+        ce = optax.sigmoid_binary_cross_entropy(l1 - l2, data.p[idx])
+        return (ce * mask).sum() / jnp.maximum(mask.sum(), 1.0)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _init(spec: DiscriminatorSpec, key: jax.Array) -> tuple[Params, optax.OptState]:
+    """A fresh network (torch's init, as :class:`Dense`'s) and zero AdamW moments."""
+    params = init_torch_uniform(spec.net, key, jnp.zeros((1, 1, spec.in_dim), jnp.float32))
+    return params, spec.optimizer().init(params)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _eval_logits(spec: DiscriminatorSpec, params: Params, x: jax.Array) -> jax.Array:
+    """ℓ(τ) ``[N]`` of segments ``[N, H, D]``, dropout off."""
+    return spec.logits(params, x)
+
+
+class Discriminator:
+    """C2: a per-segment preference classifier trained on the person's labels (eq. 1).
+
+    Build it from a :class:`DiscriminatorConfig` (``config=``) or from the torch model's
+    arguments; an argument given overrides the config's field. ``seed`` makes the JAX key of
+    the initialisation and of the dropout masks (each fit splits it; it is checkpointed).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...] | None = None,
+        lr: float | None = None,
+        weight_decay: float | None = None,
+        dropout: float | None = None,
+        label_form: str | None = None,
+        seed: int = 0,
+        *,
+        config: DiscriminatorConfig | None = None,
+    ) -> None:
+        given: dict[str, Any] = {
+            "hidden": hidden,
+            "lr": lr,
+            "weight_decay": weight_decay,
+            "dropout": dropout,
+            "label_form": label_form,
+        }
+        config = replace(
+            config or DiscriminatorConfig(), **{k: v for k, v in given.items() if v is not None}
+        )
+        self.config = replace(config, hidden=tuple(config.hidden))
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self._spec = DiscriminatorSpec(
+            self.obs_dim + self.act_dim,
+            self.config.hidden,
+            self.config.dropout,
+            self.config.lr,
+            self.config.weight_decay,
+        )
+        init_key, self._key = jax.random.split(jax.random.key(seed))
+        self.params, self.opt_state = _init(self._spec, init_key)
+        self.temperature = 1.0
+        self.fitted = False
+
+    @property
+    def label_form(self) -> str:
+        return self.config.label_form
+
+    # --- predictions ---------------------------------------------------------------------
+    def logits(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """ℓ(τ) ``[N]`` for segments ``[N, H, O]``, ``[N, H, A]``: the mean per-step logit, in
+        evaluation mode (no dropout)."""
+        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+        out = []
+        for start in range(0, max(len(x), 1), SEGMENT_CHUNK):
+            chunk = x[start : start + SEGMENT_CHUNK]
+            rows = min(bucket(len(chunk)), SEGMENT_CHUNK)
+            padded = jnp.asarray(pad_rows(chunk, rows))
+            out.append(np.asarray(_eval_logits(self._spec, self.params, padded))[: len(chunk)])
+        return np.concatenate(out)
+
+    def pair_logits(self, pairs: list[tuple[Segment, Segment]]) -> tuple[np.ndarray, np.ndarray]:
+        """(ℓ(τ1), ℓ(τ2)), each ``[N]``, in evaluation mode (no dropout)."""
+        l1 = self.logits(np.stack([a.obs for a, _ in pairs]), np.stack([a.act for a, _ in pairs]))
+        l2 = self.logits(np.stack([b.obs for _, b in pairs]), np.stack([b.act for _, b in pairs]))
+        return l1, l2
+
+    def label_probability(self, pairs: list[tuple[Segment, Segment]]) -> np.ndarray:
+        """The discriminator's label for each pair: P(first preferred) ``[N]``.
+
+        ``pairwise``: the calibrated q = σ((ℓ1 − ℓ2)/T). ``literal``: (1 + Y(τ1) − Y(τ2)) / 2,
+        the soft label that eq. 6 amounts to (docs/method.md).
+        """
+        l1, l2 = self.pair_logits(pairs)
+        if self.label_form == "literal":
+            return (1.0 + _sigmoid(l1) - _sigmoid(l2)) / 2.0
+        return _sigmoid((l1 - l2) / self.temperature)
+
+    def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
+        """GAN-test: share of pairs ordered as the true return orders them (ties left out)."""
+        l1, l2 = self.pair_logits(pairs)
+        return oracle_agreement(pairs, l1 > l2)
+
+    # --- training ------------------------------------------------------------------------
+    def fit(
+        self,
+        data: LabeledPairs,
+        rng: np.random.Generator,
+        max_epochs: int | None = None,
+        batch_size: int | None = None,
+        heldout_fraction: float | None = None,
+        patience: int | None = None,
+    ) -> DiscriminatorFit:
+        """Fit eq. 1 on human-labelled pairs (ties left out), warm-starting from the last fit.
+
+        A share of the pairs is held out: it early-stops training, calibrates T and gives the
+        held-out accuracy that decides whether the discriminator may answer for the person.
+        Arguments left ``None`` take the config's values.
+        """
+        cfg = self.config
+        heldout_fraction = cfg.heldout_fraction if heldout_fraction is None else heldout_fraction
+        decided = np.flatnonzero(data.p != 0.5)
+        if len(decided) < 2:
+            raise ValueError("the discriminator needs at least two decided human labels to fit")
+        order = rng.permutation(decided)
+        n_held = max(1, int(round(heldout_fraction * len(order)))) if len(order) >= 5 else 0
+        held, train = order[:n_held], order[n_held:]
+        pairs = PairData.from_labeled(data)
+        fit_key, self._key = jax.random.split(self._key)
+        outcome = fit_early_stopped(
+            self._spec,
+            self.params,
+            self.opt_state,
+            pairs,
+            train,
+            held if n_held else train,
+            rng,
+            fit_key,
+            max_epochs=cfg.max_epochs if max_epochs is None else max_epochs,
+            batch_size=cfg.batch_size if batch_size is None else batch_size,
+            patience=cfg.patience if patience is None else patience,
+        )
+        self.params, self.opt_state = outcome.params, outcome.opt_state
+        l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
+        p = np.asarray(data.p, np.float32)
+        self.temperature = _calibrate(l1[held] - l2[held], p[held]) if n_held >= 5 else 1.0
+        self.fitted = True
+        return DiscriminatorFit(
+            train_accuracy=_accuracy(l1, l2, p, train),
+            heldout_accuracy=_accuracy(l1, l2, p, held) if n_held else float("nan"),
+            temperature=self.temperature,
+            num_labels=len(decided),
+            num_heldout=n_held,
+            epochs=outcome.epochs,
+        )
+
+    def confident_contradictions(
+        self, data: LabeledPairs, threshold: float = 0.9
+    ) -> list[tuple[int, float, float]]:
+        """Human labels the calibrated discriminator confidently contradicts.
+
+        Returns ``(query_id, label, q)`` for decided labels where q ≥ ``threshold`` against a
+        label of 0, or q ≤ 1 − ``threshold`` against a label of 1: likely mistakes (the paper's
+        "fatigue" remark).
+        """
+        if len(data) == 0:
+            return []
+        l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
+        q = _sigmoid((l1 - l2) / self.temperature)
+        bad = ((data.p == 0.0) & (q >= threshold)) | ((data.p == 1.0) & (q <= 1 - threshold))
+        return [
+            (int(data.query_ids[i]), float(data.p[i]), float(q[i])) for i in np.flatnonzero(bad)
+        ]
+
+    # --- checkpoints ---------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Network, AdamW moments, temperature and key as numpy arrays and Python values."""
+        return {
+            "params": _to_numpy(self.params),
+            "opt_state": _to_numpy(self.opt_state),
+            "temperature": self.temperature,
+            "fitted": self.fitted,
+            "key": np.asarray(jax.random.key_data(self._key)),
+            "config": asdict(self.config),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` gave, into a discriminator of the same sizes."""
+        params = _from_numpy(self.params, state["params"])
+        opt_state = _from_numpy(self.opt_state, state["opt_state"])
+        if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
+            raise ValueError(
+                "the checkpoint's discriminator has other sizes than this one "
+                f"(obs {self.obs_dim} + act {self.act_dim}, hidden {self.config.hidden})"
+            )
+        self.params, self.opt_state = params, opt_state
+        self.temperature = float(state["temperature"])
+        self.fitted = bool(state["fitted"])
+        self._key = jax.random.wrap_key_data(jnp.asarray(state["key"]))
+
+
+# --- Helpers ------------------------------------------------------------------------------
+
+
+def _accuracy(l1: np.ndarray, l2: np.ndarray, p: np.ndarray, idx: np.ndarray) -> float:
+    if len(idx) == 0:
+        return float("nan")
+    return float(np.mean((l1[idx] > l2[idx]) == (p[idx] > 0.5)))
+
+
+def _calibrate(diff: np.ndarray, p: np.ndarray) -> float:
+    """Temperature with the lowest held-out pairwise NLL of σ(``diff`` / T) (a grid: one
+    parameter), ``diff`` = ℓ1 − ℓ2 and ``p`` ``[K]`` on the held-out pairs.
+
+    The held-out labels are smoothed by ``CALIBRATION_SMOOTHING`` (people make mistakes):
+    with a handful of held-out pairs all answered right, the unsmoothed NLL would drive T
+    to zero and make every answer look certain.
+    """
+    eps = CALIBRATION_SMOOTHING
+    target = p * (1 - 2 * eps) + eps
+    x = diff[None, :].astype(np.float64) / _TEMPERATURES[:, None]  # [T, K]
+    losses = (np.logaddexp(0.0, x) - target * x).mean(-1)
+    return float(_TEMPERATURES[int(np.argmin(losses))])
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
+
+
+def _to_numpy(tree: Any) -> Any:
+    return jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
+
+
+def _from_numpy(template: Any, saved: Any) -> Any:
+    return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))

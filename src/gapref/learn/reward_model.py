@@ -1,0 +1,497 @@
+"""The reward model r̂(s, a) in JAX: an ensemble of MLPs fitted to preferences (paper eqs. 4-5).
+
+A segment's predicted return is the sum of r̂ over its steps; the Bradley-Terry model turns two
+returns into a preference probability, P(τ1 ≻ τ2) = σ(R̂1 − R̂2) (eq. 4), and the loss is the
+cross-entropy against the label p (eq. 5). Each member sees its own shuffle of the labels, so
+the ensemble's disagreement measures what the labels leave open. Rewards given to the learner
+are the ensemble mean, normalised to zero mean and unit standard deviation over the replay
+buffer (the paper's reward normalisation).
+
+The port of :mod:`gapref.reward_model` (torch): same maths, same fit (the shared
+:mod:`gapref.learn.fit` loop), numpy at the boundary. :func:`reward_fn` is the learner's reward
+as a pure function of (params, mean, std), so the trainer can relabel a device-held replay
+buffer without leaving JAX (:meth:`RewardModel.relabel`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from functools import partial
+from typing import Any, cast
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from gapref.learn.fit import (
+    PairData,
+    Params,
+    bucket,
+    fit_early_stopped,
+    init_torch_uniform,
+    pad_rows,
+)
+from gapref.learn.nets import EnsembleMLP
+from gapref.types import LabeledPairs, Segment, oracle_agreement
+
+RELABEL_CHUNK = 16_384
+"""Transitions per chunk of :meth:`RewardModel.relabel`: bounds the hidden activations of a
+1e6-row buffer to ``[n, RELABEL_CHUNK, hidden]`` at a time."""
+SEGMENT_CHUNK = 256
+"""Segments per chunk when predicting segment returns (padding below it goes by buckets)."""
+
+
+@dataclass(frozen=True)
+class RewardModelConfig:
+    """The reward model's sizes, optimiser and fit schedule (defaults: the torch model's)."""
+
+    ensemble_size: int = 3
+    """Members of the ensemble, each an MLP r̂_i(s, a) fitted on its own shuffle of the labels."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of each member."""
+    lr: float = 3e-4
+    """Adam learning rate."""
+    max_epochs: int = 100
+    """Most epochs of one fit."""
+    batch_size: int = 64
+    """Labeled pairs per minibatch (per member)."""
+    val_fraction: float = 0.1
+    """Share of the labels held out to early-stop on (none below 10 labels: all are trained on
+    and the training loss is watched)."""
+    patience: int = 10
+    """A fit stops after this many epochs without a lower held-out loss."""
+
+
+def bradley_terry_loss(
+    returns1: jax.Array,
+    returns2: jax.Array,
+    p: jax.Array,
+    weight: jax.Array | None = None,
+    mask: jax.Array | None = None,
+) -> jax.Array:
+    """Eq. 5: −[p log P̂(τ1 ≻ τ2) + (1 − p) log P̂(τ2 ≻ τ1)], averaged over all entries.
+
+    ``returns*`` are ``[..., N]`` predicted segment returns, ``p`` ``[N]`` labels (soft labels
+    from the discriminator make this eq. 6's L_g), ``weight`` ``[N]`` optional per-pair weights
+    (they scale each term; the mean still divides by the number of terms, as torch's weighted
+    BCE does). ``p``, ``weight`` and ``mask`` broadcast against ``returns1``; ``mask`` (1.0
+    real, 0.0 padding) drops padded entries from the mean.
+    """
+    logits = returns1 - returns2
+    # -[p log σ(x) + (1-p) log σ(-x)], the stable form.
+    ce = optax.sigmoid_binary_cross_entropy(logits, jnp.broadcast_to(p, logits.shape))
+    if weight is not None:
+        ce = ce * weight
+    if mask is None:
+        return ce.mean()
+    mask = jnp.broadcast_to(mask, logits.shape)
+    return (ce * mask).sum() / jnp.maximum(mask.sum(), 1.0)
+
+
+def gan_loss_literal(
+    returns1: jax.Array, returns2: jax.Array, y1: jax.Array, y2: jax.Array
+) -> jax.Array:
+    """Eq. 6 exactly as printed, with the discriminator's independent Y(τ1), Y(τ2), per pair.
+
+    −[Y1 log P̂(τ1≻τ2) + (1−Y1) log P̂(τ2≻τ1)] − [Y2 log P̂(τ2≻τ1) + (1−Y2) log P̂(τ1≻τ2)].
+    Collecting terms, this is exactly 2·CE(P̂, (1 + Y1 − Y2)/2): the trainer stores that soft
+    label and doubles its weight (docs/method.md); this function is kept to test that reading.
+    All arguments ``[N]``; returns ``[N]``.
+    """
+    log_p12 = jax.nn.log_sigmoid(returns1 - returns2)
+    log_p21 = jax.nn.log_sigmoid(returns2 - returns1)
+    return -(y1 * log_p12 + (1 - y1) * log_p21) - (y2 * log_p21 + (1 - y2) * log_p12)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What one reward fit did."""
+
+    loss: float
+    train_accuracy: float
+    val_accuracy: float
+    epochs: int
+    num_labels: int
+
+    def metrics(self) -> dict[str, float]:
+        return {
+            "reward/loss": self.loss,
+            "reward/train_accuracy": self.train_accuracy,
+            "reward/val_accuracy": self.val_accuracy,
+            "reward/epochs": float(self.epochs),
+            "reward/num_labels": float(self.num_labels),
+        }
+
+
+# --- The pure functions -------------------------------------------------------------------
+
+
+def ensemble_of(params: Params) -> EnsembleMLP:
+    """The :class:`EnsembleMLP` whose parameters ``params`` are (sizes read off their shapes).
+
+    Lets :func:`reward_fn` take the parameters alone: under jit the shapes are static, so this
+    costs nothing at run time.
+    """
+    layers = params["params"]["members"]
+    kernels = [layers[f"Dense_{i}"]["kernel"] for i in range(len(layers))]
+    return EnsembleMLP(
+        n=kernels[0].shape[0],
+        hidden=tuple(int(k.shape[-1]) for k in kernels[:-1]),
+        out_dim=int(kernels[-1].shape[-1]),
+    )
+
+
+def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
+    """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
+    for all members) or ``[n, B, O + A]`` (a batch per member)."""
+    out = cast(jax.Array, ensemble_of(params).apply(params, x))
+    return out[..., 0]
+
+
+def segment_returns_fn(params: Params, x: jax.Array) -> jax.Array:
+    """Per-member predicted returns: segments ``x`` ``[N, H, O + A]`` -> ``[n, N]``, or a
+    batch of segments per member ``[n, N, H, O + A]`` -> ``[n, N]``."""
+    *lead, h, d = x.shape
+    flat = x.reshape(*lead[:-1], lead[-1] * h, d)
+    r = member_rewards_fn(params, flat)  # [n, N * H]
+    return r.reshape(r.shape[0], lead[-1], h).sum(-1)
+
+
+def _normalised_reward(
+    params: Params, mean: jax.Array | float, std: jax.Array | float, x: jax.Array
+) -> jax.Array:
+    return (member_rewards_fn(params, x).mean(0) - mean) / std
+
+
+@jax.jit
+def reward_fn(
+    params: Params, mean: jax.Array | float, std: jax.Array | float, obs: jax.Array, act: jax.Array
+) -> jax.Array:
+    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std, for obs
+    ``[B, O]`` and act ``[B, A]``; ``(params, mean, std)`` from :meth:`RewardModel.reward_params`.
+    """
+    return _normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1))
+
+
+@partial(jax.jit, static_argnames=("chunk",))
+def relabel_fn(
+    params: Params,
+    mean: jax.Array | float,
+    std: jax.Array | float,
+    obs: jax.Array,
+    act: jax.Array,
+    chunk: int = RELABEL_CHUNK,
+) -> jax.Array:
+    """:func:`reward_fn` over ``[C, O]``, ``[C, A]`` rows, ``chunk`` rows at a time (lax.map
+    over whole chunks, then the remainder), so that a 1e6-row buffer never holds all its hidden
+    activations at once. Returns ``[C]``."""
+    whole, rest = divmod(obs.shape[0], chunk)
+    parts = []
+    if whole:
+        # Each step of the map is one [chunk, ·] batch: lax.map's own batch_size would vmap a
+        # per-row function instead, measured 2x slower (2x64) and 1.7x (2x256) on 1e6 rows.
+        chunks = (
+            obs[: whole * chunk].reshape(whole, chunk, -1),
+            act[: whole * chunk].reshape(whole, chunk, -1),
+        )
+        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa), chunks)
+        parts.append(mapped.reshape(-1))
+    if rest:
+        parts.append(reward_fn(params, mean, std, obs[whole * chunk :], act[whole * chunk :]))
+    return jnp.concatenate(parts) if parts else jnp.zeros((0,), jnp.float32)
+
+
+@jax.jit
+def _segment_returns_chunk(params: Params, x: jax.Array) -> jax.Array:
+    return segment_returns_fn(params, x)
+
+
+@jax.jit
+def _member_rewards_chunk(params: Params, x: jax.Array) -> jax.Array:
+    return member_rewards_fn(params, x)
+
+
+_reward_chunk = jax.jit(_normalised_reward)
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """What jit treats as a constant: sizes and the learning rate (hashable). It is also the
+    :class:`gapref.learn.fit.Objective` of the fit."""
+
+    in_dim: int
+    ensemble_size: int
+    hidden: tuple[int, ...]
+    lr: float
+
+    @property
+    def net(self) -> EnsembleMLP:
+        return EnsembleMLP(self.ensemble_size, self.hidden, 1)
+
+    def optimizer(self) -> optax.GradientTransformation:
+        return optax.adam(self.lr)
+
+    def loss(
+        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array, key: jax.Array
+    ) -> jax.Array:
+        """Eq. 5 for each member on its own minibatch ``idx`` ``[n, B]``, summed over members.
+
+        ``data.w`` carries the weight of L_g (eq. 6) on the discriminator's labels.
+        """
+        del key  # no dropout
+        both = jnp.concatenate([data.x1[idx], data.x2[idx]], axis=1)  # one pass: [n, 2B, H, D]
+        r1, r2 = jnp.split(segment_returns_fn(params, both), 2, axis=1)  # [n, B] each
+        # A sum of per-member means: each member's gradient is its own eq. 5.
+        return self.ensemble_size * bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
+
+    def watch_loss(
+        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array
+    ) -> jax.Array:
+        """Eq. 5 over every member and the watched pairs ``idx`` ``[W]``."""
+        r1 = segment_returns_fn(params, data.x1[idx])  # [n, W]
+        r2 = segment_returns_fn(params, data.x2[idx])
+        return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
+
+
+@partial(jax.jit, static_argnums=(0,))
+def _init(spec: RewardSpec, key: jax.Array) -> tuple[Params, optax.OptState]:
+    """Fresh members (torch's init, as :class:`EnsembleMLP`'s) and zero Adam moments."""
+    params = init_torch_uniform(spec.net, key, jnp.zeros((1, spec.in_dim), jnp.float32))
+    return params, spec.optimizer().init(params)
+
+
+# --- The model ------------------------------------------------------------------------------
+
+
+class RewardModel:
+    """Ensemble r̂(s, a) with Bradley-Terry training and buffer-wide normalisation.
+
+    Build it from a :class:`RewardModelConfig` (``config=``) or from the torch model's
+    positional arguments; an argument given overrides the config's field. ``seed`` makes the
+    JAX key of the members' initialisation; the fit's shuffles come from the ``rng`` it is
+    given.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        ensemble_size: int | None = None,
+        hidden: tuple[int, ...] | None = None,
+        lr: float | None = None,
+        seed: int = 0,
+        *,
+        config: RewardModelConfig | None = None,
+    ) -> None:
+        given: dict[str, Any] = {"ensemble_size": ensemble_size, "hidden": hidden, "lr": lr}
+        config = replace(
+            config or RewardModelConfig(), **{k: v for k, v in given.items() if v is not None}
+        )
+        self.config = replace(config, hidden=tuple(config.hidden))
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self._spec = RewardSpec(
+            self.obs_dim + self.act_dim, config.ensemble_size, tuple(config.hidden), config.lr
+        )
+        self.params, self.opt_state = _init(self._spec, jax.random.key(seed))
+        self.mean, self.std = 0.0, 1.0
+        self.fitted = False
+
+    @property
+    def ensemble_size(self) -> int:
+        return self.config.ensemble_size
+
+    # --- predictions -------------------------------------------------------------------
+    def member_rewards(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """Raw per-member rewards ``[n, B]`` for ``obs`` ``[B, O]``, ``act`` ``[B, A]``."""
+        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+        return _chunked(lambda c: _member_rewards_chunk(self.params, c), x, RELABEL_CHUNK)
+
+    def segment_returns(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """Per-member predicted returns ``[n, N]`` of segments ``[N, H, O]``, ``[N, H, A]``."""
+        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+        return _chunked(lambda c: _segment_returns_chunk(self.params, c), x, SEGMENT_CHUNK)
+
+    def reward(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """The learner's reward ``[B]`` float32: normalised ensemble mean (0 before the first
+        fit), for ``obs`` ``[B, O]``, ``act`` ``[B, A]``."""
+        if not self.fitted:
+            return np.zeros(np.shape(obs)[0], np.float32)
+        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+        params, mean, std = self.reward_params()
+        return _chunked(lambda c: _reward_chunk(params, mean, std, c)[None], x, RELABEL_CHUNK)[0]
+
+    def reward_params(self) -> tuple[Params, jax.Array, jax.Array]:
+        """``(params, mean, std)`` for :func:`reward_fn` / :func:`relabel_fn`.
+
+        Before the first fit the parameters are all zeros (so r̂ is exactly 0, as
+        :meth:`reward` says), with the same shapes as after it: a jitted caller compiles once.
+        """
+        params = self.params if self.fitted else jax.tree.map(jnp.zeros_like, self.params)
+        return params, jnp.float32(self.mean), jnp.float32(self.std)
+
+    def relabel(self, obs: jax.Array, act: jax.Array, chunk: int = RELABEL_CHUNK) -> jax.Array:
+        """The learner's reward ``[C]`` of device-held rows ``obs`` ``[C, O]``, ``act``
+        ``[C, A]``: one jitted call, ``chunk`` rows at a time inside."""
+        return relabel_fn(*self.reward_params(), obs, act, chunk=chunk)
+
+    def pair_probabilities(self, pairs: list[tuple[Segment, Segment]]) -> np.ndarray:
+        """Per-member P̂(first ≻ second) ``[n, N]`` for segment pairs (eq. 4)."""
+        r1 = self.segment_returns(_stack(pairs, 0, "obs"), _stack(pairs, 0, "act"))
+        r2 = self.segment_returns(_stack(pairs, 1, "obs"), _stack(pairs, 1, "act"))
+        return _sigmoid(r1 - r2).astype(np.float32)
+
+    # --- training ----------------------------------------------------------------------
+    def fit(
+        self,
+        data: LabeledPairs,
+        rng: np.random.Generator,
+        max_epochs: int | None = None,
+        batch_size: int | None = None,
+        val_fraction: float | None = None,
+        patience: int | None = None,
+        weights: np.ndarray | None = None,
+    ) -> FitResult:
+        """Fit eq. 5 on labeled pairs, early-stopped on a held-out share of them.
+
+        ``weights`` ``[N]`` scales each pair's cross-entropy: the GAN-assisted methods give
+        the discriminator's labels the weight of L_g (eq. 6) beside the person's L_a (eq. 5).
+        Arguments left ``None`` take the config's values.
+
+        Warm-starts from the previous fit (labels accumulate over rounds). Keeps the
+        parameters of the epoch with the lowest held-out loss.
+        """
+        cfg = self.config
+        n = len(data)
+        if n == 0:
+            raise ValueError("the reward model needs at least one labeled pair to fit")
+        val_fraction = cfg.val_fraction if val_fraction is None else val_fraction
+        order = rng.permutation(n)
+        n_val = int(round(val_fraction * n)) if n >= 10 else 0
+        val_idx, train_idx = order[:n_val], order[n_val:]
+        pairs = PairData.from_labeled(data, weights)
+        outcome = fit_early_stopped(
+            self._spec,
+            self.params,
+            self.opt_state,
+            pairs,
+            train_idx,
+            val_idx if n_val else train_idx,
+            rng,
+            jax.random.key(0),  # unused: the members have no dropout
+            max_epochs=cfg.max_epochs if max_epochs is None else max_epochs,
+            batch_size=cfg.batch_size if batch_size is None else batch_size,
+            patience=cfg.patience if patience is None else patience,
+            members=self.ensemble_size,
+        )
+        self.params, self.opt_state = outcome.params, outcome.opt_state
+        # Held-out and training numbers from one pass over every (real) pair.
+        r1 = self.segment_returns(data.obs1, data.act1)
+        r2 = self.segment_returns(data.obs2, data.act2)
+        p = np.asarray(data.p, np.float32)
+        w = np.ones(n, np.float32) if weights is None else np.asarray(weights, np.float32)
+        train_loss, train_acc = _evaluate(r1, r2, p, w, train_idx)
+        _, val_acc = _evaluate(r1, r2, p, w, val_idx) if n_val else (train_loss, train_acc)
+        self.fitted = True
+        return FitResult(
+            loss=train_loss,
+            train_accuracy=train_acc,
+            val_accuracy=val_acc,
+            epochs=outcome.epochs,
+            num_labels=n,
+        )
+
+    def update_normalisation(
+        self, obs: np.ndarray | jax.Array, act: np.ndarray | jax.Array
+    ) -> None:
+        """Set the learner's reward scale from (a sample of) the buffer's transitions
+        ``obs`` ``[B, O]``, ``act`` ``[B, A]`` (numpy, or device arrays as the buffer holds)."""
+        if isinstance(obs, jax.Array):
+            r = np.asarray(relabel_fn(self.params, 0.0, 1.0, obs, jnp.asarray(act)))
+        else:
+            r = self.member_rewards(np.asarray(obs), np.asarray(act)).mean(0)
+        r = r.astype(np.float64)
+        self.mean = float(r.mean())
+        # torch's std is the unbiased one; kept so a checkpoint's scale means the same.
+        std = float(r.std(ddof=1)) if r.size > 1 else 0.0
+        self.std = std if std > 1e-8 else 1.0
+
+    def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
+        """Share of pairs (true-return ties left out) the ensemble mean orders as the oracle."""
+        return oracle_agreement(pairs, self.pair_probabilities(pairs).mean(0) > 0.5)
+
+    # --- checkpoints -------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Members, Adam moments and the reward scale as numpy arrays and Python values."""
+        return {
+            "params": _to_numpy(self.params),
+            "opt_state": _to_numpy(self.opt_state),
+            "mean": self.mean,
+            "std": self.std,
+            "fitted": self.fitted,
+            "config": asdict(self.config),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` gave, into a reward model of the same sizes."""
+        params = _from_numpy(self.params, state["params"])
+        opt_state = _from_numpy(self.opt_state, state["opt_state"])
+        if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
+            raise ValueError(
+                "the checkpoint's reward model has other sizes than this one "
+                f"(obs {self.obs_dim} + act {self.act_dim}, {self.ensemble_size} members of "
+                f"{self.config.hidden})"
+            )
+        self.params, self.opt_state = params, opt_state
+        self.mean, self.std = float(state["mean"]), float(state["std"])
+        self.fitted = bool(state["fitted"])
+
+
+# --- Helpers ------------------------------------------------------------------------------
+
+
+def _stack(pairs: list[tuple[Segment, Segment]], which: int, key: str) -> np.ndarray:
+    return np.stack([getattr(pair[which], key) for pair in pairs]).astype(np.float32)
+
+
+def _chunked(fn: Callable[[jax.Array], jax.Array], x: np.ndarray, most: int) -> np.ndarray:
+    """``fn`` over rows of ``x`` ``[N, ...]`` -> numpy ``[n, N]``, in chunks of ``most`` rows,
+    each padded to a bucket: calls with any N reuse a few compiled shapes."""
+    total = x.shape[0]
+    outs = []
+    for start in range(0, max(total, 1), most):
+        chunk = np.asarray(x[start : start + most])
+        rows = min(bucket(chunk.shape[0]), most)
+        outs.append(np.asarray(fn(jnp.asarray(pad_rows(chunk, rows))))[:, : chunk.shape[0]])
+    return np.concatenate(outs, axis=1)
+
+
+def _evaluate(
+    r1: np.ndarray, r2: np.ndarray, p: np.ndarray, w: np.ndarray, idx: np.ndarray
+) -> tuple[float, float]:
+    """Ensemble-mean eq. 5 and accuracy on labels ``idx`` (ties excluded from accuracy), from
+    per-member returns ``r1``, ``r2`` ``[n, C]`` and labels ``p``, weights ``w`` ``[C]``."""
+    if len(idx) == 0:
+        return float("nan"), float("nan")
+    d = (r1[:, idx] - r2[:, idx]).astype(np.float64)
+    ce = np.logaddexp(0.0, d) - p[idx] * d  # -[p log σ(d) + (1-p) log σ(-d)]
+    loss = float((ce * w[idx]).mean())
+    decided = p[idx] != 0.5
+    if not decided.any():
+        return loss, float("nan")
+    pred_first = d.mean(0) > 0
+    return loss, float(np.mean((pred_first == (p[idx] > 0.5))[decided]))
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
+
+
+def _to_numpy(tree: Any) -> Any:
+    return jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
+
+
+def _from_numpy(template: Any, saved: Any) -> Any:
+    return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))

@@ -1,0 +1,266 @@
+"""The JAX reward model (gapref.learn.reward_model) and the shared fit loop (gapref.learn.fit):
+it learns a preference ordering from a few hundred oracle labels; the loop stops early and keeps
+the best parameters; relabelling on the device equals the numpy reward; checkpoints round-trip;
+each member's loss moves only that member."""
+
+from __future__ import annotations
+
+import os
+
+# One XLA thread, as the project runs it on its two cores (only effective before jax loads).
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+)
+
+import math  # noqa: E402
+import pickle  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optax  # noqa: E402
+import pytest  # noqa: E402
+
+import toy  # noqa: E402
+from gapref.learn import fit as F  # noqa: E402
+from gapref.learn.reward_model import (  # noqa: E402
+    RewardModel,
+    RewardModelConfig,
+    bradley_terry_loss,
+    reward_fn,
+)
+from gapref.types import LabeledPairs, Segment  # noqa: E402
+
+W = np.array([1.0, -2.0, 0.5], np.float32)
+# One config for every test but the positional-argument one, so that each jitted function
+# compiles once per test process (compiling, not running, is what these tests spend time on).
+# It is the torch test's 300-label model: 3 members of 64 64, lr 1e-3, minibatches of 32.
+CONFIG = RewardModelConfig(ensemble_size=3, hidden=(64, 64), lr=1e-3, batch_size=32)
+# The pure loss, jitted: run eagerly, each of its operations would compile on its own.
+bt = jax.jit(bradley_terry_loss)
+
+
+def toy_segment(rng: np.random.Generator) -> Segment:
+    return toy.toy_segment(rng, W, act_bonus=0.5)
+
+
+def labeled(pairs: list[tuple[Segment, Segment]], rng: np.random.Generator) -> LabeledPairs:
+    return toy.labeled(pairs, rng)
+
+
+def toy_pairs(n: int, rng: np.random.Generator) -> list[tuple[Segment, Segment]]:
+    return [(toy_segment(rng), toy_segment(rng)) for _ in range(n)]
+
+
+def transitions(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` toy transitions: obs ``[n, 3]``, act ``[n, 1]`` float32."""
+    obs = rng.normal(size=(n, 3)).astype(np.float32)
+    return obs, rng.uniform(-1, 1, size=(n, 1)).astype(np.float32)
+
+
+def test_bradley_terry_loss_matches_hand_computation() -> None:
+    r1, r2, p = jnp.array([2.0, 0.0]), jnp.array([1.0, 0.0]), jnp.array([1.0, 0.5])
+    # Pair 1: -log σ(1); pair 2: -(0.5 log 0.5 + 0.5 log 0.5) = log 2.
+    expected = (-math.log(1 / (1 + math.exp(-1))) + math.log(2)) / 2
+    assert math.isclose(float(bt(r1, r2, p)), expected, rel_tol=1e-6)
+
+
+def test_bradley_terry_padding_and_weights_mean_what_they_say() -> None:
+    r1, r2 = jnp.array([[2.0, -1.0, 5.0], [0.5, 1.0, -3.0]]), jnp.zeros((2, 3))
+    p, w = jnp.array([1.0, 0.0, 0.5]), jnp.array([2.0, 0.5, 7.0])
+    # Masking the third pair out equals leaving it out.
+    masked = bt(r1, r2, p, w, jnp.array([1.0, 1.0, 0.0]))
+    dropped = bt(r1[:, :2], r2[:, :2], p[:2], w[:2])
+    assert math.isclose(float(masked), float(dropped), rel_tol=1e-6)
+    # A weight scales its pair's term; the mean still divides by the number of terms.
+    d, p_np = np.asarray(r1 - r2, np.float64), np.asarray(p, np.float64)
+    unweighted = np.logaddexp(0.0, d) - p_np * d  # -[p log σ(d) + (1 - p) log σ(-d)]
+    expected = float((unweighted * np.asarray(w)).mean())
+    assert math.isclose(float(bt(r1, r2, p, w)), expected, rel_tol=1e-6)
+
+
+def test_reward_model_reaches_ninety_percent_from_three_hundred_labels(
+    rng: np.random.Generator,
+) -> None:
+    model = RewardModel(3, 1, ensemble_size=3, hidden=(64, 64), lr=1e-3, seed=0)
+    train = toy_pairs(300, rng)
+    fresh = toy_pairs(500, rng)
+    before = model.oracle_accuracy(fresh)
+    result = model.fit(labeled(train, rng), rng, max_epochs=150, batch_size=32)
+    after = model.oracle_accuracy(fresh)
+    assert after >= 0.9, (before, after)
+    assert result.train_accuracy >= 0.9
+    assert result.num_labels == 300
+    assert set(result.metrics()) == {
+        "reward/loss",
+        "reward/train_accuracy",
+        "reward/val_accuracy",
+        "reward/epochs",
+        "reward/num_labels",
+    }
+
+
+def test_reward_is_zero_before_fit_and_normalised_after(rng: np.random.Generator) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    obs, act = transitions(1000, rng)
+    assert np.array_equal(model.reward(obs, act), np.zeros(1000, np.float32))
+    model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=5)
+    model.update_normalisation(obs, act)
+    r = model.reward(obs, act)
+    assert r.shape == (1000,) and r.dtype == np.float32
+    assert abs(float(r.mean())) < 1e-4 and abs(float(r.std()) - 1.0) < 1e-3
+
+
+@dataclass(frozen=True)
+class Quadratic:
+    """A one-parameter objective with a known path: SGD pulls x toward ``target`` while early
+    stopping watches its distance to ``watched``. From x = 0 with lr 0.1, epoch e (one step)
+    ends at x = 3 (1 − 0.8^(e+1)): 0.6, 1.08, 1.464, ...; the watched loss is lowest after
+    epoch 1 (x = 1.08) and rises from then on."""
+
+    target: float = 3.0
+    watched: float = 1.0
+    lr: float = 0.1
+
+    def optimizer(self) -> optax.GradientTransformation:
+        return optax.sgd(self.lr)
+
+    def loss(
+        self, params: F.Params, data: F.Data, idx: jax.Array, mask: jax.Array, key: jax.Array
+    ) -> jax.Array:
+        return jnp.square(params["x"] - self.target) * mask.mean()
+
+    def watch_loss(
+        self, params: F.Params, data: F.Data, idx: jax.Array, mask: jax.Array
+    ) -> jax.Array:
+        return jnp.square(params["x"] - self.watched)
+
+
+@pytest.mark.parametrize(("patience", "epochs"), [(3, 5), (100, 8)])
+def test_fit_loop_stops_after_patience_and_restores_the_best_parameters(
+    patience: int, epochs: int
+) -> None:
+    objective = Quadratic()
+    params = {"x": jnp.float32(0.0)}
+    outcome = F.fit_early_stopped(
+        objective,
+        params,
+        objective.optimizer().init(params),
+        {"rows": jnp.zeros(1)},
+        np.array([0]),
+        np.array([0]),
+        np.random.default_rng(0),
+        jax.random.key(0),
+        max_epochs=8,
+        batch_size=1,
+        patience=patience,
+    )
+    # Best after epoch 1; patience 3 stops once epoch 4 brought no improvement either.
+    assert outcome.best_epoch == 1
+    assert outcome.epochs == epochs
+    assert math.isclose(float(outcome.params["x"]), 1.08, rel_tol=1e-6)
+    assert math.isclose(outcome.best_loss, 0.08**2, rel_tol=1e-4)
+
+
+def test_epoch_minibatches_cover_each_label_once_per_member() -> None:
+    perm = np.stack([np.random.default_rng(i).permutation(70) for i in range(3)])
+    idx, mask, steps = F.epoch_minibatches(perm, batch_size=32, max_steps=5)
+    assert steps == 3 and idx.shape == mask.shape == (5, 3, 32)
+    for member in range(3):
+        real = idx[:, member][mask[:, member] == 1.0]
+        assert np.array_equal(real, perm[member])  # in order, each once, padding masked
+
+
+def test_relabel_equals_reward_on_the_same_rows(rng: np.random.Generator) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    obs, act = transitions(1000, rng)
+    obs_d, act_d = jnp.asarray(obs), jnp.asarray(act)
+    # Before the first fit all three say 0.
+    assert np.array_equal(np.asarray(model.relabel(obs_d, act_d)), np.zeros(1000))
+    assert np.array_equal(
+        np.asarray(reward_fn(*model.reward_params(), obs_d, act_d)), np.zeros(1000)
+    )
+    model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=5)
+    model.update_normalisation(obs_d, act_d)  # device arrays, as the buffer holds them
+    expected = model.reward(obs, act)
+    # 1000 rows in chunks of 256: three whole chunks and a remainder.
+    relabelled = model.relabel(obs_d, act_d, chunk=256)
+    assert isinstance(relabelled, jax.Array) and relabelled.shape == (1000,)
+    np.testing.assert_allclose(np.asarray(relabelled), expected, rtol=1e-5, atol=1e-5)
+    direct = reward_fn(*model.reward_params(), obs_d, act_d)
+    np.testing.assert_allclose(np.asarray(direct), expected, rtol=1e-5, atol=1e-5)
+    assert abs(float(np.mean(expected))) < 1e-4
+
+
+def test_state_dict_round_trip_gives_identical_predictions(rng: np.random.Generator) -> None:
+    data = labeled(toy_pairs(40, rng), rng)
+    obs, act = transitions(500, rng)
+    fresh = toy_pairs(50, rng)
+    a = RewardModel(3, 1, config=CONFIG, seed=0)
+    a.fit(data, rng, max_epochs=5)
+    a.update_normalisation(obs, act)
+    state = pickle.loads(pickle.dumps(a.state_dict()))
+    assert not any(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(state))
+    b = RewardModel(3, 1, config=CONFIG, seed=1)
+    assert not np.array_equal(a.pair_probabilities(fresh), b.pair_probabilities(fresh))
+    b.load_state_dict(state)
+    assert b.fitted and (b.mean, b.std) == (a.mean, a.std)
+    assert np.array_equal(a.reward(obs, act), b.reward(obs, act))
+    assert np.array_equal(a.pair_probabilities(fresh), b.pair_probabilities(fresh))
+    # The Adam moments came along: the next fit, on the same shuffles, agrees too.
+    a.fit(data, np.random.default_rng(7), max_epochs=3)
+    b.fit(data, np.random.default_rng(7), max_epochs=3)
+    assert np.array_equal(a.pair_probabilities(fresh), b.pair_probabilities(fresh))
+    with pytest.raises(ValueError, match="other sizes"):
+        RewardModel(3, 1, config=CONFIG, hidden=(32, 32)).load_state_dict(state)
+
+
+def test_each_members_loss_moves_only_that_member(rng: np.random.Generator) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    data = F.PairData.from_labeled(labeled(toy_pairs(16, rng), rng))
+    idx = jnp.asarray(np.stack([rng.permutation(16)[:8] for _ in range(3)]), jnp.int32)
+    grad = jax.jit(jax.grad(model._spec.loss))
+    for member in range(3):
+        mask = jnp.zeros((3, 8)).at[member].set(1.0)  # only this member's minibatch is real
+        grads = grad(model.params, data, idx, mask, jax.random.key(0))
+        layers = grads["params"]["members"]
+        for name, layer in layers.items():
+            for kind, leaf in layer.items():
+                others = np.delete(np.asarray(leaf), member, axis=0)
+                assert np.all(others == 0.0), (name, kind)
+                # The output bias adds H·b to both returns: it cancels in R̂1 − R̂2 (eq. 4).
+                if (name, kind) != (f"Dense_{len(layers) - 1}", "bias"):
+                    assert np.any(np.asarray(leaf[member]) != 0.0), (name, kind)
+
+
+def test_a_new_label_count_reuses_the_compiled_epoch(rng: np.random.Generator) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=2)
+    compiled = F.run_epoch._cache_size()  # type: ignore[attr-defined]
+    model.fit(labeled(toy_pairs(47, rng), rng), rng, max_epochs=2)
+    assert F.run_epoch._cache_size() == compiled  # type: ignore[attr-defined]
+
+
+def test_config_and_positional_arguments_build_the_same_model(rng: np.random.Generator) -> None:
+    pairs = toy_pairs(20, rng)
+    from_config = RewardModel(3, 1, config=RewardModelConfig(ensemble_size=2, hidden=(16,)))
+    positional = RewardModel(3, 1, 2, (16,))
+    assert from_config.config == positional.config and positional.ensemble_size == 2
+    probs = from_config.pair_probabilities(pairs)
+    assert probs.shape == (2, 20)
+    assert np.array_equal(probs, positional.pair_probabilities(pairs))
+    # An argument given overrides the config's field; the rest stay the config's.
+    mixed = RewardModel(3, 1, lr=1e-2, config=CONFIG)
+    assert mixed.config.lr == 1e-2 and mixed.config.batch_size == CONFIG.batch_size
+
+
+def test_fit_refuses_no_labels_and_wrong_weights(rng: np.random.Generator) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    data = labeled(toy_pairs(10, rng), rng)
+    fields = ("obs1", "act1", "obs2", "act2", "p", "sources", "query_ids")
+    empty = LabeledPairs(*(getattr(data, f)[:0] for f in fields))
+    with pytest.raises(ValueError, match="at least one labeled pair"):
+        model.fit(empty, rng)
+    with pytest.raises(ValueError, match="one weight per pair"):
+        model.fit(data, rng, weights=np.ones(3))
