@@ -19,6 +19,11 @@ per vector step (env steps counted over all copies). Ratios use ``gapref``.
     python benchmarks/jax_sac_throughput.py [--steps 2000] [--warmup 1000] [--sizes 64 256]
                                             [--chunk 200] [--threads]
 
+What bounds the ratios: at 2x256 one update is ~90% matmul (XLA's YNNPACK kernels, near
+this CPU's single-thread peak), and SBX runs the same kernels for the same FLOPs, so gapref's
+lead over SBX there is SBX's per-step overhead outside the update (~1.5 ms of ~13 ms on the
+2-core EPYC of 2026-12: 1.14x). At 2x64 the update is overhead-bound and the lead is larger.
+
 The last line is ``speedup_vs_sb3=<gapref / SB3 at the first size>``. Results, with every
 chunk's rate, also go to ``benchmarks/results/jax_sac_throughput.json``.
 """
