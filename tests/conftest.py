@@ -7,10 +7,10 @@ import os
 import numpy as np
 import pytest
 
-from gapref.config import limit_xla_threads
+from gapref.config import configure_jax
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-limit_xla_threads(1)  # before JAX is imported; subprocesses inherit it
+configure_jax(1)  # before JAX is imported; subprocesses inherit it
 
 
 @pytest.fixture

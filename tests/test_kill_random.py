@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from procs import wait_for
 from test_resume import FLAGS
@@ -71,6 +72,7 @@ PHASES = {  # phase -> the random delay, in seconds, between its trigger and the
 }
 
 
+@pytest.mark.slow  # twelve starts of a real run: about 4 minutes on two cores
 def test_kill_9_at_random_moments_in_every_phase_loses_nothing(tmp_path: Path) -> None:
     rng = np.random.default_rng(2026)
     run = tmp_path / "run"
@@ -89,7 +91,7 @@ def test_kill_9_at_random_moments_in_every_phase_loses_nothing(tmp_path: Path) -
         # Wait until the process runs (its config is read and the store is open) to judge
         # the phase from what it has written so far.
         wait_for(lambda: (run / "run.lock").exists(), proc, timeout=60)
-        reached = wait_for(trigger(phase, run), proc, timeout=10)
+        reached = wait_for(trigger(phase, run), proc, timeout=60)
         if reached:
             low, high = PHASES[phase]
             time.sleep(rng.uniform(low, high))

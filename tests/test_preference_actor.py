@@ -2,82 +2,126 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
-import torch
+import optax
 
-from gapref.sac import Actor, PreferenceBatch, preference_actor_loss
+from gapref.learn.sac import (
+    PreferenceBatch,
+    SACConfig,
+    SACSpec,
+    action_log_prob,
+    deterministic_action,
+    init_state,
+    preference_actor_loss,
+    q_values,
+)
 
 PREFERRED, NON_PREFERRED = -0.5, 0.8
+SPEC = SACSpec.from_box(
+    1, np.array([-1.0]), np.array([1.0]), SACConfig(actor_hidden=(16,), critic_hidden=(32, 32))
+)
+OBS = jnp.ones((64, 1))
 
 
-class QuadraticCritic:
-    """Q(s, a) = -(a - PREFERRED)^2: the soft value favours the preferred action."""
-
-    def detached_forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (-((x[:, -1:] - PREFERRED) ** 2)).unsqueeze(0)
-
-
-def toy() -> tuple[Actor, PreferenceBatch]:
-    torch.manual_seed(0)
-    actor = Actor(1, 1, (16,), np.array([-1.0]), np.array([1.0]))
-    obs = torch.ones(64, 1)
-    return actor, PreferenceBatch(obs, obs, torch.full((64, 1), NON_PREFERRED))
+def toy() -> tuple[dict, dict, PreferenceBatch]:
+    """Actor and critic parameters, and a batch whose non-preferred action is NON_PREFERRED."""
+    state = init_state(SPEC, jax.random.key(0))
+    return state.actor_params, state.critic_params, batch(NON_PREFERRED)
 
 
-def mean_action(actor: Actor) -> float:
-    return float(actor.deterministic(torch.ones(1, 1)))
+def batch(nonpreferred_action: float) -> PreferenceBatch:
+    return PreferenceBatch(OBS, OBS, jnp.full((64, 1), nonpreferred_action))
 
 
-class ZeroCritic:
-    """Q = 0: only the away term moves the policy."""
+def zero_critic(critic_params: dict) -> dict:
+    """Q = 0 everywhere (the output layer zeroed): only the away term moves the policy."""
+    layers = dict(critic_params["params"]["members"])
+    last = max(layers, key=lambda name: int(name.split("_")[-1]))
+    layers[last] = jax.tree.map(jnp.zeros_like, layers[last])
+    return {"params": {"members": layers}}
 
-    def detached_forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(1, x.shape[0], 1)
+
+def quadratic_critic(critic_params: dict) -> dict:
+    """The critics fitted to Q(s, a) = -(a - PREFERRED)^2: the soft value favours PREFERRED."""
+    act = jnp.linspace(-1, 1, 256)[:, None]
+    obs = jnp.ones_like(act)
+    target = -jnp.square(act[:, 0] - PREFERRED)
+    opt = optax.adam(3e-3)
+
+    @jax.jit
+    def step(params: dict, opt_state: optax.OptState) -> tuple[dict, optax.OptState]:
+        grad = jax.grad(lambda p: jnp.square(q_values(SPEC, p, obs, act) - target).mean())(params)
+        updates, opt_state = opt.update(grad, opt_state)
+        return optax.apply_updates(params, updates), opt_state
+
+    opt_state = opt.init(critic_params)
+    for _ in range(1500):
+        critic_params, opt_state = step(critic_params, opt_state)
+    fitted = q_values(SPEC, critic_params, obs, act)
+    assert float(jnp.abs(fitted - target).max()) < 0.1, "the toy critic did not fit"
+    return critic_params
+
+
+def mean_action(actor_params: dict) -> float:
+    return float(deterministic_action(SPEC, actor_params, jnp.ones((1, 1)))[0, 0])
+
+
+def descend(
+    actor_params: dict,
+    critic_params: dict,
+    pref: PreferenceBatch,
+    log_alpha: float,
+    lr: float,
+    steps: int,
+    floor: float = -3.0,
+) -> dict:
+    """``steps`` of SGD on the eq. 8 term alone, for the actor's parameters."""
+    spec = SACSpec(
+        SPEC.obs_dim,
+        SPEC.act_low,
+        SPEC.act_high,
+        SACConfig(actor_hidden=(16,), critic_hidden=(32, 32), log_prob_floor_per_dim=floor),
+    )
+
+    @jax.jit
+    def step(params: dict, key: jax.Array) -> dict:
+        grad = jax.grad(
+            lambda p: preference_actor_loss(
+                p, critic_params, jnp.asarray(log_alpha), pref, key, spec
+            )[0]
+        )(params)
+        return jax.tree.map(lambda p, g: p - lr * g, params, grad)
+
+    for key in jax.random.split(jax.random.key(1), steps):
+        actor_params = step(actor_params, key)
+    return actor_params
+
+
+def mean_log_prob(actor_params: dict, pref: PreferenceBatch) -> float:
+    return float(
+        action_log_prob(SPEC, actor_params, pref.nonpreferred_obs, pref.nonpreferred_act).mean()
+    )
 
 
 def test_away_term_lowers_the_likelihood_of_non_preferred_actions() -> None:
-    actor, pref = toy()
+    actor, critic, _ = toy()
     start = mean_action(actor)
     # A non-preferred action close to what the policy does now: likely, above the floor.
-    near = PreferenceBatch(
-        pref.preferred_obs, pref.nonpreferred_obs, torch.full((64, 1), start + 0.1)
-    )
-    with torch.no_grad():
-        before = float(actor.log_prob(near.nonpreferred_obs, near.nonpreferred_act).mean())
-    opt = torch.optim.SGD(actor.parameters(), lr=0.01)
-    for _ in range(30):
-        loss, _ = preference_actor_loss(
-            actor,
-            ZeroCritic(),
-            near,
-            torch.tensor(0.0),  # type: ignore[arg-type]
-            log_prob_floor=-3.0,
-        )
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        after = float(actor.log_prob(near.nonpreferred_obs, near.nonpreferred_act).mean())
-    assert before > -3.0 and after < before
+    near = batch(start + 0.1)
+    before = mean_log_prob(actor, near)
+    # alpha = 0 (log alpha -inf would be nan): a very small temperature, and Q = 0.
+    actor = descend(actor, zero_critic(critic), near, log_alpha=-30.0, lr=0.01, steps=30)
+    assert before > -3.0 and mean_log_prob(actor, near) < before
     assert mean_action(actor) < start  # moved away from start + 0.1
 
 
 def test_gradient_signs_of_the_whole_term() -> None:
-    """One descent step moves the policy toward the preferred action, away from the other."""
-    actor, pref = toy()
+    """Descent moves the policy toward the preferred action and away from the other."""
+    actor, critic, pref = toy()
     start = mean_action(actor)
-    opt = torch.optim.SGD(actor.parameters(), lr=0.02)
-    for _ in range(100):
-        loss, _ = preference_actor_loss(
-            actor,
-            QuadraticCritic(),
-            pref,
-            torch.tensor(0.01),  # type: ignore[arg-type]
-            log_prob_floor=-3.0,
-        )
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    actor = descend(actor, quadratic_critic(critic), pref, np.log(0.01), lr=0.02, steps=100)
     end = mean_action(actor)
     assert abs(end - PREFERRED) < abs(start - PREFERRED)
     assert abs(end - NON_PREFERRED) > abs(start - NON_PREFERRED)
@@ -87,31 +131,34 @@ def test_gradient_signs_of_the_whole_term() -> None:
 def test_the_literal_eq8_term_would_raise_the_non_preferred_likelihood() -> None:
     """Why we do not implement eq. 8 as printed: maximising its D_np term,
     −log(exp(r^ME)/π) = log π − r^ME, makes the non-preferred action *more* likely."""
-    actor, pref = toy()
-    with torch.no_grad():
-        before = float(actor.log_prob(pref.nonpreferred_obs, pref.nonpreferred_act).mean())
-    opt = torch.optim.SGD(actor.parameters(), lr=0.01)
+    actor, _, pref = toy()
+    before = mean_log_prob(actor, pref)
+
+    @jax.jit
+    def ascend(params: dict) -> dict:
+        # r^ME's r̂ has no θ-gradient: the literal objective is log π alone.
+        grad = jax.grad(lambda p: mean_log_prob_traced(p, pref))(params)
+        return jax.tree.map(lambda p, g: p + 1e-3 * g, params, grad)
+
     for _ in range(10):
-        log_pi = actor.log_prob(pref.nonpreferred_obs, pref.nonpreferred_act)
-        literal_objective = (log_pi - 0.0).mean()  # r^ME's r̂ has no θ-gradient
-        opt.zero_grad()
-        (-literal_objective).backward()  # gradient ascent on L(θ)
-        opt.step()
-    with torch.no_grad():
-        after = float(actor.log_prob(pref.nonpreferred_obs, pref.nonpreferred_act).mean())
-    assert after > before
+        actor = ascend(actor)
+    assert mean_log_prob(actor, pref) > before
+
+
+def mean_log_prob_traced(actor_params: dict, pref: PreferenceBatch) -> jax.Array:
+    return action_log_prob(SPEC, actor_params, pref.nonpreferred_obs, pref.nonpreferred_act).mean()
 
 
 def test_floor_stops_the_push() -> None:
-    actor, pref = toy()
-    far = PreferenceBatch(pref.preferred_obs, pref.nonpreferred_obs, torch.full((64, 1), -0.999))
-    loss, metrics = preference_actor_loss(
-        actor,
-        QuadraticCritic(),
-        far,
-        torch.tensor(0.1),  # type: ignore[arg-type]
-        log_prob_floor=10.0,
+    actor, critic, _ = toy()
+    far = batch(-0.999)
+    spec = SACSpec(
+        SPEC.obs_dim,
+        SPEC.act_low,
+        SPEC.act_high,
+        SACConfig(actor_hidden=(16,), critic_hidden=(32, 32), log_prob_floor_per_dim=10.0),
     )
-    # Every log-density is below a floor of 10: the away term is constant, no gradient.
+    loss, metrics = preference_actor_loss(actor, critic, jnp.log(0.1), far, jax.random.key(0), spec)
+    # Every log-density is below a floor of 10: the away term is constant.
     assert float(metrics["pref_away_log_prob"]) == 10.0
-    assert torch.isfinite(loss)
+    assert bool(jnp.isfinite(loss))

@@ -20,7 +20,7 @@ from gapref.config import (
     LabelConfig,
     TrainConfig,
     check_host,
-    limit_xla_threads,
+    configure_jax,
     resume_config,
     run_dir,
     task_of,
@@ -35,7 +35,7 @@ def _fail(message: str, code: int = 2) -> int:
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> int:
-    limit_xla_threads(cfg.threads)  # before JAX is imported
+    configure_jax(cfg.threads)  # before JAX is imported
     from gapref.metrics import NumericalError
     from gapref.store import StoreError
     from gapref.train import run  # heavy imports (JAX, MuJoCo) only once the flags are good
@@ -89,7 +89,7 @@ def evaluate(cfg: EvalConfig) -> int:
         return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
     import json
 
-    limit_xla_threads(1)  # before JAX is imported
+    configure_jax(1)  # before JAX is imported
     from gapref.envs import make_env
     from gapref.train import evaluate as run_episodes
     from gapref.train import load_policy

@@ -114,6 +114,7 @@ METHODS: dict[str, MethodPreset] = {
     ),
 }
 
+
 @dataclass(frozen=True)
 class NetSizes:
     """Hidden layer sizes of every network of a run."""
@@ -342,20 +343,26 @@ def net_sizes(cfg: TrainConfig) -> NetSizes:
     )
 
 
-def limit_xla_threads(threads: int) -> None:
-    """Give this process's JAX CPU learner ``threads`` threads (XLA_FLAGS).
+def configure_jax(threads: int) -> None:
+    """Set up this process's JAX CPU learner: ``threads`` XLA threads and a compilation cache.
 
-    Must run before JAX is imported (XLA reads the flags once); a thread count the user put
-    in XLA_FLAGS already is left alone.
+    Must run before JAX is imported (XLA reads its flags once). A thread count the user put
+    in XLA_FLAGS is left alone. Compiled updates are kept in JAX's persistent cache
+    (``$XDG_CACHE_HOME/gapref/jax``, or ``JAX_COMPILATION_CACHE_DIR`` if set): a run, a
+    resumed run or a grid worker then starts in seconds instead of compiling every update
+    again.
     """
     flags = os.environ.get("XLA_FLAGS", "")
-    if "intra_op_parallelism_threads" in flags:
-        return
-    ours = (
-        f"--xla_cpu_multi_thread_eigen={'true' if threads > 1 else 'false'} "
-        f"intra_op_parallelism_threads={threads}"
-    )
-    os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
+    if "intra_op_parallelism_threads" not in flags:
+        ours = (
+            f"--xla_cpu_multi_thread_eigen={'true' if threads > 1 else 'false'} "
+            f"intra_op_parallelism_threads={threads}"
+        )
+        os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gapref" / "jax"
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache))
+    # Cache every compiled update, however quick: a run compiles a few dozen.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def run_dir(cfg: TrainConfig) -> Path:

@@ -10,7 +10,31 @@ import warnings
 from pathlib import Path
 from types import TracebackType
 
-from tensorboardX import SummaryWriter
+from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+from tensorboard.compat.proto.summary_pb2 import Summary
+from tensorboard.summary.writer.event_file_writer import EventFileWriter
+
+
+class TensorBoardWriter:
+    """Scalars into a TensorBoard event file, with TensorBoard's own writer (no torch).
+
+    ``purge_step``: a resumed run's events from this step on replace the first attempt's
+    (TensorBoard drops older events at or after a ``SessionLog.START``).
+    """
+
+    def __init__(self, logdir: Path, purge_step: int | None = None) -> None:
+        self._writer = EventFileWriter(str(logdir))
+        if purge_step is not None:
+            self._writer.add_event(
+                Event(step=purge_step, session_log=SessionLog(status=SessionLog.START))
+            )
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(value))])
+        self._writer.add_event(Event(wall_time=time.time(), step=int(step), summary=summary))
+
+    def close(self) -> None:
+        self._writer.close()
 
 
 class MetricsLogger:
@@ -22,9 +46,7 @@ class MetricsLogger:
         self.path = run_dir / "metrics.jsonl"
         self._file = self.path.open("a", encoding="utf-8")
         # On resume, TensorBoard drops the events logged after the checkpoint's step.
-        self._tb = (
-            SummaryWriter(str(run_dir / "tb"), purge_step=purge_step) if tensorboard else None
-        )
+        self._tb = TensorBoardWriter(run_dir / "tb", purge_step) if tensorboard else None
         self._start = time.monotonic()
 
     def log(self, step: int, metrics: dict[str, float | int | bool]) -> dict[str, object]:

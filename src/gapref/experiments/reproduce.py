@@ -32,7 +32,7 @@ from rich.text import Text
 from gapref.config import (
     ConfigError,
     TrainConfig,
-    limit_xla_threads,
+    configure_jax,
     resume_config,
     run_dir,
     to_json,
@@ -232,7 +232,7 @@ def run_cell(cell: TrainConfig) -> str:
     A top-level function, so that worker processes and Ray can pickle it. The run's console
     output goes to its ``console.log``, not into the grid's display.
     """
-    limit_xla_threads(cell.threads)  # before JAX is imported in this worker
+    configure_jax(cell.threads)  # before JAX is imported in this worker
     from gapref.train import run  # JAX and MuJoCo only in the workers
 
     state = cell_state(cell)

@@ -13,7 +13,7 @@ means what it says. The paper's literal label (eq. 6 with independent ``Y(τ1)``
 ``label_form="literal"``; see ``docs/method.md`` for why it is the soft label
 ``(1 + Y(τ1) − Y(τ2)) / 2`` up to a constant.
 
-The port of :mod:`gapref.teachers.discriminator` (torch): same maths, same fit (the shared
+The port of gapref 0.1's torch discriminator: same maths, same fit (the shared
 :mod:`gapref.learn.fit` loop), numpy at the boundary.
 """
 

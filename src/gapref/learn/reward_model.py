@@ -7,7 +7,7 @@ the ensemble's disagreement measures what the labels leave open. Rewards given t
 are the ensemble mean, normalised to zero mean and unit standard deviation over the replay
 buffer (the paper's reward normalisation).
 
-The port of :mod:`gapref.reward_model` (torch): same maths, same fit (the shared
+The port of gapref 0.1's torch reward model: same maths, same fit (the shared
 :mod:`gapref.learn.fit` loop), numpy at the boundary. :func:`reward_fn` is the learner's reward
 as a pure function of (params, mean, std), so the trainer can relabel a device-held replay
 buffer without leaving JAX (:meth:`RewardModel.relabel`).

@@ -1,6 +1,6 @@
 """Soft actor-critic (Haarnoja et al. 2018) in JAX: twin critics, automatic temperature, eq. 8.
 
-The maths is the torch learner's (:mod:`gapref.sac`), written as module-level pure losses
+The maths is gapref 0.1's torch learner's, written as module-level pure losses
 that a test can call alone; :func:`update` composes them into one gradient step. The replay
 buffer lives on the device (:class:`Replay`), so :func:`update_many` can sample the minibatches
 of the N gradient steps of one vector step and take those steps in one jitted call, and
