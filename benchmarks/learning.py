@@ -1,11 +1,14 @@
 """Learning quality: gapref's methods against Stable-Baselines3's SAC on the true reward.
 
-For every seed, trains gapref with each method of ``--methods`` and SB3's SAC with the same
-networks (actor and critics 2x64 by default), then reports the final true-reward return of the
-deterministic policy (mean ± std over seeds), the human labels used and the human time billed.
+For every seed, trains gapref with each method of ``--methods`` (``--nets``: its default
+networks, or the paper's) and, with ``--sb3``, Stable-Baselines3's SAC with SB3's own defaults
+(actor and critics 256 256, 100 random steps), then reports the final true-reward return of
+the deterministic policy over 10 episodes (mean ± std over seeds), the human labels used and
+the human time billed.
 
-    python benchmarks/learning.py --env Hopper-v5 --steps 100000 --seeds 2 \
-        --methods real-reward --sb3
+    python benchmarks/learning.py --env Hopper-v5 --steps 100000 --seeds 2 --sb3
+
+For many envs and seeds, ``gapref reproduce`` runs the gapref side as a resumable grid.
 """
 
 from __future__ import annotations
@@ -17,11 +20,10 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 from _common import save  # type: ignore[import-not-found]
 
 
-def run_gapref(env: str, spec: str, steps: int, seed: int, hidden: int, out: Path) -> dict:
+def run_gapref(env: str, spec: str, steps: int, seed: int, nets: str, out: Path) -> dict:
     from gapref.config import TrainConfig
     from gapref.experiments.reproduce import parse_extra
     from gapref.train import run
@@ -35,8 +37,7 @@ def run_gapref(env: str, spec: str, steps: int, seed: int, hidden: int, out: Pat
         steps=steps,
         seed=seed,
         out=out,
-        actor_hidden=(hidden, hidden),
-        critic_hidden=(hidden, hidden),
+        nets=nets,
         progress=False,
         eval_episodes=10,
         eval_every=max(steps // 10, 1),
@@ -53,21 +54,13 @@ def run_gapref(env: str, spec: str, steps: int, seed: int, hidden: int, out: Pat
     }
 
 
-def run_sb3(env_id: str, steps: int, seed: int, hidden: int) -> dict:
+def run_sb3(env_id: str, steps: int, seed: int) -> dict:
+    import torch
     from stable_baselines3 import SAC
 
     torch.set_num_threads(1)
     start = time.monotonic()
-    model = SAC(
-        "MlpPolicy",
-        gym.make(env_id),
-        policy_kwargs={"net_arch": [hidden, hidden]},
-        batch_size=256,
-        learning_starts=5000,
-        seed=seed,
-        device="cpu",
-        verbose=0,
-    )
+    model = SAC("MlpPolicy", gym.make(env_id), seed=seed, device="cpu", verbose=0)
     model.learn(steps)
     env = gym.make(env_id)
     returns = []
@@ -100,7 +93,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--first-seed", type=int, default=0, help="seeds run from this one")
-    parser.add_argument("--hidden", type=int, default=64, help="width of the 2-layer networks")
+    parser.add_argument("--nets", default="default", help="gapref's networks: default or paper")
     parser.add_argument("--sb3", action="store_true", help="also train SB3's SAC (real reward)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
     args = parser.parse_args()
@@ -109,14 +102,14 @@ def main() -> None:
         for method in args.methods.split(","):
             out = args.out / f"{args.env}-{method}-s{seed}-{int(time.time())}"
             rows.setdefault(method, []).append(
-                run_gapref(args.env, method, args.steps, seed, args.hidden, out)
+                run_gapref(args.env, method, args.steps, seed, args.nets, out)
             )
             print(method, seed, rows[method][-1], flush=True)
         if args.sb3:
-            rows.setdefault("sb3-sac", []).append(run_sb3(args.env, args.steps, seed, args.hidden))
+            rows.setdefault("sb3-sac", []).append(run_sb3(args.env, args.steps, seed))
             print("sb3-sac", seed, rows["sb3-sac"][-1], flush=True)
     summary = {}
-    print(f"\n{args.env}, {args.steps} steps, {args.seeds} seeds, 2x{args.hidden} networks")
+    print(f"\n{args.env}, {args.steps} steps, {args.seeds} seeds, gapref nets {args.nets}")
     print(f"{'method':<15} {'final return':>20} {'human labels':>13} {'human time':>11}")
     for method, runs in rows.items():
         finals = [r["final_return"] for r in runs]
