@@ -40,6 +40,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import tempfile  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
@@ -48,6 +49,10 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gapref.envs import set_sim_state  # noqa: E402
+
+# imageio starts ffmpeg with subprocess (fork, then exec at once), which is safe beside JAX's
+# threads; JAX warns about every fork all the same, once per clip writer.
+warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
 from gapref.types import Segment  # noqa: E402
 
 #: Body whose subtree centre of mass the camera follows: the first body below the world, the
