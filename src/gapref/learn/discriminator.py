@@ -25,7 +25,6 @@ from functools import partial
 from typing import Any, cast
 
 import flax.linen as nn
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -36,8 +35,11 @@ from gapref.learn.fit import (
     Params,
     bucket,
     fit_early_stopped,
+    from_numpy,
     init_torch_uniform,
     pad_rows,
+    sigmoid,
+    to_numpy,
 )
 from gapref.learn.nets import Dense
 from gapref.types import LabeledPairs, Segment, oracle_agreement
@@ -298,8 +300,8 @@ class Discriminator:
         """
         l1, l2 = self.pair_logits(pairs)
         if self.label_form == "literal":
-            return (1.0 + _sigmoid(l1) - _sigmoid(l2)) / 2.0
-        return _sigmoid((l1 - l2) / self.temperature)
+            return (1.0 + sigmoid(l1) - sigmoid(l2)) / 2.0
+        return sigmoid((l1 - l2) / self.temperature)
 
     def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
         """GAN-test: share of pairs ordered as the true return orders them (ties left out)."""
@@ -371,7 +373,7 @@ class Discriminator:
         if len(data) == 0:
             return []
         l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
-        q = _sigmoid((l1 - l2) / self.temperature)
+        q = sigmoid((l1 - l2) / self.temperature)
         bad = ((data.p == 0.0) & (q >= threshold)) | ((data.p == 1.0) & (q <= 1 - threshold))
         return [
             (int(data.query_ids[i]), float(data.p[i]), float(q[i])) for i in np.flatnonzero(bad)
@@ -381,8 +383,8 @@ class Discriminator:
     def state_dict(self) -> dict[str, Any]:
         """Network, AdamW moments, temperature and key as numpy arrays and Python values."""
         return {
-            "params": _to_numpy(self.params),
-            "opt_state": _to_numpy(self.opt_state),
+            "params": to_numpy(self.params),
+            "opt_state": to_numpy(self.opt_state),
             "temperature": self.temperature,
             "fitted": self.fitted,
             "key": np.asarray(jax.random.key_data(self._key)),
@@ -391,8 +393,8 @@ class Discriminator:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` gave, into a discriminator of the same sizes."""
-        params = _from_numpy(self.params, state["params"])
-        opt_state = _from_numpy(self.opt_state, state["opt_state"])
+        params = from_numpy(self.params, state["params"])
+        opt_state = from_numpy(self.opt_state, state["opt_state"])
         if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
             raise ValueError(
                 "the checkpoint's discriminator has other sizes than this one "
@@ -426,15 +428,3 @@ def _calibrate(diff: np.ndarray, p: np.ndarray) -> float:
     x = diff[None, :].astype(np.float64) / _TEMPERATURES[:, None]  # [T, K]
     losses = (np.logaddexp(0.0, x) - target * x).mean(-1)
     return float(_TEMPERATURES[int(np.argmin(losses))])
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
-
-
-def _to_numpy(tree: Any) -> Any:
-    return jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
-
-
-def _from_numpy(template: Any, saved: Any) -> Any:
-    return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))

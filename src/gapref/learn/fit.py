@@ -33,6 +33,7 @@ from functools import partial
 from typing import Any, Protocol
 
 import flax.linen as nn
+import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -308,3 +309,21 @@ def fit_early_stopped(
         best_epoch=best_epoch,
         best_loss=float(state.best_loss),
     )
+
+
+# --- Shared by both preference models ------------------------------------------------------
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """The logistic function on numpy arrays, clipped so that exp never overflows."""
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
+
+
+def to_numpy(tree: Any) -> Any:
+    """A flax pytree (parameters, optimiser state) as plain numpy data, for a checkpoint."""
+    return jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
+
+
+def from_numpy(template: Any, saved: Any) -> Any:
+    """Inverse of :func:`to_numpy`, shaped like ``template``."""
+    return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))

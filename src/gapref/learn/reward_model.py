@@ -20,7 +20,6 @@ from dataclasses import asdict, dataclass, replace
 from functools import partial
 from typing import Any, cast
 
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,8 +30,11 @@ from gapref.learn.fit import (
     Params,
     bucket,
     fit_early_stopped,
+    from_numpy,
     init_torch_uniform,
     pad_rows,
+    sigmoid,
+    to_numpy,
 )
 from gapref.learn.nets import EnsembleMLP
 from gapref.types import LabeledPairs, Segment, oracle_agreement
@@ -341,7 +343,7 @@ class RewardModel:
         """Per-member P̂(first ≻ second) ``[n, N]`` for segment pairs (eq. 4)."""
         r1 = self.segment_returns(_stack(pairs, 0, "obs"), _stack(pairs, 0, "act"))
         r2 = self.segment_returns(_stack(pairs, 1, "obs"), _stack(pairs, 1, "act"))
-        return _sigmoid(r1 - r2).astype(np.float32)
+        return sigmoid(r1 - r2).astype(np.float32)
 
     # --- training ----------------------------------------------------------------------
     def fit(
@@ -426,8 +428,8 @@ class RewardModel:
     def state_dict(self) -> dict[str, Any]:
         """Members, Adam moments and the reward scale as numpy arrays and Python values."""
         return {
-            "params": _to_numpy(self.params),
-            "opt_state": _to_numpy(self.opt_state),
+            "params": to_numpy(self.params),
+            "opt_state": to_numpy(self.opt_state),
             "mean": self.mean,
             "std": self.std,
             "fitted": self.fitted,
@@ -436,8 +438,8 @@ class RewardModel:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` gave, into a reward model of the same sizes."""
-        params = _from_numpy(self.params, state["params"])
-        opt_state = _from_numpy(self.opt_state, state["opt_state"])
+        params = from_numpy(self.params, state["params"])
+        opt_state = from_numpy(self.opt_state, state["opt_state"])
         if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
             raise ValueError(
                 "the checkpoint's reward model has other sizes than this one "
@@ -483,15 +485,3 @@ def _evaluate(
         return loss, float("nan")
     pred_first = d.mean(0) > 0
     return loss, float(np.mean((pred_first == (p[idx] > 0.5))[decided]))
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -50, 50)))
-
-
-def _to_numpy(tree: Any) -> Any:
-    return jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
-
-
-def _from_numpy(template: Any, saved: Any) -> Any:
-    return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))
