@@ -73,6 +73,16 @@ def read_from_outside(db: Path) -> None:
         assert shell.returncode == 0, shell.stderr
 
 
+def gapref(*args: str) -> subprocess.Popen[str]:
+    """A real ``gapref`` process, its output readable line by line."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "gapref.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
 def page_url(proc: subprocess.Popen[str]) -> tuple[str, str]:
     """The base URL and token a gapref process printed ("Label at http://.../?token=...")."""
     assert proc.stdout is not None
@@ -153,13 +163,7 @@ def assert_every_ack_is_in_the_file(db: Path, people: list[Person]) -> None:
 
 def test_outside_readers_a_second_page_and_kill_9_lose_no_answer(tmp_path: Path) -> None:
     run, db = tmp_path / "web", tmp_path / "web" / "prefs.sqlite"
-    trainer = subprocess.Popen(
-        [sys.executable, "-m", "gapref.cli", "train", *WEB_FLAGS, "--port", str(free_port())]
-        + ["--out", str(run)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+    trainer = gapref("train", *WEB_FLAGS, "--port", str(free_port()), "--out", str(run))
     label_page = None
     try:
         ann = Person("ann", [page_url(trainer)], offset=1.0)
@@ -180,12 +184,7 @@ def test_outside_readers_a_second_page_and_kill_9_lose_no_answer(tmp_path: Path)
         assert_every_ack_is_in_the_file(db, [ann])  # and every other process sees them
         # A second process with the store open holds its locks for it, which would hide a
         # trainer that lost its own: so only now a `gapref label` page too.
-        label_page = subprocess.Popen(
-            [sys.executable, "-m", "gapref.cli", "label", str(run), "--port", str(free_port())],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
+        label_page = gapref("label", str(run), "--port", str(free_port()))
         ann.pages.append(page_url(label_page))
         answer(16)
         assert ann.undone > 0, "no answer was given while the trainer trained or refit"
@@ -199,13 +198,7 @@ def test_outside_readers_a_second_page_and_kill_9_lose_no_answer(tmp_path: Path)
 
 def test_two_people_answering_one_run_at_once_lose_nothing(tmp_path: Path) -> None:
     run, db = tmp_path / "two", tmp_path / "two" / "prefs.sqlite"
-    trainer = subprocess.Popen(
-        [sys.executable, "-m", "gapref.cli", "train", *WEB_FLAGS, "--port", str(free_port())]
-        + ["--out", str(run)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+    trainer = gapref("train", *WEB_FLAGS, "--port", str(free_port()), "--out", str(run))
     try:
         page = page_url(trainer)
         people = [Person("ann", [page], 1.0), Person("bob", [page], 2.0)]
