@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import io
 import json
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -27,6 +29,7 @@ from gapref.experiments.aggregate import (
 )
 from gapref.experiments.reproduce import (
     ReproduceConfig,
+    _init_worker,
     cell_state,
     cells,
     parse_extra,
@@ -359,3 +362,23 @@ def test_ray_local_mode_gives_the_same_table_as_the_local_backend(tmp_path: Path
     assert returns(tmp_path / "ray") == returns(tmp_path / "local")
     table = (tmp_path / "ray" / "table.md").read_text()
     assert "| real-reward | " in table and "| synthetic-175 | " in table
+
+
+def _affinity(_: int) -> tuple[int, ...]:
+    time.sleep(0.5)  # keep this worker busy, so that the other worker takes the next task
+    return tuple(sorted(os.sched_getaffinity(0)))
+
+
+def test_local_workers_get_a_core_each() -> None:
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(
+        max_workers=2,
+        mp_context=context,
+        initializer=_init_worker,
+        initargs=(os.getpid(), context.Value("i", 0), 2),
+    ) as pool:
+        seen = set(pool.map(_affinity, range(4)))
+    assert seen == {(cores[0],), (cores[1],)}

@@ -282,8 +282,30 @@ _GRID_PARENT: int | None = None
 _ORPHAN_GRACE_SECONDS = 300.0
 
 
+def _init_worker(parent: int, slot: Any, slots: int) -> None:
+    """A local worker's initializer: pin it to a core of its own, and stop with the grid."""
+    _pin_to_a_core(slot, slots)
+    _stop_with_parent(parent)
+
+
+def _pin_to_a_core(slot: Any, slots: int) -> None:
+    """With no more workers than cores, give each worker one core of its own.
+
+    XLA's CPU runtime keeps helper threads busy beside the main one even on one "thread", so
+    unpinned workers crowd each other: two pinned Hopper workers ran 64 env steps/s each
+    against 57 unpinned (2x256 nets, 2 cores).
+    """
+    cores = sorted(os.sched_getaffinity(0))
+    if slots > len(cores):
+        return
+    with slot.get_lock():
+        index = slot.value
+        slot.value += 1
+    os.sched_setaffinity(0, {cores[index % len(cores)]})
+
+
 def _stop_with_parent(parent: int) -> None:
-    """A worker's initializer: when the grid's process dies, stop as Ctrl-C would.
+    """When the grid's process dies, stop as Ctrl-C would.
 
     Without it, a grid killed with ``kill`` or ``kill -9`` leaves its workers training, and a
     restarted grid would find them still writing in the cells it resumes. The worker gets
@@ -308,11 +330,12 @@ class LocalBackend:
 
     def __init__(self, cfg: ReproduceConfig) -> None:
         self.slots = cfg.workers or os.cpu_count() or 1
+        context = multiprocessing.get_context("spawn")
         self._pool = concurrent.futures.ProcessPoolExecutor(
             max_workers=self.slots,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_stop_with_parent,
-            initargs=(os.getpid(),),
+            mp_context=context,
+            initializer=_init_worker,
+            initargs=(os.getpid(), context.Value("i", 0), self.slots),
         )
 
     def submit(self, cell: TrainConfig) -> concurrent.futures.Future[str]:
