@@ -35,9 +35,9 @@ from gapref.learn.fit import (
     Params,
     bucket,
     fit_early_stopped,
-    from_numpy,
     init_torch_uniform,
     pad_rows,
+    restore,
     sigmoid,
     to_numpy,
 )
@@ -393,14 +393,13 @@ class Discriminator:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` gave, into a discriminator of the same sizes."""
-        params = from_numpy(self.params, state["params"])
-        opt_state = from_numpy(self.opt_state, state["opt_state"])
-        if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
-            raise ValueError(
-                "the checkpoint's discriminator has other sizes than this one "
-                f"(obs {self.obs_dim} + act {self.act_dim}, hidden {self.config.hidden})"
-            )
-        self.params, self.opt_state = params, opt_state
+        self.params, self.opt_state = restore(
+            self.params,
+            self.opt_state,
+            state,
+            f"discriminator has other sizes than this one (obs {self.obs_dim} + act "
+            f"{self.act_dim}, hidden {self.config.hidden})",
+        )
         self.temperature = float(state["temperature"])
         self.fitted = bool(state["fitted"])
         self._key = jax.random.wrap_key_data(jnp.asarray(state["key"]))

@@ -327,3 +327,16 @@ def to_numpy(tree: Any) -> Any:
 def from_numpy(template: Any, saved: Any) -> Any:
     """Inverse of :func:`to_numpy`, shaped like ``template``."""
     return jax.tree.map(jnp.asarray, flax.serialization.from_state_dict(template, saved))
+
+
+def restore(params: Params, opt_state: Any, saved: dict[str, Any], sizes: str) -> tuple[Any, Any]:
+    """``saved["params"]`` and ``saved["opt_state"]`` (from :func:`to_numpy`) shaped like the
+    model's own ``params`` and ``opt_state``.
+
+    Raises:
+        ValueError: naming the model's ``sizes``, if the checkpoint's networks differ.
+    """
+    restored = from_numpy(params, saved["params"])
+    if jax.tree.map(jnp.shape, restored) != jax.tree.map(jnp.shape, params):
+        raise ValueError(f"the checkpoint's {sizes}")
+    return restored, from_numpy(opt_state, saved["opt_state"])

@@ -30,9 +30,9 @@ from gapref.learn.fit import (
     Params,
     bucket,
     fit_early_stopped,
-    from_numpy,
     init_torch_uniform,
     pad_rows,
+    restore,
     sigmoid,
     to_numpy,
 )
@@ -438,15 +438,13 @@ class RewardModel:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` gave, into a reward model of the same sizes."""
-        params = from_numpy(self.params, state["params"])
-        opt_state = from_numpy(self.opt_state, state["opt_state"])
-        if jax.tree.map(jnp.shape, params) != jax.tree.map(jnp.shape, self.params):
-            raise ValueError(
-                "the checkpoint's reward model has other sizes than this one "
-                f"(obs {self.obs_dim} + act {self.act_dim}, {self.ensemble_size} members of "
-                f"{self.config.hidden})"
-            )
-        self.params, self.opt_state = params, opt_state
+        self.params, self.opt_state = restore(
+            self.params,
+            self.opt_state,
+            state,
+            f"reward model has other sizes than this one (obs {self.obs_dim} + act "
+            f"{self.act_dim}, {self.ensemble_size} members of {self.config.hidden})",
+        )
         self.mean, self.std = float(state["mean"]), float(state["std"])
         self.fitted = bool(state["fitted"])
 
