@@ -220,6 +220,11 @@ class TrainConfig:
     preference_weight: float = 0.5
     """Weight of the eq. 8 actor term when --actor-objective preference."""
 
+    absorbing_states: bool = True
+    """A fall (termination) leads to an absorbing state worth r̂ of the fallen state for ever,
+    learned from segments padded with it (DAC); --no-absorbing-states bootstraps 0 there, as
+    gapref 0.1 did, which makes falling free under a zero-mean r̂. No effect on real-reward."""
+
     # --- networks ---
     nets: str = "default"
     """Network sizes: default (actor and critics 256 256, reward model 256 256,

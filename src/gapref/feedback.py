@@ -463,5 +463,5 @@ class FeedbackLoop:
             )
         # Relabel the whole replay buffer with the normalised r̂.
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
-        self.buffer.relabel(self.reward_model.relabel)
+        self.buffer.relabel(self.reward_model.relabel, absorbing=self.cfg.absorbing_states)
         return fit.metrics() | {"reward/oracle_accuracy": oracle_accuracy}

@@ -382,10 +382,15 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             real_next_obs = next_obs.copy()
             if done.any():
                 real_next_obs[done] = np.stack(info["final_obs"][done])
+            # The true reward pays nothing after a fall; always an array: one compilation.
+            absorbing_reward = np.zeros(n, np.float32)
             if reward_model is None:
                 reward = true_reward.astype(np.float32)
             else:
                 reward = reward_model.reward(obs, act)
+                if cfg.absorbing_states and terminated.any():
+                    held = reward_model.reward(real_next_obs, np.zeros_like(act))
+                    absorbing_reward = np.where(terminated, held, 0.0).astype(np.float32)
             buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
             # ---- SAC: store the step, one gradient step per env step on r̂, next actions:
             # ---- one jitted call (the learner's buffer stays on the device) ----
@@ -400,6 +405,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 next_obs,
                 updates,
                 labeled,
+                absorbing_reward,
             )
             if updates:
                 sac_metrics = metrics

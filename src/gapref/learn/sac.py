@@ -85,7 +85,9 @@ class Batch(struct.PyTreeNode):
     """A minibatch of transitions.
 
     obs/next_obs ``[B, O]``, act ``[B, A]``, reward ``[B]``, terminal ``[B]`` (1.0 where the
-    episode terminated; a time-limit truncation is 0.0 and bootstraps).
+    episode terminated; a time-limit truncation is 0.0 and bootstraps), absorbing_reward
+    ``[B]``: on a terminal row, the reward of every step spent in the absorbing state the
+    episode ended in (0.0 elsewhere, and for the true reward, which pays nothing after a fall).
     """
 
     obs: jax.Array
@@ -93,6 +95,7 @@ class Batch(struct.PyTreeNode):
     reward: jax.Array
     terminal: jax.Array
     next_obs: jax.Array
+    absorbing_reward: jax.Array
 
 
 class PreferenceBatch(struct.PyTreeNode):
@@ -300,15 +303,22 @@ def critic_loss(
 ) -> tuple[jax.Array, Metrics]:
     """Soft Bellman residual of every critic against the clipped double-Q target.
 
-    target = r + gamma (1 - terminal) (min_i Qtarget_i(s', a') - alpha log pi(a'|s')),
-    a' ~ pi(s'); loss = sum_i mean_B (Q_i(s, a) - target)^2. Only ``critic_params`` get a
-    gradient: the target is a constant.
+    target = r + gamma ((1 - terminal) (min_i Qtarget_i(s', a') - alpha log pi(a'|s'))
+    + terminal V_abs), a' ~ pi(s'); loss = sum_i mean_B (Q_i(s, a) - target)^2. Only
+    ``critic_params`` get a gradient: the target is a constant.
+
+    V_abs = absorbing_reward / (1 - gamma) is the value of staying in the absorbing state for
+    ever (Kostrikov et al. 2019, DAC), in closed form: the policy has no choice there, so no
+    entropy term. With a zero absorbing reward (the true reward) it is the usual 0.
     """
     next_act, next_log_prob = sample_action(spec, actor_params, batch.next_obs, key)
     next_q = q_values(spec, target_critic_params, batch.next_obs, next_act).min(0)
     alpha = jnp.exp(log_alpha)
-    target = batch.reward + spec.config.gamma * (1.0 - batch.terminal) * (
-        next_q - alpha * next_log_prob
+    gamma = spec.config.gamma
+    absorbing_value = batch.absorbing_reward / (1.0 - gamma) if gamma < 1.0 else 0.0
+    target = batch.reward + gamma * (
+        (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
+        + batch.terminal * absorbing_value
     )
     target = jax.lax.stop_gradient(target)
     q = q_values(spec, critic_params, batch.obs, batch.act)  # [N_CRITICS, B]
@@ -506,7 +516,8 @@ class Replay(struct.PyTreeNode):
 
     obs/next_obs ``[C, O]``, act ``[C, A]``, reward ``[C]`` (what the learner trains on: set it
     from the reward model with ``replay.replace(reward=...)`` after a relabel computed
-    outside), terminal ``[C]`` (terminated, not truncated), ``size`` (rows filled) and ``pos``
+    outside), terminal ``[C]`` (terminated, not truncated), absorbing_reward ``[C]`` (see
+    :class:`Batch`; set by a relabel too), ``size`` (rows filled) and ``pos``
     (next row written), 0-d int32. Adding N rows per vector step keeps the host buffer's
     layout ``row = (t % capacity) * n_envs + env`` when ``C`` is a multiple of N. Episode
     bookkeeping, true reward and sim states stay on the host, out of the learner's reach.
@@ -517,6 +528,7 @@ class Replay(struct.PyTreeNode):
     reward: jax.Array
     terminal: jax.Array
     next_obs: jax.Array
+    absorbing_reward: jax.Array
     size: jax.Array
     pos: jax.Array
 
@@ -534,6 +546,7 @@ def replay_init(capacity: int, obs_dim: int, act_dim: int) -> Replay:
         reward=jnp.zeros((capacity,), f32),
         terminal=jnp.zeros((capacity,), f32),
         next_obs=jnp.zeros((capacity, obs_dim), f32),
+        absorbing_reward=jnp.zeros((capacity,), f32),
         size=jnp.zeros((), jnp.int32),
         pos=jnp.zeros((), jnp.int32),
     )
@@ -546,17 +559,21 @@ def _replay_add(
     reward: jax.Array,
     terminal: jax.Array,
     next_obs: jax.Array,
+    absorbing_reward: jax.Array | None = None,
 ) -> Replay:
     n = obs.shape[0]
     capacity = replay.capacity
     rows = (replay.pos + jnp.arange(n)) % capacity
     f32 = jnp.float32
+    if absorbing_reward is None:
+        absorbing_reward = jnp.zeros((n,), f32)
     return replay.replace(
         obs=replay.obs.at[rows].set(obs.astype(f32)),
         act=replay.act.at[rows].set(act.astype(f32)),
         reward=replay.reward.at[rows].set(reward.astype(f32)),
         terminal=replay.terminal.at[rows].set(terminal.astype(f32)),
         next_obs=replay.next_obs.at[rows].set(next_obs.astype(f32)),
+        absorbing_reward=replay.absorbing_reward.at[rows].set(absorbing_reward.astype(f32)),
         size=jnp.minimum(replay.size + n, capacity),
         pos=(replay.pos + n) % capacity,
     )
@@ -570,11 +587,16 @@ def replay_add(
     reward: jax.Array,
     terminal: jax.Array,
     next_obs: jax.Array,
+    absorbing_reward: jax.Array | None = None,
 ) -> Replay:
-    """Store N rows (one vector step): obs/next_obs ``[N, O]``, act ``[N, A]``, reward/terminal
-    ``[N]``, N <= capacity; the oldest rows are overwritten once full. ``replay`` is donated
-    (updated in place)."""
-    return _replay_add(replay, obs, act, reward, terminal, next_obs)
+    """Store N rows (one vector step): obs/next_obs ``[N, O]``, act ``[N, A]``,
+    reward/terminal/absorbing_reward ``[N]`` (the last 0 if not given), N <= capacity; the
+    oldest rows are overwritten once full. ``replay`` is donated (updated in place)."""
+    return _replay_add(replay, obs, act, reward, terminal, next_obs, absorbing_reward)
+
+
+LEARNER_COLUMNS = ("obs", "act", "reward", "terminal", "next_obs", "absorbing_reward")
+"""The per-row columns of :class:`Replay`."""
 
 
 def replay_to_numpy(replay: Replay) -> dict[str, np.ndarray | int]:
@@ -582,7 +604,7 @@ def replay_to_numpy(replay: Replay) -> dict[str, np.ndarray | int]:
     n = int(replay.size)
     out: dict[str, np.ndarray | int] = {
         name: np.asarray(getattr(replay, name)[:n])
-        for name in ("obs", "act", "reward", "terminal", "next_obs")
+        for name in LEARNER_COLUMNS
     }
     return out | {"capacity": replay.capacity, "size": n, "pos": int(replay.pos)}
 
@@ -595,7 +617,8 @@ def replay_from_numpy(saved: dict[str, Any]) -> Replay:
     return replay.replace(
         **{
             name: getattr(replay, name).at[:n].set(np.asarray(saved[name]))
-            for name in ("obs", "act", "reward", "terminal", "next_obs")
+            for name in LEARNER_COLUMNS
+            if name in saved  # a checkpoint from before absorbing states: zeros, as it trained
         },
         size=jnp.asarray(n, jnp.int32),
         pos=jnp.asarray(int(saved["pos"]), jnp.int32),
@@ -615,6 +638,7 @@ def sample_batch(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
         reward=replay.reward[idx],
         terminal=replay.terminal[idx],
         next_obs=replay.next_obs[idx],
+        absorbing_reward=replay.absorbing_reward[idx],
     )
 
 
@@ -706,9 +730,10 @@ def _add_update_act(
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
+    absorbing_reward: jax.Array | None = None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     update_key, act_key = jax.random.split(key)
-    replay = _replay_add(replay, obs, act, reward, terminal, next_obs)
+    replay = _replay_add(replay, obs, act, reward, terminal, next_obs, absorbing_reward)
     # num_updates is traced, so the updates are a while loop that XLA cannot unroll. Unrolled
     # (a static count of 1), XLA fuses the row write into the minibatch gathers, which then
     # read the buffer from before the write, so the whole buffer gets copied (~1 ms per 100k
@@ -733,10 +758,11 @@ def add_update_act(
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None = None,
+    absorbing_reward: jax.Array | None = None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     """One env step's learner work in one call: store, update, act.
 
-    Stores the vector step (as :func:`replay_add`), takes ``num_updates`` gradient steps (as
+    Stores the vector step (as :func:`replay_add`, ``absorbing_reward`` included), takes ``num_updates`` gradient steps (as
     :func:`update_many`, with the first of ``jax.random.split(key)``) and samples the next
     actions ``[N, A]`` for ``policy_obs`` ``[N, O]`` with the updated actor (the second).
     ``policy_obs`` is ``next_obs`` except where an episode ended and the env reset.
@@ -744,7 +770,18 @@ def add_update_act(
     for steps before learning starts). ``state`` and ``replay`` are donated.
     """
     return _add_update_act(
-        state, replay, obs, act, reward, terminal, next_obs, policy_obs, key, num_updates, labeled
+        state,
+        replay,
+        obs,
+        act,
+        reward,
+        terminal,
+        next_obs,
+        policy_obs,
+        key,
+        num_updates,
+        labeled,
+        absorbing_reward,
     )
 
 
@@ -800,10 +837,22 @@ def _add_update_act_split(
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
+    absorbing_reward: jax.Array | None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics, jax.Array]:
     key, sub = jax.random.split(key)
     out = _add_update_act(
-        state, replay, obs, act, reward, terminal, next_obs, policy_obs, sub, num_updates, labeled
+        state,
+        replay,
+        obs,
+        act,
+        reward,
+        terminal,
+        next_obs,
+        policy_obs,
+        sub,
+        num_updates,
+        labeled,
+        absorbing_reward,
     )
     return (*out, key)
 
@@ -852,6 +901,7 @@ class SAC:
         policy_obs: np.ndarray,
         n: int,
         labeled: LabeledStates | None = None,
+        absorbing_reward: np.ndarray | None = None,
     ) -> tuple[Replay, np.ndarray, Metrics]:
         """Store a vector step, take ``n`` updates, return the next actions (see
         :func:`add_update_act`). ``replay`` is donated: keep the returned one."""
@@ -867,6 +917,7 @@ class SAC:
             self._key,
             n,
             labeled,
+            absorbing_reward,
         )
         return replay, np.asarray(action), metrics
 
