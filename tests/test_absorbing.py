@@ -95,7 +95,9 @@ def _oracle_labels(buffer: ReplayBuffer, rng: np.random.Generator, n: int) -> La
 
 
 def _reward_model(buffer: ReplayBuffer, rng: np.random.Generator) -> RewardModel:
-    model = RewardModel(OBS, ACT, seed=0, config=RewardModelConfig(ensemble_size=3, hidden=(32, 32)))
+    model = RewardModel(
+        OBS, ACT, seed=0, config=RewardModelConfig(ensemble_size=3, hidden=(32, 32))
+    )
     model.fit(_oracle_labels(buffer, rng, 300), rng)
     model.update_normalisation(buffer.obs[: len(buffer)], buffer.act[: len(buffer)])
     return model
@@ -154,9 +156,9 @@ def test_preferences_teach_that_the_fallen_state_is_worse_than_any_alive_one() -
     fallen = model.reward(np.stack([grid, np.ones_like(grid)], 1), held)
     assert fallen.max() < alive.min() - 1.0, (fallen, alive.min())
     # The buffer's absorbing rewards are those of its terminal rows' fallen states.
-    column = np.asarray(
-        absorbing_rewards(model.relabel, buffer.next_obs, buffer.terminated, ACT)
-    )[: len(buffer)]
+    column = np.asarray(absorbing_rewards(model.relabel, buffer.next_obs, buffer.terminated, ACT))[
+        : len(buffer)
+    ]
     ended = buffer.terminated[: len(buffer)]
     assert ended.any() and (column[ended] < alive.min() - 1.0).all()
     assert (column[~ended] == 0.0).all()

@@ -317,8 +317,7 @@ def critic_loss(
     gamma = spec.config.gamma
     absorbing_value = batch.absorbing_reward / (1.0 - gamma) if gamma < 1.0 else 0.0
     target = batch.reward + gamma * (
-        (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
-        + batch.terminal * absorbing_value
+        (1.0 - batch.terminal) * (next_q - alpha * next_log_prob) + batch.terminal * absorbing_value
     )
     target = jax.lax.stop_gradient(target)
     q = q_values(spec, critic_params, batch.obs, batch.act)  # [N_CRITICS, B]
@@ -603,8 +602,7 @@ def replay_to_numpy(replay: Replay) -> dict[str, np.ndarray | int]:
     """The filled rows as numpy arrays plus ``capacity``/``size``/``pos`` (for a checkpoint)."""
     n = int(replay.size)
     out: dict[str, np.ndarray | int] = {
-        name: np.asarray(getattr(replay, name)[:n])
-        for name in LEARNER_COLUMNS
+        name: np.asarray(getattr(replay, name)[:n]) for name in LEARNER_COLUMNS
     }
     return out | {"capacity": replay.capacity, "size": n, "pos": int(replay.pos)}
 
@@ -762,8 +760,9 @@ def add_update_act(
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     """One env step's learner work in one call: store, update, act.
 
-    Stores the vector step (as :func:`replay_add`, ``absorbing_reward`` included), takes ``num_updates`` gradient steps (as
-    :func:`update_many`, with the first of ``jax.random.split(key)``) and samples the next
+    Stores the vector step (as :func:`replay_add`, ``absorbing_reward`` included), takes
+    ``num_updates`` gradient steps (as :func:`update_many`, with the first of
+    ``jax.random.split(key)``) and samples the next
     actions ``[N, A]`` for ``policy_obs`` ``[N, O]`` with the updated actor (the second).
     ``policy_obs`` is ``next_obs`` except where an episode ended and the env reset.
     ``num_updates`` is traced, not static: one compilation serves every count (0 included,
