@@ -109,7 +109,8 @@ def test_no_hand_over_before_trust(tmp_path: Path) -> None:
         assert metrics["gan/trusted"] is False
     counts = loop.store.label_counts()
     assert counts["discriminator"] == 0
-    assert counts["simulated_human"] == 100  # 50 first, then retries of 25 up to the budget
+    # 50 first, then retries up to the budget less the reserve kept for audits (0.4 x 100).
+    assert counts["simulated_human"] == 60
 
 
 def test_hand_over_after_trust(tmp_path: Path) -> None:
@@ -119,7 +120,8 @@ def test_hand_over_after_trust(tmp_path: Path) -> None:
     second = loop.run_round()
     counts = loop.store.label_counts()
     assert counts["discriminator"] > 40  # it answered most of two rounds of 50
-    assert second["gan/human_asked"] <= 4  # audits and unsure pairs only
+    # Audits (4) and unsure pairs (at most 2) only.
+    assert second["gan/human_asked"] <= loop.cfg.audits_per_round + loop.cfg.unsure_to_human
     assert first["gan/oracle_accuracy"] >= 0.8
 
 
@@ -149,7 +151,66 @@ def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None
 
 def test_audits_need_clear_evidence_before_a_fine_tune() -> None:
     router = LabelerRouter(RouterConfig(human_initial=50, human_budget=500))
-    # 2 of 4 audits agree: a good discriminator can do that by chance; no fine-tune yet.
+    # 2 of 4 audits agree: a good discriminator audited by a person who slips can do that.
     assert not router.record_audits(np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.9, 0.9, 0.1, 0.1]))
-    # 0 of 4 more: 2 of 8 is clearly below 0.6.
+    # 0 of 4 more, all confident: clearly drifted.
     assert router.record_audits(np.array([1.0, 1.0, 0.0, 0.0]), np.array([0.1, 0.2, 0.9, 0.8]))
+    router.finetuned()
+    assert router.drift.statistic == 0.0  # after a fine-tune it starts afresh
+
+
+def _audit_rounds(
+    rounds: int, flip_at: int | None, rng: np.random.Generator, mistakes: float = 0.1
+) -> list[bool]:
+    """Rounds of a trusted, calibrated discriminator audited at the defaults; True where the
+    drift test fired. Each round it answers 50 pairs with confidence c in [0.7, 1): it is
+    right with probability c, the person answers the truth but slips with ``mistakes``, and
+    from round ``flip_at`` on the person prefers the opposite."""
+    router = LabelerRouter(RouterConfig(human_initial=50, human_budget=10_000))
+    router.trusted = True
+    fired = []
+    for r in range(rounds):
+        c = rng.uniform(0.7, 1.0, size=50)
+        says_first = rng.random(50) < 0.5
+        q = np.where(says_first, c, 1.0 - c)
+        right = rng.random(50) < c
+        truth_first = np.where(right, says_first, ~says_first)
+        if flip_at is not None and r >= flip_at:
+            truth_first = ~truth_first
+        person_first = np.where(rng.random(50) < mistakes, ~truth_first, truth_first)
+        audits = router.route(q, rng).audits
+        assert len(audits) == 4
+        fired.append(router.record_audits(person_first[audits].astype(float), q[audits]))
+        if fired[-1]:
+            router.finetuned()
+    return fired
+
+
+def test_a_person_who_flips_preference_is_caught_within_three_rounds() -> None:
+    rng = np.random.default_rng(0)
+    runs = [_audit_rounds(8, flip_at=5, rng=rng) for _ in range(200)]
+    caught = [any(run[5:8]) for run in runs]
+    assert np.mean(caught) >= 0.85, np.mean(caught)  # ~0.92 by the docstring's simulation
+    assert caught[0]  # the seeded run of the issue: caught in time
+
+
+def test_a_good_discriminator_raises_at_most_one_false_alarm_in_twenty_rounds() -> None:
+    rng = np.random.default_rng(1)
+    alarms = np.array([sum(_audit_rounds(20, flip_at=None, rng=rng)) for _ in range(200)])
+    assert np.mean(alarms >= 2) <= 0.08, np.mean(alarms >= 2)  # ~0.04 by simulation
+    assert alarms[0] <= 1
+
+
+def test_the_reserve_is_never_spent_before_trust() -> None:
+    router = LabelerRouter(
+        RouterConfig(human_initial=50, human_budget=100, audit_reserve=40, finetune_size=25)
+    )
+    assert router.human_batch_size(first=True) == 50
+    router.charge(50)
+    assert router.human_batch_size(first=False) == 10  # a retry: 100 - 50 - 40 reserved
+    router.charge(10)
+    assert router.human_batch_size(first=False) == 0
+    router.record_fit(0.9)  # trusted: the reserve pays for audits and fine-tunes
+    assert router.human_batch_size(first=False) == 25
+    audits = router.route(np.array([0.95, 0.72, 0.1, 0.8, 0.05, 0.99]), np.random.default_rng(0))
+    assert 1 in audits.audits  # the least sure of its answers is always audited

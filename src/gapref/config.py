@@ -204,10 +204,17 @@ class TrainConfig:
     """The discriminator answers a pair only when its q >= this or q <= 1 - this."""
     unsure_to_human: int = 2
     """Most pairs a round the discriminator is unsure of that go to the person instead."""
-    audits_per_round: int = 2
-    """Pairs a round answered by both the discriminator and the person, to audit it."""
-    audit_threshold: float = 0.6
-    """Audit agreement below which a fresh human batch fine-tunes the discriminator."""
+    audits_per_round: int = 4
+    """Pairs a round answered by both the discriminator and the person, to audit it (half
+    where it is least sure, half at random)."""
+    drift_threshold: float = 3.0
+    """The audits' drift test (a CUSUM of log-likelihood ratios, docs/method.md) fires a
+    fine-tune when it exceeds this: lower catches drift sooner and raises more false alarms."""
+    person_mistake_rate: float = 0.1
+    """How often the drift test assumes the person contradicts their own preference."""
+    audit_reserve: float = 0.4
+    """Share of --human-budget kept for audits and fine-tunes after trust: the batches that
+    train the discriminator towards trust never spend it."""
     finetune_size: int = 25
     """Human labels asked for a fine-tune (or a retry before trust)."""
     flag_threshold: float = 0.9
@@ -413,10 +420,19 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         )
     for flag, prob in {
         "--trust-accuracy": cfg.trust_accuracy,
-        "--audit-threshold": cfg.audit_threshold,
+        "--audit-reserve": cfg.audit_reserve,
     }.items():
         if not 0.0 <= prob <= 1.0:
             raise ConfigError(f"{flag} {prob} is not accepted; it must lie in [0, 1].")
+    if not 0.0 <= cfg.person_mistake_rate < 0.5:
+        raise ConfigError(
+            f"--person-mistake-rate {cfg.person_mistake_rate} is not accepted; it must lie "
+            f"in [0, 0.5) (at 0.5 a person's answers say nothing)."
+        )
+    if not (math.isfinite(cfg.drift_threshold) and cfg.drift_threshold > 0):
+        raise ConfigError(
+            f"--drift-threshold {cfg.drift_threshold} is not accepted; it must be above 0."
+        )
     for flag, conf in {
         "--gan-confidence": cfg.gan_confidence,
         "--flag-threshold": cfg.flag_threshold,

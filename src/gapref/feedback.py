@@ -10,10 +10,13 @@ The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
    of go to the person (at most ``unsure_to_human`` a round, within the human budget) instead
    of being guessed, and the rest are dropped.
 3. **Audits**: each round ``audits_per_round`` of the discriminator's pairs are also asked of
-   the person. Their agreement over the last ``audit_window`` audits is the GAN-test figure
-   when no oracle exists (paper Fig. 3); when it is clearly below ``audit_threshold`` (the
-   upper end of its 90% Wilson interval is) a fresh human batch of ``finetune_size``
-   fine-tunes the discriminator on the recent answers, and trust is judged again.
+   the person, half of them where it is least sure, the rest at random among its answers.
+   Their agreement over the last ``audit_window`` audits is the GAN-test figure when no
+   oracle exists (paper Fig. 3). A sequential test watches them (:class:`DriftDetector`, a
+   CUSUM); when it fires, a fresh human batch of ``finetune_size`` fine-tunes the
+   discriminator on the recent answers, and trust is judged again.
+4. **A reserve**: ``audit_reserve`` of the person's budget is kept for audits and fine-tunes
+   after trust; the batches that train the discriminator towards trust never spend it.
 """
 
 from __future__ import annotations
@@ -52,26 +55,53 @@ class RouterConfig:
     """The discriminator answers a pair only when q ≥ this or q ≤ 1 − this."""
     unsure_to_human: int = 2
     """Most unsure pairs a round sent to the person instead of being dropped."""
-    audits_per_round: int = 2
+    audits_per_round: int = 4
     """The discriminator's pairs also asked of the person each round."""
     audit_window: int = 10
-    """Audits over which agreement is measured."""
-    audit_min: int = 4
-    """Audits needed in the window before agreement can trigger a fine-tune."""
-    audit_threshold: float = 0.6
-    """A fine-tune follows when audit agreement falls below this."""
+    """Audits over which agreement is reported (``gan/audit_agreement``)."""
+    drift_threshold: float = 3.0
+    """The drift test fires when its CUSUM of log-likelihood ratios exceeds this."""
+    person_mistake_rate: float = 0.1
+    """How often the drift test assumes the person contradicts their own preference."""
+    audit_reserve: int = 0
+    """Labels of ``human_budget`` kept for audits and fine-tunes after trust."""
     finetune_size: int = 25
     """Fresh human labels asked for a fine-tune (and for each retry before trust)."""
 
 
-def wilson_upper(successes: int, n: int, z: float = 1.645) -> float:
-    """Upper end of the Wilson score interval of a binomial share (z = 1.645: 90%, two-sided)."""
-    if n == 0:
-        return 1.0
-    share = successes / n
-    centre = share + z * z / (2 * n)
-    spread = z * math.sqrt(share * (1 - share) / n + z * z / (4 * n * n))
-    return (centre + spread) / (1 + z * z / n)
+class DriftDetector:
+    """A one-sided CUSUM (Page 1954) on audits: has the discriminator stopped knowing better
+    than a coin what the person prefers?
+
+    Under "no drift" an audited pair answered with confidence c = max(q, 1 − q) is agreed
+    with by a person who slips with rate ε with probability p0 = c(1 − ε) + (1 − c)ε (the
+    discriminator is calibrated: its temperature is fitted for it); under "drift", with
+    probability 1/2. Each audit adds its log-likelihood ratio log(P_drift / P_no drift) to a
+    sum kept at 0 or above; the test fires when the sum exceeds ``threshold``, and starts
+    afresh. A disagreement on a confident pair weighs most; an agreement pulls the sum down.
+
+    At the defaults (4 audits a round, threshold 3, ε = 0.1), measured by simulation
+    (``tests/test_router.py``): a person who flips preference is caught within 3 rounds ~92%
+    of the time, a calibrated discriminator raises 2 or more false alarms in 20 rounds ~4%
+    of the time, and a fall to agreement 0.5 is caught within 3 rounds ~40% of the time
+    (the information in 12 audits bounds this; more audits a round buy it back).
+    """
+
+    def __init__(self, threshold: float, mistake_rate: float) -> None:
+        self.threshold, self.mistake_rate = threshold, mistake_rate
+        self.statistic = 0.0
+
+    def update(self, agree: bool, confidence: float) -> bool:
+        """Add one audit; True when the test fires (the statistic is then reset)."""
+        c = min(max(confidence, 0.5), 1.0 - 1e-6)
+        eps = self.mistake_rate
+        p0 = c * (1.0 - eps) + (1.0 - c) * eps
+        ratio = 0.5 / p0 if agree else 0.5 / (1.0 - p0)
+        self.statistic = max(0.0, self.statistic + math.log(ratio))
+        if self.statistic > self.threshold:
+            self.statistic = 0.0
+            return True
+        return False
 
 
 @dataclass(frozen=True)
@@ -97,15 +127,21 @@ class LabelerRouter:
         self.human_used = 0
         self.finetunes = 0
         self._audits: deque[bool] = deque(maxlen=config.audit_window)
+        self.drift = DriftDetector(config.drift_threshold, config.person_mistake_rate)
 
     @property
     def human_left(self) -> int:
         return max(0, self.config.human_budget - self.human_used)
 
     def human_batch_size(self, first: bool) -> int:
-        """Size of a human batch to (re)train the discriminator: initial or fine-tune."""
+        """Size of a human batch to (re)train the discriminator: initial or fine-tune.
+
+        Before trust (the first batch and its retries) the reserve is off limits."""
         wanted = self.config.human_initial if first else self.config.finetune_size
-        return min(wanted, self.human_left)
+        left = self.human_left
+        if not self.trusted and self.finetunes == 0:
+            left = max(0, left - self.config.audit_reserve)
+        return min(wanted, left)
 
     def charge(self, n: int) -> None:
         """Count ``n`` labels asked of the person."""
@@ -130,7 +166,13 @@ class LabelerRouter:
         n_audits = min(
             len(machine), self.config.audits_per_round, max(0, self.human_left - n_human)
         )
-        audits = rng.choice(machine, size=n_audits, replace=False) if n_audits else machine[:0]
+        # Half where it is least sure (errors start there), half at random (a flip shows
+        # fastest where it is confident).
+        by_doubt = machine[np.argsort(np.abs(q[machine] - 0.5), kind="stable")]
+        unsure_half = by_doubt[: (n_audits + 1) // 2]
+        rest = by_doubt[len(unsure_half) :]
+        n_random = min(n_audits - len(unsure_half), len(rest))
+        audits = np.concatenate([unsure_half, rng.choice(rest, size=n_random, replace=False)])
         return Routing(
             machine=machine,
             human=unsure[:n_human],
@@ -143,23 +185,19 @@ class LabelerRouter:
 
         "Equal" and "can't compare" answers (p = 0.5 or NaN) carry no verdict and are skipped.
         """
+        fired = False
         for p, q in zip(human_p, machine_q, strict=True):
             if np.isfinite(p) and p != 0.5:
-                self._audits.append(bool((p > 0.5) == (q > 0.5)))
-        # Fine-tune only when agreement is *clearly* below the threshold: a few audits of a
-        # good discriminator by a person who makes mistakes disagree often by chance (2 of 4
-        # at 74% agreement: 28% of the time), so the test is the upper end of a 90% Wilson
-        # interval, not the raw share.
-        needs = (
-            len(self._audits) >= self.config.audit_min
-            and wilson_upper(sum(self._audits), len(self._audits)) < self.config.audit_threshold
-        )
-        return bool(needs) and self.human_left > 0
+                agree = bool((p > 0.5) == (q > 0.5))
+                self._audits.append(agree)
+                fired |= self.drift.update(agree, max(float(q), 1.0 - float(q)))
+        return fired and self.human_left > 0
 
     def finetuned(self) -> None:
         """A fine-tune happened: its audits are history; agreement is measured afresh."""
         self.finetunes += 1
         self._audits.clear()
+        self.drift.statistic = 0.0
 
     @property
     def agreement(self) -> float:
@@ -172,6 +210,7 @@ class LabelerRouter:
             "human_used": self.human_used,
             "finetunes": self.finetunes,
             "audits": list(self._audits),
+            "drift_statistic": self.drift.statistic,
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
@@ -179,6 +218,7 @@ class LabelerRouter:
         self.human_used = int(state["human_used"])  # type: ignore[call-overload]
         self.finetunes = int(state["finetunes"])  # type: ignore[call-overload]
         self._audits = deque(state["audits"], maxlen=self.config.audit_window)  # type: ignore[call-overload]
+        self.drift.statistic = float(state.get("drift_statistic", 0.0))  # type: ignore[arg-type]
 
 
 # --- One feedback round ----------------------------------------------------------------------
@@ -383,6 +423,7 @@ class FeedbackLoop:
             "gan/oracle_accuracy": disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
             "gan/heldout_accuracy": heldout,
             "gan/audit_agreement": router.agreement,
+            "gan/drift_statistic": router.drift.statistic,
             "gan/coverage": coverage,
             "gan/trusted": router.trusted,
             "gan/human_asked": router.human_used - human_before,

@@ -99,7 +99,12 @@ def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
         confidence=cfg.gan_confidence,
         unsure_to_human=cfg.unsure_to_human,
         audits_per_round=cfg.audits_per_round,
-        audit_threshold=cfg.audit_threshold,
+        drift_threshold=cfg.drift_threshold,
+        person_mistake_rate=cfg.person_mistake_rate,
+        audit_reserve=min(
+            int(round(cfg.audit_reserve * schedule.human_budget)),
+            max(0, schedule.human_budget - schedule.initial),
+        ),
         finetune_size=cfg.finetune_size,
     )
 
