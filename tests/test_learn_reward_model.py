@@ -14,7 +14,7 @@ os.environ.setdefault(
 
 import math  # noqa: E402
 import pickle  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from dataclasses import dataclass, replace  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -264,3 +264,55 @@ def test_fit_refuses_no_labels_and_wrong_weights(rng: np.random.Generator) -> No
         model.fit(empty, rng)
     with pytest.raises(ValueError, match="one weight per pair"):
         model.fit(data, rng, weights=np.ones(3))
+
+
+# --- SURF: temporal cropping and pseudo-labels -------------------------------------------
+
+
+def test_crop_masks_are_one_window_of_a_common_length_per_pair() -> None:
+    from gapref.learn.reward_model import crop_masks
+
+    masks = np.asarray(crop_masks(jax.random.key(0), (3, 200), 20, 0.7))  # [2, n, B, H]
+    lengths = masks.sum(-1)
+    assert masks.shape == (2, 3, 200, 20)
+    np.testing.assert_array_equal(lengths[0], lengths[1])  # both segments of a pair: one L
+    assert lengths.min() >= 14 and lengths.max() == 20 and len(np.unique(lengths)) == 7
+    # One contiguous window: the mask rises once and falls at most once.
+    steps = np.diff(np.pad(masks, [(0, 0)] * 3 + [(1, 1)]), axis=-1)
+    assert ((steps == 1).sum(-1) == 1).all() and ((steps == -1).sum(-1) == 1).all()
+    starts = masks.argmax(-1)
+    assert (starts[0] != starts[1]).mean() > 0.3  # each segment its own start
+
+
+def _confidence_on(model: RewardModel, x1: np.ndarray, x2: np.ndarray) -> float:
+    r1 = model.segment_returns(x1[..., :3], x1[..., 3:])
+    r2 = model.segment_returns(x2[..., :3], x2[..., 3:])
+    return float(np.abs(F.sigmoid(r1 - r2) - 0.5).mean())
+
+
+def test_pseudo_labels_make_the_members_sure_of_the_unlabeled_pairs_they_label() -> None:
+    rng = np.random.default_rng(0)
+    data = labeled(toy_pairs(10, rng), rng)
+    pool = toy_pairs(400, rng)
+    x1 = np.stack([np.concatenate([a.obs, a.act], -1) for a, _ in pool])
+    x2 = np.stack([np.concatenate([b.obs, b.act], -1) for _, b in pool])
+    plain = RewardModel(3, 1, seed=0, config=CONFIG)
+    plain.fit(data, np.random.default_rng(1), max_epochs=30)
+    surf = RewardModel(3, 1, seed=0, config=replace(CONFIG, pseudo_threshold=0.6))
+    surf.fit(data, np.random.default_rng(1), max_epochs=30, unlabeled=(x1, x2))
+    # Fitting its own confident answers (entropy minimisation, as SURF's pseudo-labels do)
+    # leaves each member surer of the pool than the plain fit on the same 10 labels
+    # (measured: mean |P̂ - 1/2| 0.31 against 0.28).
+    assert _confidence_on(surf, x1, x2) > _confidence_on(plain, x1, x2) + 0.02
+    # And it still orders held-out pairs as the true reward does.
+    held = toy_pairs(200, rng)
+    assert surf.oracle_accuracy(held) >= 0.8
+
+
+def test_pseudo_labels_need_unlabeled_pairs_of_the_segments_shape() -> None:
+    rng = np.random.default_rng(0)
+    data = labeled(toy_pairs(20, rng), rng)
+    model = RewardModel(3, 1, seed=0, config=replace(CONFIG, pseudo_threshold=0.9))
+    wrong = np.zeros((8, 5, 4), np.float32)  # segments of 5 steps; the labels have another H
+    with pytest.raises(ValueError, match="unlabeled pairs need two"):
+        model.fit(data, rng, max_epochs=2, unlabeled=(wrong, wrong))

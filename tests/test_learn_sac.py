@@ -379,3 +379,48 @@ def test_labeled_states_are_padded_and_only_real_rows_are_sampled(
     assert (np.abs(np.asarray(batch.preferred_obs)).sum(-1) > 0).all()  # no padding drawn
     with pytest.raises(ValueError, match="non-preferred"):
         S.LabeledStates.from_arrays(np.zeros((3, OBS)), np.zeros((0, OBS)), np.zeros((0, ACT)))
+
+
+def test_state_entropy_reward_is_highest_where_states_are_rare() -> None:
+    rng = np.random.default_rng(0)
+    crowd = rng.normal(scale=0.1, size=(1000, 2)).astype(np.float32)
+    near = 5.0 + rng.normal(scale=0.01, size=(S.KNN_K, 2))  # k stored states right by (5, 5)
+    reference = jnp.asarray(np.concatenate([crowd, near]).astype(np.float32))
+    obs = jnp.asarray(np.array([[0.0, 0.0], [1.0, 1.0], [5.0, 5.0], [3.0, -3.0]], np.float32))
+    reward = np.asarray(S.state_entropy_reward(obs, reference))
+    assert reward[0] < reward[1] < reward[3]  # farther from the crowd: rarer
+    assert reward[2] < reward[1]  # far from the crowd, but k stored states lie right by it
+    assert np.isfinite(reward).all()
+
+
+def test_pre_training_learns_from_the_state_entropy_not_the_stored_reward() -> None:
+    rng = np.random.default_rng(0)
+    replay = _filled_replay(rng)
+    state = S.init_state(_spec(), jax.random.key(0))
+    key = jax.random.key(1)
+    # The stored reward is scaled by 1000 in one copy: pre-training must not see it.
+    loud = replay.replace(reward=replay.reward * 1000.0)
+    a, ma = S.update_many(_copy(state), replay, key, K, None)
+    b, mb = S.update_many(_copy(state), replay, key, K, None)
+    assert float(ma["q_mean"]) == float(mb["q_mean"])
+    pre = jax.jit(S._update_many, static_argnums=(3,))
+    c, mc = pre(_copy(state), replay, key, K, None, jnp.asarray(True))
+    d, md = pre(_copy(state), loud, key, K, None, jnp.asarray(True))
+    _assert_trees_close(c.critic_params, d.critic_params)
+    e, me = pre(_copy(state), loud, key, K, None, jnp.asarray(False))
+    assert float(me["critic_loss"]) > 100 * float(mc["critic_loss"])  # off: the loud reward
+
+
+def test_reset_critics_keeps_the_actor_and_draws_fresh_critics() -> None:
+    sac = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
+    replay = _filled_replay(np.random.default_rng(0))
+    sac.update_many(replay, K)
+    actor = _copy(sac.state.actor_params)
+    critic = _copy(sac.state.critic_params)
+    sac.reset_critics()
+    _assert_trees_close(sac.state.actor_params, actor)
+    moved = jax.tree.leaves(
+        jax.tree.map(lambda x, y: float(jnp.abs(x - y).max()), critic, sac.state.critic_params)
+    )
+    assert min(moved) > 0.0
+    _assert_trees_close(sac.state.target_critic_params, sac.state.critic_params)

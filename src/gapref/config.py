@@ -89,6 +89,18 @@ METHODS: dict[str, MethodPreset] = {
         budget=700,
         query_selection="disagreement",
     ),
+    # An ablation of gan-50: the same person's budget of 100 labels (50 first, then 5 every
+    # 10k steps, as gan-50's audits and fine-tunes come) and the same actor objective, but no
+    # discriminator answering in the person's place. What the discriminator adds is gan-50
+    # against this row.
+    "human-100": MethodPreset(
+        teacher="simulated_human",
+        initial=50,
+        per_round=5,
+        every=10_000,
+        budget=100,
+        actor_objective="preference",
+    ),
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
     # after that, within a human budget of 100 (250) labels.

@@ -15,6 +15,7 @@ buffer without leaving JAX (:meth:`RewardModel.relabel`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from functools import partial
@@ -24,8 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax import struct
 
 from gapref.learn.fit import (
+    LEAST_PAIRS,
     PairData,
     Params,
     bucket,
@@ -65,6 +68,17 @@ class RewardModelConfig:
     and the training loss is watched)."""
     patience: int = 10
     """A fit stops after this many epochs without a lower held-out loss."""
+    crop_min: float = 1.0
+    """SURF's temporal cropping: each minibatch pair is compared on windows of one random
+    length in [crop_min x H, H], each segment's window at a random start (1.0: whole
+    segments)."""
+    pseudo_threshold: float | None = None
+    """SURF's pseudo-labels: a member labels an unlabeled pair itself when its P̂ is at least
+    this sure either way (None: off)."""
+    pseudo_weight: float = 1.0
+    """Weight of the pseudo-labeled cross-entropy beside the labeled one (SURF's λ)."""
+    unlabeled_ratio: int = 4
+    """Unlabeled pairs per labeled pair in a minibatch (SURF's μ)."""
 
 
 def bradley_terry_loss(
@@ -162,6 +176,25 @@ def segment_returns_fn(params: Params, x: jax.Array) -> jax.Array:
     return r.reshape(r.shape[0], lead[-1], h).sum(-1)
 
 
+def segment_step_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
+    """Per-member, per-step rewards of a batch of segments per member: ``[n, N, H, O + A]``
+    -> ``[n, N, H]``."""
+    n, m, h, d = x.shape
+    return member_rewards_fn(params, x.reshape(n, m * h, d)).reshape(n, m, h)
+
+
+def crop_masks(key: jax.Array, shape: tuple[int, int], h: int, crop_min: float) -> jax.Array:
+    """SURF's temporal cropping as 0/1 masks ``[2, n, B, H]``: for each of ``[n, B]`` pairs one
+    window length L in [ceil(crop_min H), H], and for each of its two segments its own start
+    in [0, H − L]."""
+    shortest = min(h, max(1, math.ceil(crop_min * h)))
+    length_key, start_key = jax.random.split(key)
+    length = jax.random.randint(length_key, shape, shortest, h + 1)  # [n, B]
+    start = jax.random.randint(start_key, (2, *shape), 0, h - length + 1)  # [2, n, B]
+    t = jnp.arange(h)
+    return ((t >= start[..., None]) & (t < (start + length)[..., None])).astype(jnp.float32)
+
+
 def _normalised_reward(
     params: Params, mean: jax.Array | float, std: jax.Array | float, x: jax.Array
 ) -> jax.Array:
@@ -221,13 +254,17 @@ _reward_chunk = jax.jit(_normalised_reward)
 
 @dataclass(frozen=True)
 class RewardSpec:
-    """What jit treats as a constant: sizes and the learning rate (hashable). It is also the
-    :class:`gapref.learn.fit.Objective` of the fit."""
+    """What jit treats as a constant: sizes, the learning rate and SURF's settings (hashable).
+    It is also the :class:`gapref.learn.fit.Objective` of the fit."""
 
     in_dim: int
     ensemble_size: int
     hidden: tuple[int, ...]
     lr: float
+    crop_min: float = 1.0
+    pseudo_threshold: float | None = None
+    pseudo_weight: float = 1.0
+    unlabeled_ratio: int = 4
 
     @property
     def net(self) -> EnsembleMLP:
@@ -241,21 +278,79 @@ class RewardSpec:
     ) -> jax.Array:
         """Eq. 5 for each member on its own minibatch ``idx`` ``[n, B]``, summed over members.
 
-        ``data.w`` carries the weight of L_g (eq. 6) on the discriminator's labels.
+        ``data.w`` carries the weight of L_g (eq. 6) on the discriminator's labels. With
+        SURF's settings, ``key`` draws the temporal crops and the unlabeled minibatch
+        (``data`` is then :class:`SemiSupervisedPairs`).
         """
-        del key  # no dropout
-        both = jnp.concatenate([data.x1[idx], data.x2[idx]], axis=1)  # one pass: [n, 2B, H, D]
-        r1, r2 = jnp.split(segment_returns_fn(params, both), 2, axis=1)  # [n, B] each
+        labeled = data.labeled if isinstance(data, SemiSupervisedPairs) else data
+        crop_key, unlabeled_key = jax.random.split(key)
+        x1, x2 = labeled.x1[idx], labeled.x2[idx]  # [n, B, H, D]
+        if self.crop_min >= 1.0:
+            both = jnp.concatenate([x1, x2], axis=1)  # one pass: [n, 2B, H, D]
+            r1, r2 = jnp.split(segment_returns_fn(params, both), 2, axis=1)  # [n, B] each
+        else:
+            r1, r2 = self._cropped_returns(params, x1, x2, crop_key)
         # A sum of per-member means: each member's gradient is its own eq. 5.
-        return self.ensemble_size * bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
+        loss = bradley_terry_loss(r1, r2, labeled.p[idx], labeled.w[idx], mask)
+        if isinstance(data, SemiSupervisedPairs):
+            loss = loss + self.pseudo_weight * self._pseudo_label_loss(
+                params, data, idx.shape[-1] * self.unlabeled_ratio, unlabeled_key
+            )
+        return self.ensemble_size * loss
+
+    def _cropped_returns(
+        self, params: Params, x1: jax.Array, x2: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, jax.Array]:
+        n, b, h, _ = x1.shape
+        steps = segment_step_rewards_fn(params, jnp.concatenate([x1, x2], axis=1))
+        masks = crop_masks(key, (n, b), h, self.crop_min)  # [2, n, B, H]
+        s1, s2 = jnp.split(steps, 2, axis=1)
+        return (s1 * masks[0]).sum(-1), (s2 * masks[1]).sum(-1)
+
+    def _pseudo_label_loss(
+        self, params: Params, data: SemiSupervisedPairs, size: int, key: jax.Array
+    ) -> jax.Array:
+        """SURF: each member labels ``size`` unlabeled pairs of its own with its own confident
+        predictions (no gradient through the label), then fits them (cropped, if cropping is
+        on). The mean runs over all ``size`` pairs, confident or not (FixMatch's)."""
+        draw_key, crop_key = jax.random.split(key)
+        n = self.ensemble_size
+        uidx = jax.random.randint(draw_key, (n, size), 0, jnp.maximum(data.count, 1))
+        u1, u2 = data.x1[uidx], data.x2[uidx]  # [n, U, H, D]
+        whole = jnp.split(segment_returns_fn(params, jnp.concatenate([u1, u2], axis=1)), 2, 1)
+        p_hat = jax.lax.stop_gradient(jax.nn.sigmoid(whole[0] - whole[1]))  # [n, U]
+        assert self.pseudo_threshold is not None
+        confident = (jnp.maximum(p_hat, 1.0 - p_hat) >= self.pseudo_threshold).astype(jnp.float32)
+        pseudo = (p_hat > 0.5).astype(jnp.float32)
+        if self.crop_min >= 1.0:
+            r1, r2 = whole
+        else:
+            r1, r2 = self._cropped_returns(params, u1, u2, crop_key)
+        ce = optax.sigmoid_binary_cross_entropy(r1 - r2, pseudo)
+        return (ce * confident).mean() * (data.count > 0)
 
     def watch_loss(
         self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array
     ) -> jax.Array:
-        """Eq. 5 over every member and the watched pairs ``idx`` ``[W]``."""
+        """Eq. 5 over every member and the watched pairs ``idx`` ``[W]`` (whole segments,
+        labeled pairs only)."""
+        if isinstance(data, SemiSupervisedPairs):
+            data = data.labeled
         r1 = segment_returns_fn(params, data.x1[idx])  # [n, W]
         r2 = segment_returns_fn(params, data.x2[idx])
         return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
+
+
+@struct.dataclass
+class SemiSupervisedPairs:
+    """SURF's fit data: the labeled pairs and a pool of unlabeled pairs from the buffer.
+
+    x1, x2 ``[U, H, O + A]`` (padded to a bucket; ``count`` 0-d int32 real rows)."""
+
+    labeled: PairData
+    x1: jax.Array
+    x2: jax.Array
+    count: jax.Array
 
 
 @partial(jax.jit, static_argnums=(0,))
@@ -295,7 +390,14 @@ class RewardModel:
         self.config = replace(config, hidden=tuple(config.hidden))
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self._spec = RewardSpec(
-            self.obs_dim + self.act_dim, config.ensemble_size, tuple(config.hidden), config.lr
+            self.obs_dim + self.act_dim,
+            config.ensemble_size,
+            tuple(config.hidden),
+            config.lr,
+            crop_min=config.crop_min,
+            pseudo_threshold=config.pseudo_threshold,
+            pseudo_weight=config.pseudo_weight,
+            unlabeled_ratio=config.unlabeled_ratio,
         )
         self.params, self.opt_state = _init(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
@@ -355,12 +457,15 @@ class RewardModel:
         val_fraction: float | None = None,
         patience: int | None = None,
         weights: np.ndarray | None = None,
+        unlabeled: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> FitResult:
         """Fit eq. 5 on labeled pairs, early-stopped on a held-out share of them.
 
         ``weights`` ``[N]`` scales each pair's cross-entropy: the GAN-assisted methods give
         the discriminator's labels the weight of L_g (eq. 6) beside the person's L_a (eq. 5).
-        Arguments left ``None`` take the config's values.
+        ``unlabeled``: SURF's pool of unlabeled pairs, both segments' observations and
+        actions side by side ``[U, H, O + A]`` each, used when the config's
+        ``pseudo_threshold`` is set. Arguments left ``None`` take the config's values.
 
         Warm-starts from the previous fit (labels accumulate over rounds). Keeps the
         parameters of the epoch with the lowest held-out loss.
@@ -373,7 +478,13 @@ class RewardModel:
         order = rng.permutation(n)
         n_val = int(round(val_fraction * n)) if n >= 10 else 0
         val_idx, train_idx = order[:n_val], order[n_val:]
-        pairs = PairData.from_labeled(data, weights)
+        pairs: PairData | SemiSupervisedPairs = PairData.from_labeled(data, weights)
+        key = jax.random.key(0)  # unused without SURF: the members have no dropout
+        surf = cfg.crop_min < 1.0 or cfg.pseudo_threshold is not None
+        if surf:
+            key = jax.random.key(int(rng.integers(2**31)))  # crops and unlabeled draws
+        if cfg.pseudo_threshold is not None:
+            pairs = _semi_supervised(pairs, unlabeled, self._spec.in_dim, data.obs1.shape[1])
         outcome = fit_early_stopped(
             self._spec,
             self.params,
@@ -382,7 +493,7 @@ class RewardModel:
             train_idx,
             val_idx if n_val else train_idx,
             rng,
-            jax.random.key(0),  # unused: the members have no dropout
+            key,
             max_epochs=cfg.max_epochs if max_epochs is None else max_epochs,
             batch_size=cfg.batch_size if batch_size is None else batch_size,
             patience=cfg.patience if patience is None else patience,
@@ -450,6 +561,31 @@ class RewardModel:
 
 
 # --- Helpers ------------------------------------------------------------------------------
+
+
+def _semi_supervised(
+    labeled: PairData,
+    unlabeled: tuple[np.ndarray, np.ndarray] | None,
+    in_dim: int,
+    length: int,
+) -> SemiSupervisedPairs:
+    """The labeled pairs beside the unlabeled pool, padded to a bucket (empty: no pool)."""
+    if unlabeled is None:
+        x1 = x2 = np.zeros((0, length, in_dim), np.float32)
+    else:
+        x1, x2 = (np.asarray(x, np.float32) for x in unlabeled)
+    if x1.shape != x2.shape or x1.shape[1:] != (length, in_dim):
+        raise ValueError(
+            f"unlabeled pairs need two [U, {length}, {in_dim}] arrays (got {x1.shape} and "
+            f"{x2.shape})"
+        )
+    rows = bucket(len(x1), LEAST_PAIRS)
+    return SemiSupervisedPairs(
+        labeled=labeled,
+        x1=jnp.asarray(pad_rows(x1, rows)),
+        x2=jnp.asarray(pad_rows(x2, rows)),
+        count=jnp.asarray(len(x1), jnp.int32),
+    )
 
 
 def _stack(pairs: list[tuple[Segment, Segment]], which: int, key: str) -> np.ndarray:

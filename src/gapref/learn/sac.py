@@ -656,6 +656,30 @@ def sample_preference_batch(
     )
 
 
+# --- PEBBLE's unsupervised pre-training ---------------------------------------------------
+
+KNN_K = 5
+"""The k of PEBBLE's k-nearest-neighbour state entropy (Lee et al. 2021 use 5)."""
+KNN_REFERENCE = 1024
+"""Stored states each update's k-NN distances are measured against (a fresh uniform draw)."""
+
+
+def state_entropy_reward(obs: jax.Array, reference: jax.Array, k: int = KNN_K) -> jax.Array:
+    """PEBBLE's intrinsic reward ``[B]``: log(1 + distance from each of ``obs`` ``[B, O]`` to
+    its k-th nearest neighbour among ``reference`` ``[K, O]``), divided by its standard
+    deviation over the batch (PEBBLE divides by a running one). It is high where states are
+    rare, so maximising it spreads the states the policy visits (a particle estimate of the
+    state entropy, Singh et al. 2003; Liu & Abbeel 2021)."""
+    d2 = (
+        jnp.square(obs).sum(-1, keepdims=True)
+        - 2.0 * obs @ reference.T
+        + jnp.square(reference).sum(-1)[None, :]
+    )
+    kth = -jax.lax.top_k(-d2, k)[0][:, -1]  # the k-th smallest squared distance
+    reward = jnp.log1p(jnp.sqrt(jnp.maximum(kth, 0.0)))
+    return jax.lax.stop_gradient(reward / (reward.std() + 1e-6))
+
+
 # --- N updates in one call -----------------------------------------------------------------
 
 
@@ -676,12 +700,22 @@ def _update_many(
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
+    intrinsic: jax.Array | bool | None = None,
 ) -> tuple[SACState, Metrics]:
     batch_size = state.spec.config.batch_size
 
     def step(i: int | jax.Array, state: SACState) -> tuple[SACState, Metrics]:
         sample_key, update_key = step_keys(key, i)
         batch = sample_batch(replay, sample_key, batch_size)
+        if intrinsic is not None and intrinsic is not False:
+            # PEBBLE's pre-training: the reward is the k-NN state entropy of s'.
+            def entropy_reward() -> jax.Array:
+                ref_key = jax.random.fold_in(sample_key, 2)
+                ref = replay.next_obs[jax.random.randint(ref_key, (KNN_REFERENCE,), 0, replay.size)]
+                return state_entropy_reward(batch.next_obs, ref)
+
+            reward = jax.lax.cond(intrinsic, entropy_reward, lambda: batch.reward)
+            batch = batch.replace(reward=reward, absorbing_reward=batch.absorbing_reward * 0)
         pref = None
         if labeled is not None:
             pref = sample_preference_batch(labeled, jax.random.fold_in(sample_key, 1), batch_size)
@@ -729,6 +763,7 @@ def _add_update_act(
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
     absorbing_reward: jax.Array | None = None,
+    intrinsic: jax.Array | bool | None = None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     update_key, act_key = jax.random.split(key)
     replay = _replay_add(replay, obs, act, reward, terminal, next_obs, absorbing_reward)
@@ -736,7 +771,7 @@ def _add_update_act(
     # (a static count of 1), XLA fuses the row write into the minibatch gathers, which then
     # read the buffer from before the write, so the whole buffer gets copied (~1 ms per 100k
     # rows per call, measured; an optimization_barrier does not stop it on CPU).
-    state, metrics = _update_many(state, replay, update_key, num_updates, labeled)
+    state, metrics = _update_many(state, replay, update_key, num_updates, labeled, intrinsic)
     action, _ = sample_action(
         state.spec, state.actor_params, policy_obs.astype(jnp.float32), act_key
     )
@@ -837,6 +872,7 @@ def _add_update_act_split(
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
     absorbing_reward: jax.Array | None,
+    intrinsic: jax.Array | None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics, jax.Array]:
     key, sub = jax.random.split(key)
     out = _add_update_act(
@@ -852,6 +888,7 @@ def _add_update_act_split(
         num_updates,
         labeled,
         absorbing_reward,
+        intrinsic,
     )
     return (*out, key)
 
@@ -901,9 +938,15 @@ class SAC:
         n: int,
         labeled: LabeledStates | None = None,
         absorbing_reward: np.ndarray | None = None,
+        intrinsic: bool | None = None,
     ) -> tuple[Replay, np.ndarray, Metrics]:
         """Store a vector step, take ``n`` updates, return the next actions (see
-        :func:`add_update_act`). ``replay`` is donated: keep the returned one."""
+        :func:`add_update_act`). ``replay`` is donated: keep the returned one.
+
+        ``intrinsic`` (PEBBLE's pre-training): the updates learn from the k-NN state entropy
+        of the stored states instead of their reward (:func:`state_entropy_reward`). A run
+        that ever pre-trains passes a bool every step (one compilation serves both); None
+        leaves the switch out of the compiled call."""
         self.state, replay, action, metrics, self._key = _add_update_act_split(
             self.state,
             replay,
@@ -917,8 +960,21 @@ class SAC:
             n,
             labeled,
             absorbing_reward,
+            None if intrinsic is None else jnp.asarray(intrinsic),
         )
         return replay, np.asarray(action), metrics
+
+    def reset_critics(self) -> None:
+        """Fresh critics, target critics and critic optimiser (PEBBLE, after pre-training: the
+        critics learned the value of the intrinsic reward, not of r̂). The actor, the
+        temperature and their optimisers are kept."""
+        self._key, sub = jax.random.split(self._key)
+        fresh = init_state(self.spec, sub)
+        self.state = self.state.replace(
+            critic_params=fresh.critic_params,
+            target_critic_params=fresh.target_critic_params,
+            critic_opt_state=fresh.critic_opt_state,
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimiser moments, temperature, step and key as numpy arrays."""
