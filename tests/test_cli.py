@@ -29,6 +29,18 @@ from gapref.cli import main
         (["--threads", "0"], "--threads 0"),
         # Below the random warm-up a run would train nothing and ask no label.
         (["--steps", "4000"], "--steps 4000 is not above --learning-starts 5000"),
+        # PEBBLE's pre-training and SURF's fit (issue G).
+        (["--pretrain-steps", "-1"], "--pretrain-steps -1"),
+        (["--method", "pebble", "--steps", "9000"], "--steps 9000 is not above --learning-st"),
+        (["--temporal-crop", "0"], "--temporal-crop 0.0 is not accepted"),
+        (["--temporal-crop", "1.5"], "--temporal-crop 1.5 is not accepted"),
+        (["--pseudo-label-threshold", "0.3"], "--pseudo-label-threshold 0.3"),
+        (["--pseudo-label-weight", "-1"], "--pseudo-label-weight -1.0"),
+        (["--unlabeled-ratio", "0"], "--unlabeled-ratio 0"),
+        # The router's drift test and reserve.
+        (["--drift-threshold", "0"], "--drift-threshold 0.0"),
+        (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),
+        (["--audit-reserve", "1.2"], "--audit-reserve 1.2"),
     ],
 )
 def test_bad_train_flags_exit_2_with_one_sentence(

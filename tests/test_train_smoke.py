@@ -131,3 +131,23 @@ def test_eval_writes_a_video_of_the_policy(smoke_run: Path, tmp_path: Path) -> N
     assert main(["eval", str(smoke_run), "--episodes", "1", "--video", str(video)]) == 0
     frames = iio.imread(video)
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
+
+
+def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -> None:
+    # surf is PEBBLE's pre-training plus SURF's reward fit: every piece of both runs here.
+    out = tmp_path / "surf"
+    flags = [*SMOKE, "--method", "surf", "--steps", "1200", "--pretrain-steps", "400"]
+    flags += ["--reward-hidden", "32", "32", "--out", str(out)]
+    assert main(["train", *flags]) == 0
+    metrics = rows(out)
+    feedback = [r for r in metrics if "feedback/round" in r]
+    # No label during the random warm-up (400) and the pre-training (400 more).
+    assert [r["step"] for r in feedback] == [800, 1200]
+    assert [r["reward/num_labels"] for r in feedback] == [20, 30]
+    schedule = json.loads((out / "config.json").read_text())["schedule"]
+    assert schedule["pretrain_steps"] == 400 and schedule["pseudo_threshold"] == 0.99
+    assert schedule["crop_min"] == 0.9 and schedule["query_selection"] == "disagreement"
+    # Pre-training learned from the state entropy (normalised to unit spread, so its mean is
+    # well above 0), not from the unfitted reward model's r̂, which is exactly 0.
+    pre = [r["sac/reward_mean"] for r in metrics if "sac/reward_mean" in r and r["step"] <= 800]
+    assert pre and min(pre) > 0.5, pre

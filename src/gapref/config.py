@@ -63,6 +63,13 @@ class MethodPreset:
     then gives ``per_round`` labels a round; ``human_budget`` caps the person's labels."""
     human_budget: int = 0
     actor_objective: str = "sac"
+    pretrain_steps: int = 0
+    """PEBBLE: env steps after the random warm-up spent maximising the k-NN state entropy
+    before the first label is asked (the critics are then reset)."""
+    crop_min: float = 1.0
+    """SURF: shortest temporal crop of a labeled pair, as a share of the segment (1: none)."""
+    pseudo_threshold: float | None = None
+    """SURF: a reward-model member pseudo-labels an unlabeled pair at this confidence."""
 
 
 METHODS: dict[str, MethodPreset] = {
@@ -100,6 +107,32 @@ METHODS: dict[str, MethodPreset] = {
         every=10_000,
         budget=100,
         actor_objective="preference",
+    ),
+    # PEBBLE (Lee et al. 2021): unsupervised pre-training on the k-NN state entropy, then
+    # queries chosen by the ensemble's disagreement, the buffer relabelled after every fit.
+    # The person's budget and schedule are human-100's, so the three rows compare at 100.
+    "pebble": MethodPreset(
+        teacher="simulated_human",
+        initial=50,
+        per_round=5,
+        every=10_000,
+        budget=100,
+        query_selection="disagreement",
+        pretrain_steps=5_000,
+    ),
+    # SURF (Park et al. 2022), on PEBBLE as in its paper: each reward-model member also fits
+    # unlabeled pairs it is >= 99% sure of, and labeled pairs are compared on temporal crops
+    # of 90-100% of the segment.
+    "surf": MethodPreset(
+        teacher="simulated_human",
+        initial=50,
+        per_round=5,
+        every=10_000,
+        budget=100,
+        query_selection="disagreement",
+        pretrain_steps=5_000,
+        crop_min=0.9,
+        pseudo_threshold=0.99,
     ),
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
@@ -161,7 +194,8 @@ class TrainConfig:
     env: str = "Hopper-v5"
     """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
-    """Method: real-reward, synthetic-175, human-175, human-345, gan-50, gan-175, christiano."""
+    """Method preset: real-reward, synthetic-175, human-175, human-345, human-100, christiano,
+    pebble, surf, gan-50, gan-175 (docs/method.md)."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""
     seed: int = 0
@@ -243,6 +277,21 @@ class TrainConfig:
     """A fall (termination) leads to an absorbing state worth r̂ of the fallen state for ever,
     learned from segments padded with it (DAC); --no-absorbing-states bootstraps 0 there, as
     gapref 0.1 did, which makes falling free under a zero-mean r̂. No effect on real-reward."""
+
+    pretrain_steps: int | None = None
+    """PEBBLE's unsupervised pre-training: env steps after --learning-starts that maximise the
+    k-NN state entropy before the first label is asked, then the critics are reset (default:
+    the method's; pebble and surf 5000, others 0)."""
+    temporal_crop: float | None = None
+    """SURF's temporal cropping: labeled pairs are compared on windows of 'this share' to all of
+    the segment, in (0, 1] (default: the method's; surf 0.9, others 1: no cropping)."""
+    pseudo_label_threshold: float | None = None
+    """SURF's pseudo-labels: a reward-model member fits unlabeled pairs it is at least this
+    sure of, in [0.5, 1] (default: the method's; surf 0.99, others off)."""
+    pseudo_label_weight: float = 1.0
+    """Weight of the pseudo-labeled loss beside the labeled one (SURF's lambda)."""
+    unlabeled_ratio: int = 4
+    """Unlabeled pairs per labeled pair in a reward-model minibatch (SURF's mu)."""
 
     # --- networks ---
     nets: str = "default"
@@ -328,6 +377,9 @@ class Schedule:
     discriminator: bool
     human_budget: int
     actor_objective: str
+    pretrain_steps: int = 0
+    crop_min: float = 1.0
+    pseudo_threshold: float | None = None
 
     @property
     def uses_preferences(self) -> bool:
@@ -353,6 +405,9 @@ def resolve_schedule(cfg: TrainConfig) -> Schedule:
         discriminator=m.discriminator,
         human_budget=pick(cfg.human_budget, m.human_budget),  # type: ignore[arg-type]
         actor_objective=pick(cfg.actor_objective, m.actor_objective),  # type: ignore[arg-type]
+        pretrain_steps=pick(cfg.pretrain_steps, m.pretrain_steps),  # type: ignore[arg-type]
+        crop_min=pick(cfg.temporal_crop, m.crop_min),  # type: ignore[arg-type]
+        pseudo_threshold=pick(cfg.pseudo_label_threshold, m.pseudo_threshold),  # type: ignore[arg-type]
     )
 
 
@@ -525,6 +580,34 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             "would take random actions only and ask no label; pass more --steps or a lower "
             "--learning-starts."
         )
+    if cfg.pretrain_steps is not None and cfg.pretrain_steps < 0:
+        raise ConfigError(f"--pretrain-steps {cfg.pretrain_steps} must be 0 or more.")
+    if cfg.temporal_crop is not None and not 0.0 < cfg.temporal_crop <= 1.0:
+        raise ConfigError(
+            f"--temporal-crop {cfg.temporal_crop} is not accepted; it must lie in (0, 1] "
+            f"(the shortest crop's share of the segment; 1: no cropping)."
+        )
+    if cfg.pseudo_label_threshold is not None and not 0.5 <= cfg.pseudo_label_threshold <= 1.0:
+        raise ConfigError(
+            f"--pseudo-label-threshold {cfg.pseudo_label_threshold} is not accepted; it must "
+            f"lie in [0.5, 1]."
+        )
+    if not (math.isfinite(cfg.pseudo_label_weight) and cfg.pseudo_label_weight >= 0):
+        raise ConfigError(
+            f"--pseudo-label-weight {cfg.pseudo_label_weight} is not accepted; it must be 0 "
+            f"or more."
+        )
+    if cfg.unlabeled_ratio < 1:
+        raise ConfigError(f"--unlabeled-ratio {cfg.unlabeled_ratio} must be 1 or more.")
+    if cfg.method in METHODS:
+        schedule = resolve_schedule(cfg)
+        first_label = cfg.learning_starts + schedule.pretrain_steps
+        if schedule.uses_preferences and cfg.steps <= first_label:
+            raise ConfigError(
+                f"--steps {cfg.steps} is not above --learning-starts plus --pretrain-steps "
+                f"({cfg.learning_starts} + {schedule.pretrain_steps}): no label would ever be "
+                f"asked; pass more --steps or fewer --pretrain-steps."
+            )
     for flag, eps in {
         "--teacher-eps-mistake": cfg.teacher_eps_mistake,
         "--teacher-eps-skip": cfg.teacher_eps_skip,

@@ -305,9 +305,11 @@ class FeedbackLoop:
         return {}
 
     def due(self, step: int) -> bool:
+        # Labels start after the random warm-up and PEBBLE's pre-training, if any.
+        start = self.cfg.learning_starts + self.schedule.pretrain_steps
         if self.refit_pending:
-            return step >= self.cfg.learning_starts
-        next_step = self.cfg.learning_starts + self.round_index * self.schedule.every
+            return step >= start
+        next_step = start + self.round_index * self.schedule.every
         return step >= next_step and self.labels_used < self.schedule.budget
 
     # --- asking --------------------------------------------------------------------------
@@ -478,6 +480,26 @@ class FeedbackLoop:
             "feedback/human_seconds": self.store.human_seconds(),
         }
 
+    def unlabeled_pool(self, labeled: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """SURF's unlabeled pairs from the recent buffer: ``unlabeled_ratio`` per labeled pair
+        (256 to 4096), each segment's observations and actions side by side; None without
+        pseudo-labels."""
+        if self.schedule.pseudo_threshold is None:
+            return None
+        n = int(np.clip(self.cfg.unlabeled_ratio * labeled, 256, 4096))
+        pairs = sample_pairs(
+            self.buffer,
+            n,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+
+        def side(k: int) -> np.ndarray:
+            return np.stack([np.concatenate([p[k].obs, p[k].act], -1) for p in pairs])
+
+        return side(0), side(1)
+
     def fit_reward_model(self, fresh: list[Pair] | None = None) -> dict[str, float]:
         """Eq. 5 on the person's labels plus λ·eq. 6 on the discriminator's, then relabel."""
         data = self.store.labeled_pairs()
@@ -490,7 +512,12 @@ class FeedbackLoop:
         weights[machine] = self.cfg.gan_loss_weight * (2.0 if literal else 1.0)
         weights[np.isin(data.query_ids, self.flagged)] = self.cfg.flagged_weight
         fit = self.reward_model.fit(
-            data, self.rng, self.cfg.reward_epochs, self.cfg.reward_batch, weights=weights
+            data,
+            self.rng,
+            self.cfg.reward_epochs,
+            self.cfg.reward_batch,
+            weights=weights,
+            unlabeled=self.unlabeled_pool(len(data)),
         )
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(

@@ -261,7 +261,13 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             act_dim,
             seed=cfg.seed + 1,
             config=RewardModelConfig(
-                ensemble_size=schedule.ensemble_size, hidden=net_sizes(cfg).reward, lr=cfg.reward_lr
+                ensemble_size=schedule.ensemble_size,
+                hidden=net_sizes(cfg).reward,
+                lr=cfg.reward_lr,
+                crop_min=schedule.crop_min,
+                pseudo_threshold=schedule.pseudo_threshold,
+                pseudo_weight=cfg.pseudo_label_weight,
+                unlabeled_ratio=cfg.unlabeled_ratio,
             ),
         )
         teacher: OracleTeacher | WebTeacher
@@ -369,6 +375,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     sac_metrics: dict[str, jax.Array] = {}
     policy_act: np.ndarray | None = None  # the actions the learner drew for ``obs``
     total_vsteps = math.ceil(cfg.steps / n)
+    # PEBBLE's pre-training: from --learning-starts, this many steps on the state entropy.
+    pretrain_end = cfg.learning_starts + schedule.pretrain_steps if schedule.pretrain_steps else 0
     tick, tick_step = time.monotonic(), counters["vstep"] * n
     step = counters["vstep"] * n
 
@@ -376,6 +384,11 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         task = progress.task_ids[0]
         for vstep in range(counters["vstep"], total_vsteps):
             step = vstep * n
+
+            # ---- PEBBLE: pre-training ends; critics of the intrinsic reward are dropped ----
+            if pretrain_end and step >= pretrain_end and not counters.get("pretrained"):
+                sac.reset_critics()
+                counters["pretrained"] = 1
 
             # ---- Act in the envs: the true reward goes aside, never to the learner ----
             if step < cfg.learning_starts:
@@ -411,6 +424,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 updates,
                 labeled,
                 absorbing_reward,
+                intrinsic=(step < pretrain_end) if pretrain_end else None,
             )
             if updates:
                 sac_metrics = metrics

@@ -478,13 +478,14 @@ class RewardModel:
         order = rng.permutation(n)
         n_val = int(round(val_fraction * n)) if n >= 10 else 0
         val_idx, train_idx = order[:n_val], order[n_val:]
-        pairs: PairData | SemiSupervisedPairs = PairData.from_labeled(data, weights)
+        labeled = PairData.from_labeled(data, weights)
+        pairs: PairData | SemiSupervisedPairs = labeled
         key = jax.random.key(0)  # unused without SURF: the members have no dropout
         surf = cfg.crop_min < 1.0 or cfg.pseudo_threshold is not None
         if surf:
             key = jax.random.key(int(rng.integers(2**31)))  # crops and unlabeled draws
         if cfg.pseudo_threshold is not None:
-            pairs = _semi_supervised(pairs, unlabeled, self._spec.in_dim, data.obs1.shape[1])
+            pairs = _semi_supervised(labeled, unlabeled, self._spec.in_dim, data.obs1.shape[1])
         outcome = fit_early_stopped(
             self._spec,
             self.params,

@@ -322,7 +322,7 @@ def critic_loss(
     target = jax.lax.stop_gradient(target)
     q = q_values(spec, critic_params, batch.obs, batch.act)  # [N_CRITICS, B]
     loss = jnp.square(q - target).mean(-1).sum()
-    return loss, {"critic_loss": loss, "q_mean": q.mean()}
+    return loss, {"critic_loss": loss, "q_mean": q.mean(), "reward_mean": batch.reward.mean()}
 
 
 def actor_loss(
