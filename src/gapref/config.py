@@ -72,6 +72,10 @@ class MethodPreset:
     """SURF: a reward-model member pseudo-labels an unlabeled pair at this confidence."""
 
 
+_PERSON_100 = MethodPreset(teacher="simulated_human", initial=50, per_round=5, budget=100)
+"""gan-50's person budget on gan-50's schedule: human-100, pebble and surf compare at it."""
+_PEBBLE = dataclasses.replace(_PERSON_100, query_selection="disagreement", pretrain_steps=5_000)
+
 METHODS: dict[str, MethodPreset] = {
     # SAC on the environment's reward: the upper reference line.
     "real-reward": MethodPreset(teacher=None),
@@ -100,40 +104,15 @@ METHODS: dict[str, MethodPreset] = {
     # 10k steps, as gan-50's audits and fine-tunes come) and the same actor objective, but no
     # discriminator answering in the person's place. What the discriminator adds is gan-50
     # against this row.
-    "human-100": MethodPreset(
-        teacher="simulated_human",
-        initial=50,
-        per_round=5,
-        every=10_000,
-        budget=100,
-        actor_objective="preference",
-    ),
+    "human-100": dataclasses.replace(_PERSON_100, actor_objective="preference"),
     # PEBBLE (Lee et al. 2021): unsupervised pre-training on the k-NN state entropy, then
     # queries chosen by the ensemble's disagreement, the buffer relabelled after every fit.
     # The person's budget and schedule are human-100's, so the three rows compare at 100.
-    "pebble": MethodPreset(
-        teacher="simulated_human",
-        initial=50,
-        per_round=5,
-        every=10_000,
-        budget=100,
-        query_selection="disagreement",
-        pretrain_steps=5_000,
-    ),
+    "pebble": _PEBBLE,
     # SURF (Park et al. 2022), on PEBBLE as in its paper: each reward-model member also fits
     # unlabeled pairs it is >= 99% sure of, and labeled pairs are compared on temporal crops
     # of 90-100% of the segment.
-    "surf": MethodPreset(
-        teacher="simulated_human",
-        initial=50,
-        per_round=5,
-        every=10_000,
-        budget=100,
-        query_selection="disagreement",
-        pretrain_steps=5_000,
-        crop_min=0.9,
-        pseudo_threshold=0.99,
-    ),
+    "surf": dataclasses.replace(_PEBBLE, crop_min=0.9, pseudo_threshold=0.99),
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
     # after that, within a human budget of 100 (250) labels.
