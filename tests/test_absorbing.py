@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
-from gapref.replay import ReplayBuffer, absorbing_rewards  # noqa: E402
+from gapref.replay import ReplayBuffer  # noqa: E402
 from gapref.types import LabeledPairs  # noqa: E402
 
 HORIZON = 60
@@ -152,22 +152,38 @@ def test_preferences_teach_that_the_fallen_state_is_worse_than_any_alive_one() -
     grid = np.linspace(-1.0, 1.0, 5)
     x, a0, a1 = (g.reshape(-1) for g in np.meshgrid(grid, grid, grid))
     alive = model.reward(np.stack([x, 0 * x], 1), np.stack([a0, a1], 1))
-    held = np.zeros((len(grid), ACT), np.float32)  # the padding's zero action
-    fallen = model.reward(np.stack([grid, np.ones_like(grid)], 1), held)
-    assert fallen.max() < alive.min() - 1.0, (fallen, alive.min())
-    # The buffer's absorbing rewards are those of its terminal rows' fallen states.
-    column = np.asarray(absorbing_rewards(model.relabel, buffer.next_obs, buffer.terminated, ACT))[
-        : len(buffer)
-    ]
+    # The absorbing state's own learned reward, on the learner's (normalised) scale.
+    assert model.absorbing_reward() < alive.min() - 1.0, (model.absorbing_reward(), alive.min())
+    # A relabel gives it to every terminal row, and to no other.
+    buffer.relabel(model.relabel, absorbing_reward=model.absorbing_reward())
+    column = np.asarray(buffer.learner.absorbing_reward)[: len(buffer)]
     ended = buffer.terminated[: len(buffer)]
-    assert ended.any() and (column[ended] < alive.min() - 1.0).all()
+    assert ended.any() and np.allclose(column[ended], model.absorbing_reward())
     assert (column[~ended] == 0.0).all()
+    buffer.relabel(model.relabel)  # --no-absorbing-states: a fall is worth 0
+    assert (np.asarray(buffer.learner.absorbing_reward) == 0.0).all()
+
+
+def test_the_padding_of_a_fall_and_nothing_else_is_the_absorbing_state() -> None:
+    from gapref.learn.reward_model import absorbing_steps
+
+    rng = np.random.default_rng(0)
+    buffer = _random_data(rng)
+    segments = buffer.sample_segments(200, SEGMENT, rng)
+    x = np.stack([np.concatenate([s.obs, s.act], -1) for s in segments])
+    flagged = np.asarray(absorbing_steps(jnp.asarray(x), ACT))
+    fell = np.array([s.true_reward[-1] == 0.0 for s in segments])  # padded: reward 0
+    assert fell.any() and (~fell).any()
+    assert not flagged[~fell].any()
+    for seg, steps in zip(np.array(segments, dtype=object)[fell], flagged[fell], strict=True):
+        real = int((seg.true_reward > 0).sum())
+        assert not steps[:real].any() and steps[real:].all()
 
 
 def test_a_fall_costs_through_the_absorbing_state_and_is_free_without_it() -> None:
     # Where alive steps score below 0, bootstrapping 0 makes falling the best thing to do;
-    # the absorbing state's r̂, as preferences taught it (the test above: about -14 on
-    # this scale; -5 here), makes it the worst.
+    # the absorbing state's r̂, as preferences taught it (the test above: far below every
+    # alive state; -5 here), makes it the worst.
     old = [_train(0.0, seed=s) for s in range(2)]
     new = [_train(-5.0, seed=s) for s in range(2)]
     print(f"episode length (of {HORIZON}) stochastic, deterministic: 0 {old}, absorbing {new}")

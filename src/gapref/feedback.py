@@ -531,5 +531,9 @@ class FeedbackLoop:
             )
         # Relabel the whole replay buffer with the normalised r̂.
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
-        self.buffer.relabel(self.reward_model.relabel, absorbing=self.cfg.absorbing_states)
-        return fit.metrics() | {"reward/oracle_accuracy": oracle_accuracy}
+        held = self.reward_model.absorbing_reward() if self.cfg.absorbing_states else None
+        self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
+        return fit.metrics() | {
+            "reward/oracle_accuracy": oracle_accuracy,
+            "reward/absorbing": self.reward_model.absorbing_reward(),
+        }

@@ -24,21 +24,6 @@ RewardFn = Callable[[jax.Array, jax.Array], jax.Array]
 """Maps obs ``[C, O]`` and act ``[C, A]`` to reward ``[C]``, on the device, in one call."""
 
 
-def absorbing_rewards(
-    reward_fn: RewardFn,
-    next_obs: jax.Array | np.ndarray,
-    terminal: jax.Array | np.ndarray,
-    act_dim: int,
-) -> jax.Array:
-    """``[C]``: r̂(next_obs, 0) on terminal rows (the absorbing state's reward), 0 elsewhere.
-
-    The zero action ``[C, act_dim]`` matches the padding of segments that end in a fall
-    (:meth:`ReplayBuffer._segment`)."""
-    next_obs = jnp.asarray(next_obs, jnp.float32)
-    held = reward_fn(next_obs, jnp.zeros((next_obs.shape[0], act_dim), jnp.float32))
-    return jnp.where(jnp.asarray(terminal) > 0, held, 0.0)
-
-
 class NoSegmentsError(RuntimeError):
     """The buffer holds no stretch of experience that fits a segment."""
 
@@ -136,24 +121,19 @@ class ReplayBuffer:
         idx = rng.integers(0, len(self), size=min(n, len(self)))
         return self.obs[idx], self.act[idx]
 
-    def relabel(self, reward_fn: RewardFn, absorbing: bool = True) -> None:
+    def relabel(self, reward_fn: RewardFn, absorbing_reward: float | None = None) -> None:
         """Overwrite the learner's reward of every row with ``reward_fn``, in one device call.
 
-        With ``absorbing`` (DESIGN.md: termination is an absorbing state), a terminal row also
-        gets the reward of the absorbing state it leads into: ``reward_fn`` of its next
-        observation with the zero action, the very steps a segment that reaches a fall is
-        padded with (:meth:`_segment`), so the reward model has been taught their worth.
-        Without it, the absorbing reward is 0 and a fall is worth 0 from there on.
+        ``absorbing_reward`` (DESIGN.md: termination is an absorbing state): the reward of
+        the absorbing state every terminal row leads into, the reward model's own learned
+        value for the padding of segments that reach a fall (:meth:`_segment`). None: 0,
+        so that a fall is worth 0 from there on.
         """
         learner = self.learner
         reward = reward_fn(learner.obs, learner.act)
-        absorbing_reward = jnp.zeros_like(reward)
-        if absorbing:
-            absorbing_reward = absorbing_rewards(
-                reward_fn, learner.next_obs, learner.terminal, self.act_dim
-            )
+        held = 0.0 if absorbing_reward is None else float(absorbing_reward)
         self.learner = dataclasses.replace(
-            learner, reward=reward, absorbing_reward=absorbing_reward
+            learner, reward=reward, absorbing_reward=learner.terminal * jnp.float32(held)
         )
 
     def sample_segments(

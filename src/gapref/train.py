@@ -406,8 +406,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 reward = true_reward.astype(np.float32)
             else:
                 reward = reward_model.reward(obs, act)
-                if cfg.absorbing_states and terminated.any():
-                    held = reward_model.reward(real_next_obs, np.zeros_like(act))
+                if cfg.absorbing_states:
+                    held = reward_model.absorbing_reward()
                     absorbing_reward = np.where(terminated, held, 0.0).astype(np.float32)
             buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
             # ---- SAC: store the step, one gradient step per env step on r̂, next actions:

@@ -163,24 +163,43 @@ def ensemble_of(params: Params) -> EnsembleMLP:
 def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
     """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
     for all members) or ``[n, B, O + A]`` (a batch per member)."""
-    out = cast(jax.Array, ensemble_of(params).apply(params, x))
+    out = cast(jax.Array, ensemble_of(params).apply({"params": params["params"]}, x))
     return out[..., 0]
 
 
-def segment_returns_fn(params: Params, x: jax.Array) -> jax.Array:
-    """Per-member predicted returns: segments ``x`` ``[N, H, O + A]`` -> ``[n, N]``, or a
-    batch of segments per member ``[n, N, H, O + A]`` -> ``[n, N]``."""
+def absorbing_steps(x: jax.Array, act_dim: int) -> jax.Array:
+    """Which steps of segments ``x`` ``[..., H, O + A]`` are the padding of a fall: ``[..., H]``
+    bool.
+
+    A segment that reaches a termination is padded by holding the fallen state with the zero
+    action (:meth:`gapref.replay.ReplayBuffer._segment`); those steps are the suffix whose
+    action is exactly zero and whose whole row equals the last one. A continuous policy never
+    takes an exactly-zero action, so a segment that did not fall has none."""
+    same = jnp.all(x == x[..., -1:, :], -1) & jnp.all(x[..., x.shape[-1] - act_dim :] == 0.0, -1)
+    return jnp.flip(jnp.cumprod(jnp.flip(same, -1), -1), -1).astype(bool)
+
+
+def segment_step_rewards_fn(params: Params, x: jax.Array, act_dim: int = 0) -> jax.Array:
+    """Per-member, per-step rewards: segments ``x`` ``[N, H, O + A]`` (one batch for all
+    members) or ``[n, N, H, O + A]`` (a batch per member) -> ``[n, N, H]``.
+
+    With ``act_dim`` (the trailing action columns of ``x``), the padding steps of a fall
+    (:func:`absorbing_steps`) get the absorbing state's own reward, one learned scalar per
+    member (``params["absorbing"]``), rather than the network's reading of the fallen
+    state's features: a hopper falling forward moves fast, and speed is what r̂ learns to
+    like (DESIGN.md: termination is an absorbing state)."""
     *lead, h, d = x.shape
-    flat = x.reshape(*lead[:-1], lead[-1] * h, d)
-    r = member_rewards_fn(params, flat)  # [n, N * H]
-    return r.reshape(r.shape[0], lead[-1], h).sum(-1)
+    r = member_rewards_fn(params, x.reshape(*lead[:-1], lead[-1] * h, d))  # [n, N * H]
+    r = r.reshape(r.shape[0], lead[-1], h)
+    if act_dim and "absorbing" in params:
+        r = jnp.where(absorbing_steps(x, act_dim), params["absorbing"][:, None, None], r)
+    return r
 
 
-def segment_step_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
-    """Per-member, per-step rewards of a batch of segments per member: ``[n, N, H, O + A]``
-    -> ``[n, N, H]``."""
-    n, m, h, d = x.shape
-    return member_rewards_fn(params, x.reshape(n, m * h, d)).reshape(n, m, h)
+def segment_returns_fn(params: Params, x: jax.Array, act_dim: int = 0) -> jax.Array:
+    """Per-member predicted returns: segments ``x`` ``[N, H, O + A]`` or ``[n, N, H, O + A]``
+    -> ``[n, N]`` (``act_dim``: see :func:`segment_step_rewards_fn`)."""
+    return segment_step_rewards_fn(params, x, act_dim).sum(-1)
 
 
 def crop_masks(key: jax.Array, shape: tuple[int, int], h: int, crop_min: float) -> jax.Array:
@@ -239,9 +258,9 @@ def relabel_fn(
     return jnp.concatenate(parts) if parts else jnp.zeros((0,), jnp.float32)
 
 
-@jax.jit
-def _segment_returns_chunk(params: Params, x: jax.Array) -> jax.Array:
-    return segment_returns_fn(params, x)
+@partial(jax.jit, static_argnames=("act_dim",))
+def _segment_returns_chunk(params: Params, x: jax.Array, act_dim: int) -> jax.Array:
+    return segment_returns_fn(params, x, act_dim)
 
 
 @jax.jit
@@ -261,6 +280,8 @@ class RewardSpec:
     ensemble_size: int
     hidden: tuple[int, ...]
     lr: float
+    act_dim: int = 0
+    """Trailing action columns of a step (0: no absorbing-state reward)."""
     crop_min: float = 1.0
     pseudo_threshold: float | None = None
     pseudo_weight: float = 1.0
@@ -287,7 +308,7 @@ class RewardSpec:
         x1, x2 = labeled.x1[idx], labeled.x2[idx]  # [n, B, H, D]
         if self.crop_min >= 1.0:
             both = jnp.concatenate([x1, x2], axis=1)  # one pass: [n, 2B, H, D]
-            r1, r2 = jnp.split(segment_returns_fn(params, both), 2, axis=1)  # [n, B] each
+            r1, r2 = jnp.split(segment_returns_fn(params, both, self.act_dim), 2, axis=1)
         else:
             r1, r2 = self._cropped_returns(params, x1, x2, crop_key)
         # A sum of per-member means: each member's gradient is its own eq. 5.
@@ -302,7 +323,7 @@ class RewardSpec:
         self, params: Params, x1: jax.Array, x2: jax.Array, key: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
         n, b, h, _ = x1.shape
-        steps = segment_step_rewards_fn(params, jnp.concatenate([x1, x2], axis=1))
+        steps = segment_step_rewards_fn(params, jnp.concatenate([x1, x2], axis=1), self.act_dim)
         masks = crop_masks(key, (n, b), h, self.crop_min)  # [2, n, B, H]
         s1, s2 = jnp.split(steps, 2, axis=1)
         return (s1 * masks[0]).sum(-1), (s2 * masks[1]).sum(-1)
@@ -317,7 +338,8 @@ class RewardSpec:
         n = self.ensemble_size
         uidx = jax.random.randint(draw_key, (n, size), 0, jnp.maximum(data.count, 1))
         u1, u2 = data.x1[uidx], data.x2[uidx]  # [n, U, H, D]
-        whole = jnp.split(segment_returns_fn(params, jnp.concatenate([u1, u2], axis=1)), 2, 1)
+        both = jnp.concatenate([u1, u2], axis=1)
+        whole = jnp.split(segment_returns_fn(params, both, self.act_dim), 2, 1)
         p_hat = jax.lax.stop_gradient(jax.nn.sigmoid(whole[0] - whole[1]))  # [n, U]
         assert self.pseudo_threshold is not None
         confident = (jnp.maximum(p_hat, 1.0 - p_hat) >= self.pseudo_threshold).astype(jnp.float32)
@@ -336,8 +358,8 @@ class RewardSpec:
         labeled pairs only)."""
         if isinstance(data, SemiSupervisedPairs):
             data = data.labeled
-        r1 = segment_returns_fn(params, data.x1[idx])  # [n, W]
-        r2 = segment_returns_fn(params, data.x2[idx])
+        r1 = segment_returns_fn(params, data.x1[idx], self.act_dim)  # [n, W]
+        r2 = segment_returns_fn(params, data.x2[idx], self.act_dim)
         return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
 
 
@@ -355,8 +377,10 @@ class SemiSupervisedPairs:
 
 @partial(jax.jit, static_argnums=(0,))
 def _init(spec: RewardSpec, key: jax.Array) -> tuple[Params, optax.OptState]:
-    """Fresh members (torch's init, as :class:`EnsembleMLP`'s) and zero Adam moments."""
+    """Fresh members (torch's init, as :class:`EnsembleMLP`'s), each member's absorbing-state
+    reward 0, and zero Adam moments."""
     params = init_torch_uniform(spec.net, key, jnp.zeros((1, spec.in_dim), jnp.float32))
+    params = {**params, "absorbing": jnp.zeros((spec.ensemble_size,), jnp.float32)}
     return params, spec.optimizer().init(params)
 
 
@@ -394,6 +418,7 @@ class RewardModel:
             config.ensemble_size,
             tuple(config.hidden),
             config.lr,
+            act_dim=self.act_dim,
             crop_min=config.crop_min,
             pseudo_threshold=config.pseudo_threshold,
             pseudo_weight=config.pseudo_weight,
@@ -416,7 +441,9 @@ class RewardModel:
     def segment_returns(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """Per-member predicted returns ``[n, N]`` of segments ``[N, H, O]``, ``[N, H, A]``."""
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
-        return _chunked(lambda c: _segment_returns_chunk(self.params, c), x, SEGMENT_CHUNK)
+        return _chunked(
+            lambda c: _segment_returns_chunk(self.params, c, self.act_dim), x, SEGMENT_CHUNK
+        )
 
     def reward(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """The learner's reward ``[B]`` float32: normalised ensemble mean (0 before the first
@@ -426,6 +453,14 @@ class RewardModel:
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         params, mean, std = self.reward_params()
         return _chunked(lambda c: _reward_chunk(params, mean, std, c)[None], x, RELABEL_CHUNK)[0]
+
+    def absorbing_reward(self) -> float:
+        """The learner's reward of the absorbing state a fall leads into: the ensemble mean of
+        the members' learned scalar, normalised as :meth:`reward` is (0 before the first
+        fit)."""
+        if not self.fitted:
+            return 0.0
+        return (float(np.mean(np.asarray(self.params["absorbing"]))) - self.mean) / self.std
 
     def reward_params(self) -> tuple[Params, jax.Array, jax.Array]:
         """``(params, mean, std)`` for :func:`reward_fn` / :func:`relabel_fn`.
