@@ -96,7 +96,13 @@ def test_router_unit_rules() -> None:
     assert list(routing.human) == [3]  # the most uncertain unsure pair goes to the person
     assert list(routing.dropped) == [1]
     assert set(routing.audits) <= set(routing.machine) and len(routing.audits) == 2
-    router.charge(60)  # budget spent: nothing more for the person
+    router.charge(57)  # 3 labels left: the audits take 2 of them before the unsure pair
+    low = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    assert len(low.audits) == 2 and list(low.human) == [3]
+    router.charge(1)
+    lower = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    assert len(lower.audits) == 2 and len(lower.human) == 0 and list(lower.dropped) == [3, 1]
+    router.charge(2)  # budget spent: nothing more for the person
     spent = router.route(np.array([0.5, 0.9]), rng)
     assert len(spent.human) == 0 and len(spent.audits) == 0
 

@@ -162,10 +162,10 @@ class LabelerRouter:
         unsure = np.flatnonzero(~confident)
         # The most uncertain first: those are where a person's answer is worth most.
         unsure = unsure[np.argsort(np.abs(q[unsure] - 0.5), kind="stable")]
-        n_human = min(len(unsure), self.config.unsure_to_human, self.human_left)
-        n_audits = min(
-            len(machine), self.config.audits_per_round, max(0, self.human_left - n_human)
-        )
+        # Audits come first: once the budget runs low, watching the discriminator is worth
+        # more than a person's answer to one unsure pair.
+        n_audits = min(len(machine), self.config.audits_per_round, self.human_left)
+        n_human = min(len(unsure), self.config.unsure_to_human, self.human_left - n_audits)
         # Half where it is least sure (errors start there), half at random (a flip shows
         # fastest where it is confident).
         by_doubt = machine[np.argsort(np.abs(q[machine] - 0.5), kind="stable")]
