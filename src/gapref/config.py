@@ -253,9 +253,9 @@ class TrainConfig:
     """Weight of the eq. 8 actor term when --actor-objective preference."""
 
     absorbing_states: bool = True
-    """A fall (termination) leads to an absorbing state worth r̂ of the fallen state for ever,
-    learned from segments padded with it (DAC); --no-absorbing-states bootstraps 0 there, as
-    gapref 0.1 did, which makes falling free under a zero-mean r̂. No effect on real-reward."""
+    """A fall (termination) leads to an absorbing state whose own r̂, learned from the padding
+    of segments that fell, is earned for ever (DAC); --no-absorbing-states bootstraps 0 there,
+    as gapref 0.1 did, which makes falling free under a zero-mean r̂. No effect on real-reward."""
 
     pretrain_steps: int | None = None
     """PEBBLE's unsupervised pre-training: env steps after --learning-starts that maximise the
