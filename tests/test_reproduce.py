@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from gapref.config import ConfigError, TrainConfig, resume_config, run_dir
+from gapref.config import ConfigError, TrainConfig, resume_config, run_dir, to_json
 from gapref.experiments.aggregate import (
     PAPER_HEADING,
     aggregate,
@@ -206,6 +206,30 @@ def test_cells_reject_a_bad_extra_override(tmp_path: Path) -> None:
         tmp_path / "InvertedPendulum-v5/real-reward/s1",
     ]
     assert all(c.eval_every == 500 and not c.progress and c.threads == 1 for c in grid)
+
+
+def test_a_saved_cell_is_compared_on_what_the_grid_sets_not_on_changed_defaults(
+    tmp_path: Path,
+) -> None:
+    base = ReproduceConfig(
+        envs="InvertedPendulum-v5",
+        methods="real-reward",
+        seeds=1,
+        out=tmp_path,
+        extra=("eval_every=500",),
+    )
+    (cell,) = cells(base)
+    saved = json.loads(json.dumps(to_json(cell)))
+    saved["audits_per_round"] = 2  # a default of an older gapref, not set by the grid
+    run_dir(cell).mkdir(parents=True)
+    (run_dir(cell) / "config.json").write_text(json.dumps(saved))
+    assert cells(base)  # resumed later with its saved config: no reason to refuse it
+    with pytest.raises(ConfigError) as err:
+        cells(replace(base, extra=("eval_every=600",)))
+    assert "holds a run with eval_every=500, not 600" in one_sentence(err)
+    with pytest.raises(ConfigError) as err:
+        cells(replace(base, steps=base.steps + 1))
+    assert "holds a run with steps=" in one_sentence(err)
 
 
 def test_ray_backend_without_ray_says_how_to_install(

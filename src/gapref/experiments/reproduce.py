@@ -145,8 +145,11 @@ def parse_extra(extra: Sequence[str]) -> dict[str, object]:
     return values
 
 
-def _check_saved(cell: TrainConfig) -> None:
-    """ConfigError if the cell's directory holds a run with other settings than the cell's."""
+def _check_saved(cell: TrainConfig, compared: set[str]) -> None:
+    """ConfigError if the cell's directory holds a run whose settings differ from the cell's
+    in one of ``compared``: the fields the grid's command sets (env, method, seed, steps and
+    every --extra). A field left at its default is not compared: a partial cell resumes
+    with its saved config, so a default changed by a newer gapref cannot alter it."""
     saved_path = run_dir(cell) / "config.json"
     if not saved_path.is_file():
         return
@@ -156,7 +159,7 @@ def _check_saved(cell: TrainConfig) -> None:
         raise ConfigError(f"{saved_path} is unreadable ({err}); move that cell away.") from None
     wanted = to_json(cell)
     for key, value in wanted.items():
-        if key not in _NOT_COMPARED and key in saved and saved[key] != value:
+        if key in compared and key not in _NOT_COMPARED and key in saved and saved[key] != value:
             raise ConfigError(
                 f"{run_dir(cell)} holds a run with {key}={saved[key]!r}, not {value!r}; "
                 f"restart with the grid's old settings, or choose another --out."
@@ -176,7 +179,9 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
     if cfg.backend not in BACKENDS:
         raise ConfigError(f"--backend {cfg.backend!r} is unknown; accepted: local, ray.")
     overrides: dict[str, object] = {"steps": cfg.steps, "progress": False, "threads": 1}
-    overrides |= parse_extra(cfg.extra)
+    extra = parse_extra(cfg.extra)
+    overrides |= extra
+    compared = {"env", "method", "seed", "steps", *extra}
     grid: list[TrainConfig] = []
     for env in _split("--envs", cfg.envs):
         for method in _split("--methods", cfg.methods):
@@ -185,7 +190,7 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
                 cell = TrainConfig(env=env, method=method, seed=seed, out=out, **overrides)  # type: ignore[arg-type]
                 # A restart finds cells that hold runs: those are continued, not rejected.
                 validate_train(cell, resuming=True)
-                _check_saved(cell)
+                _check_saved(cell, compared)
                 grid.append(cell)
     return grid
 
