@@ -578,15 +578,14 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         )
     if cfg.unlabeled_ratio < 1:
         raise ConfigError(f"--unlabeled-ratio {cfg.unlabeled_ratio} must be 1 or more.")
-    if cfg.method in METHODS:
-        schedule = resolve_schedule(cfg)
-        first_label = cfg.learning_starts + schedule.pretrain_steps
-        if schedule.uses_preferences and cfg.steps <= first_label:
-            raise ConfigError(
-                f"--steps {cfg.steps} is not above --learning-starts plus --pretrain-steps "
-                f"({cfg.learning_starts} + {schedule.pretrain_steps}): no label would ever be "
-                f"asked; pass more --steps or fewer --pretrain-steps."
-            )
+    schedule = resolve_schedule(cfg)
+    first_label = cfg.learning_starts + schedule.pretrain_steps
+    if schedule.uses_preferences and cfg.steps <= first_label:
+        raise ConfigError(
+            f"--steps {cfg.steps} is not above --learning-starts plus --pretrain-steps "
+            f"({cfg.learning_starts} + {schedule.pretrain_steps}): no label would ever be "
+            f"asked; pass more --steps or fewer --pretrain-steps."
+        )
     for flag, eps in {
         "--teacher-eps-mistake": cfg.teacher_eps_mistake,
         "--teacher-eps-skip": cfg.teacher_eps_skip,

@@ -377,6 +377,8 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     total_vsteps = math.ceil(cfg.steps / n)
     # PEBBLE's pre-training: from --learning-starts, this many steps on the state entropy.
     pretrain_end = cfg.learning_starts + schedule.pretrain_steps if schedule.pretrain_steps else 0
+    # The absorbing state's r̂ (DESIGN.md), read once per fit rather than every step.
+    held = reward_model.absorbing_reward() if reward_model is not None else 0.0
     tick, tick_step = time.monotonic(), counters["vstep"] * n
     step = counters["vstep"] * n
 
@@ -407,8 +409,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             else:
                 reward = reward_model.reward(obs, act)
                 if cfg.absorbing_states:
-                    held = reward_model.absorbing_reward()
-                    absorbing_reward = np.where(terminated, held, 0.0).astype(np.float32)
+                    absorbing_reward[terminated] = held
             buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
             # ---- SAC: store the step, one gradient step per env step on r̂, next actions:
             # ---- one jitted call (the learner's buffer stays on the device) ----
@@ -442,6 +443,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
             if feedback is not None and feedback.due(step):
                 progress.update(task, phase="feedback round")
                 logger.log(step, feedback.run_round())
+                held = reward_model.absorbing_reward() if reward_model is not None else 0.0
                 if schedule.actor_objective == "preference":
                     labeled = labeled_states(store.labeled_pairs())
                 progress.update(task, labels=feedback.labels_used, phase="")
