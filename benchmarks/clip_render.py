@@ -61,7 +61,7 @@ def time_pair(
     setup = time.perf_counter() - started
     render_s, encode_s = [], []
     with renderer, tempfile.TemporaryDirectory() as tmp:
-        renderer.render_pair(*pair, Path(tmp), "warmup")
+        renderer.render_pair(*pair, (Path(tmp) / "warmup_a.mp4", Path(tmp) / "warmup_b.mp4"))
         for i in range(repeats):
             render = encode = 0.0
             # What render_pair does, timed in its two parts.

@@ -131,8 +131,8 @@ def test_write_mp4_plays_in_a_browser(
 def test_render_pair_writes_both_clips(
     renderer: ClipRenderer, short: Segment, tmp_path: Path
 ) -> None:
-    first, second = renderer.render_pair(short, short, tmp_path, "q7")
-    assert (first.name, second.name) == ("q7_a.mp4", "q7_b.mp4")
+    first, second = renderer.render_pair(short, short, (tmp_path / "l.mp4", tmp_path / "r.mp4"))
+    assert (first.name, second.name) == ("l.mp4", "r.mp4")
     assert iio.imread(first, plugin="FFMPEG", index=None).shape[0] == 3
     assert second.stat().st_size > 0
 

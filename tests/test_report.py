@@ -17,11 +17,10 @@ from gapref.experiments.report import (
     plot_gan_test,
     plot_learning_curve,
     plot_reward_accuracy,
-    read_flagged_labels,
-    read_metrics,
     series,
     write_report,
 )
+from gapref.rundir import RunDir, read_metrics
 
 CONFIG: dict[str, Any] = {
     "env": "Hopper-v5",
@@ -348,9 +347,9 @@ def test_damaged_flagged_labels_warn_but_keep_the_report(tmp_path: Path) -> None
 
 
 def test_read_flagged_labels_names_the_bad_entry(tmp_path: Path) -> None:
-    path = tmp_path / "flagged_labels.json"
-    path.write_text(json.dumps([FLAGGED[0], {"query_id": 2, "label": "yes"}]))
+    run = RunDir(tmp_path)
+    run.flagged_labels.write_text(json.dumps([FLAGGED[0], {"query_id": 2, "label": "yes"}]))
     with pytest.raises(ValueError, match=r"entry 1 .*'label'"):
-        read_flagged_labels(path)
-    path.write_text(json.dumps(FLAGGED))
-    assert read_flagged_labels(path) == FLAGGED
+        run.read_flagged_labels()
+    run.write_flagged_labels(FLAGGED)
+    assert run.read_flagged_labels() == FLAGGED

@@ -17,7 +17,7 @@ import pytest
 
 from gapref import checkpoint
 from gapref.cli import main
-from gapref.metrics import truncate_metrics
+from gapref.rundir import RunDir
 from procs import wait_for
 
 STEPS = 2400
@@ -143,7 +143,7 @@ def test_torn_metrics_line_is_dropped_and_later_rows_cut(tmp_path: Path) -> None
     path = tmp_path / "metrics.jsonl"
     path.write_text('{"step": 10}\n{"step": 20}\n{"step": 30}\n{"step": 4')
     with pytest.warns(RuntimeWarning, match="torn"):
-        kept = truncate_metrics(path, 20)
+        kept = RunDir(tmp_path).truncate_metrics(20)
     assert kept == 2
     assert [json.loads(x)["step"] for x in path.read_text().splitlines()] == [10, 20]
 

@@ -27,6 +27,7 @@ from gapref.config import (
     validate_train,
 )
 from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
+from gapref.rundir import PREFS, RunDir
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -68,12 +69,14 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
         f"human time billed {summary.human_seconds / 60:.1f} min; "
         f"wall time {summary.wall_seconds / 60:.1f} min"
     )
-    print(f"report: {summary.report}")
+    from gapref.experiments.report import write_report
+
+    print(f"report: {write_report(summary.run_dir)}")
     return 0
 
 
 def evaluate(cfg: EvalConfig) -> int:
-    ckpt = cfg.run / "checkpoints" / f"{cfg.checkpoint}.ckpt"
+    ckpt = RunDir(cfg.run).checkpoint(cfg.checkpoint)
     if not cfg.run.is_dir():
         return _fail(
             f"run directory {cfg.run} does not exist; pass the --out of a gapref train run."
@@ -87,14 +90,12 @@ def evaluate(cfg: EvalConfig) -> int:
         )
     if cfg.episodes <= 0:
         return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
-    import json
-
     configure_jax(1)  # before JAX is imported
     from gapref.envs import make_env
     from gapref.train import evaluate as run_episodes
     from gapref.train import load_policy
 
-    env_id = json.loads((cfg.run / "config.json").read_text())["env"]
+    env_id = RunDir(cfg.run).read_config()["env"]
     try:
         sac = load_policy(cfg.run, cfg.checkpoint)
     except CheckpointError as err:
@@ -131,8 +132,8 @@ def evaluate(cfg: EvalConfig) -> int:
 
 
 def label(cfg: LabelConfig) -> int:
-    if not (cfg.run / "prefs.sqlite").is_file():
-        return _fail(f"{cfg.run} holds no prefs.sqlite; pass the directory of a gapref train run.")
+    if not RunDir(cfg.run).prefs.is_file():
+        return _fail(f"{cfg.run} holds no {PREFS}; pass the directory of a gapref train run.")
     check_host(cfg.host, cfg.port, cfg.allow_remote)
     from gapref.web.app import serve
 
@@ -205,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                 run = cfg.resume
                 cfg = resume_config(run)
                 validate_train(cfg, resuming=True)
-                check_not_torch_era(run / "checkpoints")
+                check_not_torch_era(RunDir(run).checkpoints)
                 return train(cfg, resume=True)
             validate_train(cfg)
             return train(cfg)

@@ -19,6 +19,8 @@ from typing import Annotated
 import gymnasium as gym
 import tyro
 
+from gapref.rundir import RunDir
+
 
 class ConfigError(ValueError):
     """A value a user gave is not accepted; the message is one sentence saying which and why."""
@@ -300,7 +302,15 @@ class TrainConfig:
     batch_size: int = 256
     """SAC minibatch size."""
     lr: float = 3e-4
-    """SAC learning rate (the paper's)."""
+    """SAC learning rate of the actor and the temperature, and of the critics unless
+    --critic-lr is given (the paper's)."""
+    critic_lr: float | None = None
+    """SAC learning rate of the critics (default: --lr)."""
+    init_alpha: float = 1.0
+    """SAC's entropy temperature at the start."""
+    autotune_alpha: bool = True
+    """Tune SAC's temperature toward the target entropy -|A| (--no-autotune-alpha holds it at
+    --init-alpha)."""
     gamma: float = 0.99
     """Discount factor (the paper's)."""
     tau: float = 0.005
@@ -535,9 +545,11 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(f"--learning-starts {cfg.learning_starts} must be 0 or more.")
     for flag, rate in {
         "--lr": cfg.lr,
+        "--critic-lr": cfg.critic_lr,
         "--reward-lr": cfg.reward_lr,
+        "--init-alpha": cfg.init_alpha,
     }.items():
-        if not (math.isfinite(rate) and rate > 0):
+        if rate is not None and not (math.isfinite(rate) and rate > 0):
             raise ConfigError(f"{flag} {rate} is not accepted; it must be a positive number.")
     if not 0.0 < cfg.gamma <= 1.0:
         raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
@@ -613,7 +625,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
     out = run_dir(cfg)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a directory; choose another path.")
-    if not resuming and out.is_dir() and any((out / name).exists() for name in RUN_FILES):
+    if not resuming and RunDir(out).is_run():
         raise ConfigError(
             f"--out {out} holds another run; choose a new directory, or continue that run "
             f"with --resume {out}."
@@ -665,7 +677,7 @@ class LabelConfig:
 
 def resume_config(run: Path) -> TrainConfig:
     """The saved config of the run in ``run``, to continue it; ConfigError if there is none."""
-    saved = run / "config.json"
+    saved = RunDir(run).config
     if not saved.is_file():
         raise ConfigError(
             f"--resume {run}: {saved} does not exist; pass the directory of a gapref train run."
@@ -690,10 +702,6 @@ def resume_config(run: Path) -> TrainConfig:
         return TrainConfig(**values)  # type: ignore[arg-type]
     except TypeError as err:
         raise ConfigError(f"--resume {run}: {saved} does not match this gapref ({err}).") from None
-
-
-#: Files whose presence marks a directory as a gapref run.
-RUN_FILES = ("config.json", "metrics.jsonl", "prefs.sqlite", "checkpoints")
 
 
 def to_json(cfg: object) -> dict[str, object]:

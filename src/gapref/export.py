@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gapref.config import ConfigError
+from gapref.rundir import PREFS, RunDir
 from gapref.store import HISTORY_COLUMNS, PreferenceStore
 
 FORMATS = ("jsonl", "csv")
@@ -55,8 +56,8 @@ def check_export(run: Path, out: Path, fmt: str, overwrite: bool) -> str:
     """
     if not run.is_dir():
         raise ConfigError(f"run directory {run} does not exist; pass the --out of a gapref run.")
-    if not (run / "prefs.sqlite").is_file():
-        raise ConfigError(f"{run} holds no prefs.sqlite; pass the directory of a gapref run.")
+    if not RunDir(run).prefs.is_file():
+        raise ConfigError(f"{run} holds no {PREFS}; pass the directory of a gapref run.")
     if out.is_dir():
         raise ConfigError(f"{out} is a directory; pass a file path such as {out / 'labels.csv'}.")
     resolved = export_format(out, fmt)
@@ -64,7 +65,7 @@ def check_export(run: Path, out: Path, fmt: str, overwrite: bool) -> str:
         raise ConfigError(f"the folder {out.parent} does not exist; create it or pass another OUT.")
     if out.exists() and not overwrite:
         raise ConfigError(f"{out} exists; pass --overwrite to replace it.")
-    if out.resolve().name.startswith("prefs.sqlite"):
+    if out.resolve().name.startswith(PREFS):
         raise ConfigError(f"{out} would replace a store; pass another OUT.")
     return resolved
 
@@ -76,7 +77,7 @@ def export_labels(run: Path, out: Path, fmt: str) -> ExportSummary:
         StoreError: if ``run/prefs.sqlite`` is not a gapref store.
         OSError: if ``out`` cannot be written (nothing is left behind).
     """
-    with PreferenceStore(run / "prefs.sqlite", readonly=True) as store:
+    with PreferenceStore(RunDir(run).prefs, readonly=True) as store:
         rows = store.label_history()
     tmp = out.with_name(f".{out.name}.tmp")
     try:

@@ -21,7 +21,6 @@ The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
 
 from __future__ import annotations
 
-import json
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -32,8 +31,21 @@ import numpy as np
 from gapref.config import Schedule, TrainConfig
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
-from gapref.metrics import NumericalError
+from gapref.metrics import (
+    ABSORBING_REWARD,
+    FEEDBACK_ROUND,
+    GAN_AUDIT_AGREEMENT,
+    GAN_FINETUNE,
+    GAN_FLAGGED,
+    GAN_HUMAN_ASKED,
+    GAN_ORACLE_ACCURACY,
+    HUMAN_SECONDS,
+    LABELS_TOTAL,
+    ORACLE_ACCURACY,
+    NumericalError,
+)
 from gapref.replay import ReplayBuffer
+from gapref.rundir import RunDir
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.store import PreferenceStore
 from gapref.teachers.oracle import Teacher
@@ -366,7 +378,7 @@ class FeedbackLoop:
             self.refit_pending = False
             if self.discriminator is not None:
                 self._fit_discriminator()
-            return self.fit_reward_model() | {"feedback/labels_total": self.labels_used}
+            return self.fit_reward_model() | {LABELS_TOTAL: self.labels_used}
         fresh: list[Pair] | None = None
         if self.discriminator is None:
             wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
@@ -376,7 +388,7 @@ class FeedbackLoop:
             gan_metrics, fresh = self._gan_round()
             metrics |= gan_metrics
         metrics |= self.fit_reward_model(fresh)
-        metrics |= {"feedback/round": self.round_index + 1, **self.label_metrics()}
+        metrics |= {FEEDBACK_ROUND: self.round_index + 1, **self.label_metrics()}
         self.round_index += 1
         return metrics
 
@@ -422,15 +434,15 @@ class FeedbackLoop:
 
         fresh = self.fresh_pairs()
         return {
-            "gan/oracle_accuracy": disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
+            GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
             "gan/heldout_accuracy": heldout,
-            "gan/audit_agreement": router.agreement,
+            GAN_AUDIT_AGREEMENT: router.agreement,
             "gan/drift_statistic": router.drift.statistic,
             "gan/coverage": coverage,
             "gan/trusted": router.trusted,
-            "gan/human_asked": router.human_used - human_before,
-            "gan/finetune": finetune,
-            "gan/flagged_human_labels": len(self.flagged),
+            GAN_HUMAN_ASKED: router.human_used - human_before,
+            GAN_FINETUNE: finetune,
+            GAN_FLAGGED: len(self.flagged),
             "gan/temperature": disc.temperature,
         }, fresh
 
@@ -449,15 +461,11 @@ class FeedbackLoop:
         self.flagged = tuple(query_id for query_id, _, _ in contradicted)
         if self.run_dir is not None:
             sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))
-            (self.run_dir / "flagged_labels.json").write_text(
-                json.dumps(
-                    [
-                        {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
-                        for qid, p, q in contradicted
-                    ],
-                    indent=1,
-                )
-                + "\n"
+            RunDir(self.run_dir).write_flagged_labels(
+                [
+                    {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
+                    for qid, p, q in contradicted
+                ]
             )
         return fit.heldout_accuracy
 
@@ -475,9 +483,9 @@ class FeedbackLoop:
         """Labels used, labels by source and the human seconds spent, for the metrics row."""
         counts = self.store.label_counts()
         return {
-            "feedback/labels_total": self.labels_used,
+            LABELS_TOTAL: self.labels_used,
             **{f"feedback/labels_{src}": c for src, c in counts.items()},
-            "feedback/human_seconds": self.store.human_seconds(),
+            HUMAN_SECONDS: self.store.human_seconds(),
         }
 
     def unlabeled_pool(self, labeled: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -534,6 +542,6 @@ class FeedbackLoop:
         held = self.reward_model.absorbing_reward() if self.cfg.absorbing_states else None
         self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
         return fit.metrics() | {
-            "reward/oracle_accuracy": oracle_accuracy,
-            "reward/absorbing": self.reward_model.absorbing_reward(),
+            ORACLE_ACCURACY: oracle_accuracy,
+            ABSORBING_REWARD: self.reward_model.absorbing_reward(),
         }

@@ -1,4 +1,8 @@
-"""Where a run's metrics go: metrics.jsonl (one row per log step) and TensorBoard."""
+"""Where a run's metrics go: metrics.jsonl (one row per log step) and TensorBoard.
+
+The keys below are the ones something reads back (the report, the grid, ``gapref eval``):
+writers and readers both import them, so a renamed metric cannot silently empty a plot.
+"""
 
 from __future__ import annotations
 
@@ -6,13 +10,32 @@ import json
 import math
 import os
 import time
-import warnings
 from pathlib import Path
 from types import TracebackType
 
-from tensorboard.compat.proto.event_pb2 import Event, SessionLog
-from tensorboard.compat.proto.summary_pb2 import Summary
-from tensorboard.summary.writer.event_file_writer import EventFileWriter
+# --- keys of metrics.jsonl -----------------------------------------------------------------
+EVAL_MEAN = "eval/return_mean"
+EVAL_STD = "eval/return_std"
+EVAL_LENGTH = "eval/length_mean"
+STEPS_PER_SECOND = "rollout/steps_per_second"
+TRUE_RETURN_MEAN = "rollout/true_return_mean"
+FEEDBACK_ROUND = "feedback/round"
+LABELS_TOTAL = "feedback/labels_total"
+HUMAN_SECONDS = "feedback/human_seconds"
+ORACLE_ACCURACY = "reward/oracle_accuracy"
+VAL_ACCURACY = "reward/val_accuracy"
+ABSORBING_REWARD = "reward/absorbing"
+# GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
+GAN_PREFIX = "gan/"
+GAN_ORACLE_ACCURACY = "gan/oracle_accuracy"  # the paper's "GAN-test" (Fig. 3)
+GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
+GAN_HUMAN_ASKED = "gan/human_asked"
+GAN_FINETUNE = "gan/finetune"
+GAN_FLAGGED = "gan/flagged_human_labels"
+SAC_PREFIX = "sac/"
+# The last row of a finished run.
+DONE = "done"
+WALL_SECONDS = "wall_seconds"
 
 
 class TensorBoardWriter:
@@ -23,6 +46,12 @@ class TensorBoardWriter:
     """
 
     def __init__(self, logdir: Path, purge_step: int | None = None) -> None:
+        # TensorBoard only where a run logs (this module's keys are read everywhere).
+        from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+        from tensorboard.compat.proto.summary_pb2 import Summary
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter
+
+        self._event, self._summary = Event, Summary
         self._writer = EventFileWriter(str(logdir))
         if purge_step is not None:
             self._writer.add_event(
@@ -30,23 +59,25 @@ class TensorBoardWriter:
             )
 
     def add_scalar(self, tag: str, value: float, step: int) -> None:
-        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(value))])
-        self._writer.add_event(Event(wall_time=time.time(), step=int(step), summary=summary))
+        value_pb = self._summary.Value(tag=tag, simple_value=float(value))
+        summary = self._summary(value=[value_pb])
+        self._writer.add_event(self._event(wall_time=time.time(), step=int(step), summary=summary))
 
     def close(self) -> None:
         self._writer.close()
 
 
 class MetricsLogger:
-    """Appends rows to ``metrics.jsonl`` (flushed per row) and mirrors them to TensorBoard."""
+    """Appends rows to ``path`` (a run's ``metrics.jsonl``, flushed per row) and mirrors them
+    to TensorBoard events in ``tensorboard`` (None: none)."""
 
     def __init__(
-        self, run_dir: Path, tensorboard: bool = True, purge_step: int | None = None
+        self, path: Path, tensorboard: Path | None = None, purge_step: int | None = None
     ) -> None:
-        self.path = run_dir / "metrics.jsonl"
+        self.path = path
         self._file = self.path.open("a", encoding="utf-8")
         # On resume, TensorBoard drops the events logged after the checkpoint's step.
-        self._tb = TensorBoardWriter(run_dir / "tb", purge_step) if tensorboard else None
+        self._tb = TensorBoardWriter(tensorboard, purge_step) if tensorboard else None
         self._start = time.monotonic()
 
     def log(self, step: int, metrics: dict[str, float | int | bool]) -> dict[str, object]:
@@ -100,39 +131,8 @@ class NumericalError(RuntimeError):
 def check_finite(metrics: dict[str, float | int | bool], step: int) -> None:
     """Raise NumericalError naming the first non-finite metric."""
     for key, value in metrics.items():
-        if isinstance(value, float) and not math.isfinite(value) and key.startswith("sac/"):
+        if isinstance(value, float) and not math.isfinite(value) and key.startswith(SAC_PREFIX):
             raise NumericalError(
                 f"{key} is {value} at env step {step}; the run stopped and its last good "
                 f"checkpoint is kept (try a lower --lr)."
             )
-
-
-def truncate_metrics(path: Path, step: int) -> int:
-    """Keep the rows of ``path`` logged at or before ``step`` (a resumed run logs the rest again).
-
-    A torn last line (a crash mid-write) is dropped with a warning. Returns the rows kept.
-    """
-    if not path.exists():
-        return 0
-    lines = path.read_text(encoding="utf-8").splitlines()
-    kept: list[str] = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            if number == len(lines):
-                warnings.warn(
-                    f"{path}:{number} is a torn line from a crash; dropped",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                continue
-            raise ValueError(f"{path}:{number} is not valid JSON; the file is damaged") from None
-        if row.get("step", 0) <= step and not row.get("done"):
-            kept.append(line)
-    tmp = path.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
-    os.replace(tmp, path)
-    return len(kept)

@@ -188,14 +188,10 @@ class ClipRenderer:
         return path
 
     def render_pair(
-        self, first: Segment, second: Segment, directory: Path, stem: str
+        self, first: Segment, second: Segment, paths: tuple[Path, Path]
     ) -> tuple[Path, Path]:
-        """Write a query's clips: ``{stem}_a.mp4`` (left) and ``{stem}_b.mp4`` (right)."""
-        directory = Path(directory)
-        return (
-            self.write_mp4(first, directory / f"{stem}_a.mp4"),
-            self.write_mp4(second, directory / f"{stem}_b.mp4"),
-        )
+        """Write a query's two clips, the left (``first``) and the right, to ``paths``."""
+        return self.write_mp4(first, paths[0]), self.write_mp4(second, paths[1])
 
     def close(self) -> None:
         """Free the OpenGL context (also done when the renderer is garbage collected)."""

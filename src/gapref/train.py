@@ -10,7 +10,6 @@ evaluate the deterministic policy on the true reward
 from __future__ import annotations
 
 import fcntl
-import json
 import math
 import os
 import secrets
@@ -41,17 +40,27 @@ from gapref.config import (
     to_json,
 )
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
-from gapref.experiments.report import write_report
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.learn.discriminator import Discriminator, DiscriminatorConfig
 from gapref.learn.reward_model import RewardModel, RewardModelConfig
 from gapref.learn.sac import SAC, LabeledStates, SACConfig
-from gapref.metrics import MetricsLogger, check_finite, truncate_metrics
+from gapref.metrics import (
+    DONE,
+    EVAL_LENGTH,
+    EVAL_MEAN,
+    EVAL_STD,
+    STEPS_PER_SECOND,
+    TRUE_RETURN_MEAN,
+    WALL_SECONDS,
+    MetricsLogger,
+    check_finite,
+)
 from gapref.replay import ReplayBuffer, labeled_states
+from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, make_teacher
-from gapref.teachers.web import WebTeacher, write_status
+from gapref.teachers.web import WebTeacher
 
 
 class StopRequest:
@@ -84,7 +93,6 @@ class RunSummary:
     """What a finished run reports back."""
 
     run_dir: Path
-    report: Path
     final_return: float
     labels: dict[str, int]
     human_seconds: float
@@ -123,7 +131,7 @@ def start_labeling_page(
         out, cfg.host, cfg.port, token, task_of(cfg), cfg.allow_remote, store=store
     )
     console.print(f"Label at {page_url(cfg.host, cfg.port, token)}")
-    write_status(out, phase="training", env_step=0, steps=cfg.steps)
+    RunDir(out).write_status(phase="training", env_step=0, steps=cfg.steps)
     return server, thread
 
 
@@ -136,6 +144,9 @@ def sac_config(cfg: TrainConfig) -> SACConfig:
         gamma=cfg.gamma,
         tau=cfg.tau,
         lr=cfg.lr,
+        critic_lr=cfg.critic_lr,
+        init_alpha=cfg.init_alpha,
+        autotune_alpha=cfg.autotune_alpha,
         batch_size=cfg.batch_size,
     )
 
@@ -162,9 +173,9 @@ def evaluate(
         returns.append(total)
         lengths.append(length)
     return {
-        "eval/return_mean": float(np.mean(returns)),
-        "eval/return_std": float(np.std(returns)),
-        "eval/length_mean": float(np.mean(lengths)),
+        EVAL_MEAN: float(np.mean(returns)),
+        EVAL_STD: float(np.std(returns)),
+        EVAL_LENGTH: float(np.mean(lengths)),
     }
 
 
@@ -195,7 +206,7 @@ def exclusive(out: Path) -> Iterator[None]:
     instead. The lock is the kernel's (``flock``), so a killed process never leaves it held.
     """
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "run.lock").open("a+", encoding="utf-8") as lock:
+    with RunDir(out).lock.open("a+", encoding="utf-8") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -230,12 +241,11 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     started = time.monotonic()
     schedule = resolve_schedule(cfg)
     out = run_dir(cfg)
-    ckpt_dir = out / "checkpoints"
+    rundir = RunDir(out)
+    ckpt_dir = rundir.checkpoints
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
-        (out / "config.json").write_text(
-            json.dumps(to_json(cfg) | {"schedule": to_json(schedule)}, indent=2) + "\n"
-        )
+        rundir.write_config(to_json(cfg) | {"schedule": to_json(schedule)})
     rng = np.random.default_rng(cfg.seed)
 
     envs = make_vec_env(cfg.env, cfg.num_envs)
@@ -250,7 +260,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
 
     sac = SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), jax.random.key(cfg.seed))
     buffer = ReplayBuffer(capacity, n, obs_dim, act_dim, state_dim)
-    store = PreferenceStore(out / "prefs.sqlite")
+    store = PreferenceStore(rundir.prefs)
     feedback: FeedbackLoop | None = None
     reward_model: RewardModel | None = None
     stop = StopRequest()
@@ -358,8 +368,10 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 feedback.load_state_dict(state["feedback"])  # type: ignore[arg-type]
             rng.bit_generator.state = state["rng"]
             console.print(f"resuming {out} from step {state['step']} ({path.name})")
-        truncate_metrics(out / "metrics.jsonl", counters["vstep"] * n)
-    logger = MetricsLogger(out, purge_step=counters["vstep"] * n if resume else None)
+        rundir.truncate_metrics(counters["vstep"] * n)
+    logger = MetricsLogger(
+        rundir.metrics, rundir.tensorboard, purge_step=counters["vstep"] * n if resume else None
+    )
     if resume and feedback is not None:
         # Answer the queries left pending; refit if the store got ahead of the checkpoint.
         caught_up = feedback.catch_up()
@@ -453,7 +465,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 progress.update(task, phase="eval")
                 ev = evaluate(sac, eval_env, cfg.eval_episodes, seed=10_000 + step)
                 logger.log(step, ev)
-                last_eval = ev["eval/return_mean"]
+                last_eval = ev[EVAL_MEAN]
                 if cfg.progress and not console.is_terminal:
                     # No live bar in a log file: one plain line per evaluation instead.
                     console.print(
@@ -468,14 +480,14 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 now = time.monotonic()
                 sps = (step - tick_step) / max(now - tick, 1e-9)
                 tick, tick_step = now, step
-                row: dict[str, float | int | bool] = {"rollout/steps_per_second": sps}
+                row: dict[str, float | int | bool] = {STEPS_PER_SECOND: sps}
                 if recent_returns:
-                    row["rollout/true_return_mean"] = float(np.mean(recent_returns[-20:]))
+                    row[TRUE_RETURN_MEAN] = float(np.mean(recent_returns[-20:]))
                 row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
                 check_finite(row, step)
                 logger.log(step, row)
                 if page is not None:
-                    write_status(out, phase="training", env_step=step, steps=cfg.steps)
+                    rundir.write_status(phase="training", env_step=step, steps=cfg.steps)
                 counters["next_log"] += cfg.log_every
                 progress.update(task, sps=sps)
             if vstep % 16 == 0 or vstep == total_vsteps - 1:  # the bar costs ~20 µs a call
@@ -498,20 +510,18 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     counts = store.label_counts()
     human_seconds = store.human_seconds()
     if page is not None:
-        write_status(out, phase="finished", env_step=step, steps=cfg.steps, needed=0)
+        rundir.write_status(phase="finished", env_step=step, steps=cfg.steps, needed=0)
         from gapref.web.app import stop as stop_page
 
         stop_page(*page)  # before the store closes: no answer in flight meets a closed store
     store.close()
     wall = time.monotonic() - started
-    logger.log(step, {"done": True, "wall_seconds": wall})
+    logger.log(step, {DONE: True, WALL_SECONDS: wall})
     logger.close()
     envs.close()
     eval_env.close()
-    report = write_report(out)
     return RunSummary(
         run_dir=out,
-        report=report,
         final_return=last_eval,
         labels={k: v for k, v in counts.items() if v},
         human_seconds=human_seconds,
@@ -525,7 +535,7 @@ def load_policy(run: Path, name: str = "final") -> SAC:
     Raises:
         CheckpointError: one sentence, for a checkpoint of another gapref (the torch one).
     """
-    state = checkpoint.read(run / "checkpoints" / f"{name}{checkpoint.SUFFIX}")
+    state = checkpoint.read(RunDir(run).checkpoint(name, checkpoint.SUFFIX))
     sac = SAC(
         state["obs_dim"],
         state["act_low"],

@@ -17,18 +17,9 @@ from typing import Any
 import numpy as np
 
 from gapref.config import METHODS
-from gapref.experiments.report import (
-    EVAL_MEAN,
-    GAN_HUMAN_ASKED,
-    GAN_ORACLE_ACCURACY,
-    HUMAN_SECONDS,
-    _label_counts,
-    _new_figure,
-    _save,
-    _table,
-    read_metrics,
-    series,
-)
+from gapref.experiments.report import _label_counts, _new_figure, _save, _table, series
+from gapref.metrics import DONE, EVAL_MEAN, GAN_HUMAN_ASKED, GAN_ORACLE_ACCURACY, HUMAN_SECONDS
+from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
 
 #: Evaluations averaged into a run's final true return: one evaluation of 5 episodes is
@@ -93,11 +84,11 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         and ``done`` (the run logged its final ``done`` row).
 
     Raises:
-        FileNotFoundError, ValueError: as :func:`read_metrics`.
+        FileNotFoundError, ValueError: as :func:`gapref.rundir.read_metrics`.
     """
     if window <= 0:
         raise ValueError(f"The final-return window must be a positive integer, got {window}.")
-    rows = read_metrics(Path(run_dir) / "metrics.jsonl")
+    rows = RunDir(run_dir).read_metrics()
     _, returns = series(rows, EVAL_MEAN)
     _, counts = _label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
@@ -109,7 +100,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         "human_labels": sum(counts[source] for source in HUMAN_SOURCES),
         "discriminator_labels": counts["discriminator"],
         "human_hours": float(human_seconds[-1]) / 3600 if len(human_seconds) else 0.0,
-        "done": any(row.get("done") is True for row in rows),
+        "done": any(row.get(DONE) is True for row in rows),
     }
 
 
@@ -241,7 +232,7 @@ def on_common_grid(
 def _method_curves(
     seeds: Mapping[int, Path], key: str
 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[dict[str, Any]]]]:
-    rows = [read_metrics(path / "metrics.jsonl") for path in seeds.values()]
+    rows = [RunDir(path).read_metrics() for path in seeds.values()]
     return [series(r, key) for r in rows], rows
 
 

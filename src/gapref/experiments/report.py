@@ -20,23 +20,25 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from gapref.metrics import (
+    EVAL_MEAN,
+    EVAL_STD,
+    FEEDBACK_ROUND,
+    GAN_AUDIT_AGREEMENT,
+    GAN_FINETUNE,
+    GAN_FLAGGED,
+    GAN_HUMAN_ASKED,
+    GAN_ORACLE_ACCURACY,
+    GAN_PREFIX,
+    HUMAN_SECONDS,
+    LABELS_TOTAL,
+    ORACLE_ACCURACY,
+    VAL_ACCURACY,
+    WALL_SECONDS,
+)
+from gapref.rundir import FLAGGED_LABELS, RunDir
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
-# Keys of metrics.jsonl that the report reads (the trainer writes them; see DESIGN.md).
-EVAL_MEAN = "eval/return_mean"
-EVAL_STD = "eval/return_std"
-LABELS_TOTAL = "feedback/labels_total"
-HUMAN_SECONDS = "feedback/human_seconds"
-ORACLE_ACCURACY = "reward/oracle_accuracy"
-VAL_ACCURACY = "reward/val_accuracy"
-# GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
-GAN_PREFIX = "gan/"
-GAN_ORACLE_ACCURACY = "gan/oracle_accuracy"  # the paper's "GAN-test" (Fig. 3)
-GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
-GAN_HUMAN_ASKED = "gan/human_asked"
-GAN_FINETUNE = "gan/finetune"
-GAN_FLAGGED = "gan/flagged_human_labels"
-FLAGGED_LABELS_FILE = "flagged_labels.json"
 _FLAGGED_SHOWN = 10
 
 _FIGSIZE = (7.0, 4.0)
@@ -46,76 +48,6 @@ _DPI = 120
 # --------------------------------------------------------------------------------------
 # Reading a run
 # --------------------------------------------------------------------------------------
-
-
-def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """Read ``metrics.jsonl``: one JSON object per line, in the order they were logged.
-
-    Blank lines are skipped. A last line that is not valid JSON is what a crash in the
-    middle of a write leaves behind; it is dropped with a warning so that the rows before it
-    can still be plotted. A bad line anywhere else means the file is damaged, not torn, and
-    raises.
-
-    Args:
-        path: the ``metrics.jsonl`` file.
-
-    Returns:
-        The rows, each a dict with at least an integer ``step``.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        ValueError: if a line other than the last is not JSON, or any line is not a JSON
-            object with an integer ``step``; the message names the file and line number.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"No metrics file at {path}; a run directory holds metrics.jsonl.")
-    # Number the non-blank lines by their real line numbers so messages point into the file.
-    numbered = [
-        (lineno, line)
-        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1)
-        if line.strip()
-    ]
-    rows: list[dict[str, Any]] = []
-    for index, (lineno, line) in enumerate(numbered):
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as err:
-            if index == len(numbered) - 1:
-                warnings.warn(
-                    f"{path}:{lineno}: dropping the torn last line (a crash mid-write?): {err}",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                break
-            raise ValueError(f"{path}:{lineno}: line is not valid JSON ({err}).") from err
-        if not isinstance(row, dict):
-            raise ValueError(f"{path}:{lineno}: expected a JSON object, got {type(row).__name__}.")
-        # bool is an int subclass; a step of ``true`` is a bug in the writer, not a step.
-        step = row.get("step")
-        if not isinstance(step, int) or isinstance(step, bool):
-            raise ValueError(f"{path}:{lineno}: row has no integer 'step' (got {step!r}).")
-        rows.append(row)
-    return rows
-
-
-def read_config(path: Path) -> dict[str, Any]:
-    """Read a run's ``config.json``, which must hold a JSON object.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file is not a JSON object.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"No config file at {path}; a run directory holds config.json.")
-    try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: config is not valid JSON ({err}).") from err
-    if not isinstance(config, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(config).__name__}.")
-    return config
 
 
 def series(rows: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -461,7 +393,7 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
     summary.append(
         ("Labels: total", f"{int(total if total is not None else sum(counts.values())):,}")
     )
-    rounds = feedback.get("feedback/round")
+    rounds = feedback.get(FEEDBACK_ROUND)
     if rounds is not None:
         summary.append(("Feedback rounds", f"{int(rounds)}"))
 
@@ -476,7 +408,7 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
             )
         )
 
-    _, wall = series(rows, "wall_seconds")
+    _, wall = series(rows, WALL_SECONDS)
     _, times = series(rows, "time")
     if len(wall):
         summary.append(("Wall time", format_duration(float(wall[-1]))))
@@ -492,40 +424,6 @@ def has_gan_data(rows: Iterable[Mapping[str, Any]]) -> bool:
         for row in rows
         for key, value in row.items()
     )
-
-
-def read_flagged_labels(path: Path) -> list[dict[str, Any]]:
-    """Read ``flagged_labels.json``: the human labels the discriminator confidently contradicts.
-
-    The file is a JSON list of objects ``{"query_id": int, "label": float, "discriminator":
-    float, "source": str}``: the person's label and the calibrated discriminator's
-    probability that the first segment is preferred.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file is not such a list; the message names the file and entry.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"No flagged-labels file at {path}.")
-    try:
-        flagged = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: flagged labels are not valid JSON ({err}).") from err
-    if not isinstance(flagged, list):
-        raise ValueError(f"{path}: expected a JSON list, got {type(flagged).__name__}.")
-    for index, entry in enumerate(flagged):
-        ok = isinstance(entry, dict) and isinstance(entry.get("query_id"), int)
-        ok = ok and all(
-            isinstance(entry.get(key), (int, float)) and not isinstance(entry.get(key), bool)
-            for key in ("label", "discriminator")
-        )
-        if not ok:
-            raise ValueError(
-                f"{path}: entry {index} is {entry!r}; expected an object with an integer "
-                "'query_id' and numbers 'label' and 'discriminator'."
-            )
-    return flagged
 
 
 def _percent(part: float, whole: float) -> str:
@@ -576,15 +474,15 @@ def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
 
 def _flagged_lines(run_dir: Path) -> list[str]:
     """The flagged-labels table (the most confident contradictions first), or a note."""
-    path = run_dir / FLAGGED_LABELS_FILE
-    if not path.is_file():
+    run = RunDir(run_dir)
+    if not run.flagged_labels.is_file():
         return []
     try:
-        flagged = read_flagged_labels(path)
+        flagged = run.read_flagged_labels()
     except ValueError as err:
         # A damaged side file must not cost the run its report; say so in the report.
         warnings.warn(str(err), RuntimeWarning, stacklevel=3)
-        return [f"`{FLAGGED_LABELS_FILE}` could not be read: {err}", ""]
+        return [f"`{FLAGGED_LABELS}` could not be read: {err}", ""]
     if not flagged:
         return []
     shown = sorted(flagged, key=lambda e: -abs(float(e["label"]) - float(e["discriminator"])))
@@ -595,7 +493,7 @@ def _flagged_lines(run_dir: Path) -> list[str]:
     ]
     count = f"{len(flagged):,} human label" + (" is" if len(flagged) == 1 else "s are")
     which = (
-        f"the {len(shown)} most confident are shown, all are in `{FLAGGED_LABELS_FILE}`"
+        f"the {len(shown)} most confident are shown, all are in `{FLAGGED_LABELS}`"
         if len(shown) < len(flagged)
         else "all are shown"
     )
@@ -640,20 +538,21 @@ def write_report(run_dir: Path) -> Path:
         FileNotFoundError: if ``run_dir`` lacks ``config.json`` or ``metrics.jsonl``.
         ValueError: if either file is malformed (see :func:`read_metrics`).
     """
-    run_dir = Path(run_dir)
-    config = read_config(run_dir / "config.json")
-    rows = read_metrics(run_dir / "metrics.jsonl")
+    run = RunDir(run_dir)
+    run_dir = run.path
+    config = run.read_config()
+    rows = run.read_metrics()
     env = str(config.get("env", "unknown env"))
     method = str(config.get("method", "unknown method"))
     seed = config.get("seed")
     name = f"{env} — {method}" + (f" (seed {seed})" if seed is not None else "")
 
-    curve = plot_learning_curve(rows, run_dir / "learning_curve.png", name)
-    accuracy = plot_reward_accuracy(rows, run_dir / "reward_accuracy.png", name)
+    curve = plot_learning_curve(rows, run.file("learning_curve.png"), name)
+    accuracy = plot_reward_accuracy(rows, run.file("reward_accuracy.png"), name)
     if accuracy is None:
         # A stale plot from an earlier report of this directory would contradict this one.
-        (run_dir / "reward_accuracy.png").unlink(missing_ok=True)
-    gan_test = plot_gan_test(rows, run_dir / "gan_test.png", name)
+        run.file("reward_accuracy.png").unlink(missing_ok=True)
+    gan_test = plot_gan_test(rows, run.file("gan_test.png"), name)
 
     lines = [f"# {name}", "", f"Run directory: `{run_dir.name}`, {len(rows)} metric rows.", ""]
     if not any(row.get(EVAL_MEAN) is not None for row in rows):
@@ -667,6 +566,6 @@ def write_report(run_dir: Path) -> Path:
     flat = _flatten(config)
     lines += ["## Config", "", *_table(("key", "value"), list(flat.items())), ""]
 
-    report = run_dir / "report.md"
+    report = run.report
     report.write_text("\n".join(lines), encoding="utf-8")
     return report

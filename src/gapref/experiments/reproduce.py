@@ -9,7 +9,6 @@ same command can be run again until the grid is complete.
 from __future__ import annotations
 
 import concurrent.futures
-import json
 import multiprocessing
 import os
 import signal
@@ -39,6 +38,8 @@ from gapref.config import (
     validate_train,
 )
 from gapref.experiments.aggregate import find_cells, write_outputs
+from gapref.metrics import DONE
+from gapref.rundir import RunDir, read_config
 
 
 @dataclass(frozen=True)
@@ -150,12 +151,12 @@ def _check_saved(cell: TrainConfig, compared: set[str]) -> None:
     in one of ``compared``: the fields the grid's command sets (env, method, seed, steps and
     every --extra). A field left at its default is not compared: a partial cell resumes
     with its saved config, so a default changed by a newer gapref cannot alter it."""
-    saved_path = run_dir(cell) / "config.json"
+    saved_path = RunDir(run_dir(cell)).config
     if not saved_path.is_file():
         return
     try:
-        saved = json.loads(saved_path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+        saved = read_config(saved_path)
+    except (OSError, ValueError) as err:
         raise ConfigError(f"{saved_path} is unreadable ({err}); move that cell away.") from None
     wanted = to_json(cell)
     for key, value in wanted.items():
@@ -199,36 +200,17 @@ def cell_name(cell: TrainConfig) -> str:
     return f"{cell.env}/{cell.method}/s{cell.seed}"
 
 
-def last_row(metrics: Path) -> dict[str, Any] | None:
-    """The last complete row of a ``metrics.jsonl``, read from its tail (cheap on big files)."""
-    try:
-        with metrics.open("rb") as file:
-            file.seek(0, os.SEEK_END)
-            file.seek(max(0, file.tell() - 8192))
-            tail = file.read().decode("utf-8", errors="replace")
-    except OSError:
-        return None
-    for line in reversed(tail.splitlines()):
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a torn last line, or the cut-off first line of the tail
-        if isinstance(row, dict):
-            return row
-    return None
-
-
 CellState = Literal["done", "partial", "new"]
 
 
 def cell_state(cell: TrainConfig) -> CellState:
     """done: the run logged its final row; partial: it started and did not; new: not started."""
-    out = run_dir(cell)
-    row = last_row(out / "metrics.jsonl")
-    if row is not None and row.get("done") is True:
+    out = RunDir(run_dir(cell))
+    row = out.last_metrics_row()
+    if row is not None and row.get(DONE) is True:
         return "done"
     # train.run writes config.json before anything can be logged or checkpointed.
-    return "partial" if (out / "config.json").is_file() else "new"
+    return "partial" if out.config.is_file() else "new"
 
 
 def run_cell(cell: TrainConfig) -> str:
@@ -245,7 +227,7 @@ def run_cell(cell: TrainConfig) -> str:
         return "skipped (done)"
     out = run_dir(cell)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "console.log").open("a", encoding="utf-8") as log:
+    with RunDir(out).console_log.open("a", encoding="utf-8") as log:
         console = Console(file=log, width=100)
         try:
             if state == "partial":
@@ -428,7 +410,7 @@ def _view(total: int, done: int, running: Sequence[TrainConfig], failed: int) ->
     table.add_column("running cell")
     table.add_column("env step", justify="right")
     for cell in running:
-        row = last_row(run_dir(cell) / "metrics.jsonl")
+        row = RunDir(run_dir(cell)).last_metrics_row()
         step = int(row["step"]) if row is not None and "step" in row else 0
         table.add_row(cell_name(cell), f"{step:,} / {cell.steps:,}")
     return Group(header, table)

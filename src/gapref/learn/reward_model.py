@@ -40,6 +40,7 @@ from gapref.learn.fit import (
     to_numpy,
 )
 from gapref.learn.nets import EnsembleMLP
+from gapref.metrics import VAL_ACCURACY
 from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 RELABEL_CHUNK = 16_384
@@ -136,7 +137,7 @@ class FitResult:
         return {
             "reward/loss": self.loss,
             "reward/train_accuracy": self.train_accuracy,
-            "reward/val_accuracy": self.val_accuracy,
+            VAL_ACCURACY: self.val_accuracy,
             "reward/epochs": float(self.epochs),
             "reward/num_labels": float(self.num_labels),
         }

@@ -64,11 +64,16 @@ class SACConfig:
     tau: float = 0.005
     """Polyak step of the target critics."""
     lr: float = 3e-4
-    """Adam learning rate of actor, critics and temperature."""
+    """Adam learning rate of the actor and the temperature (and of the critics, unless
+    ``critic_lr`` is given)."""
+    critic_lr: float | None = None
+    """Adam learning rate of the critics (None: ``lr``)."""
     batch_size: int = 256
     """Transitions per gradient step."""
     init_alpha: float = 1.0
-    """Initial entropy temperature (then tuned toward the target entropy -|A|)."""
+    """Initial entropy temperature."""
+    autotune_alpha: bool = True
+    """Tune the temperature toward the target entropy -|A|; False keeps ``init_alpha`` fixed."""
     preference_weight: float = 0.5
     """Weight of the preference-shaped actor term (eq. 8) when it is switched on."""
     log_prob_floor_per_dim: float = -3.0
@@ -408,6 +413,12 @@ def _adam(spec: SACSpec) -> optax.GradientTransformation:
     return optax.adam(spec.config.lr)
 
 
+def _critic_adam(spec: SACSpec) -> optax.GradientTransformation:
+    # Adam's state does not depend on its learning rate: a checkpoint loads under either.
+    lr = spec.config.critic_lr
+    return optax.adam(spec.config.lr if lr is None else lr)
+
+
 @partial(jax.jit, static_argnums=(0,))
 def init_state(spec: SACSpec, key: jax.Array) -> SACState:
     """Fresh networks (target critics = critics), alpha = ``init_alpha``, Adam moments zero.
@@ -428,7 +439,7 @@ def init_state(spec: SACSpec, key: jax.Array) -> SACState:
         target_critic_params=jax.tree.map(jnp.copy, critic_params),
         log_alpha=log_alpha,
         actor_opt_state=adam.init(actor_params),
-        critic_opt_state=adam.init(critic_params),
+        critic_opt_state=_critic_adam(spec).init(critic_params),
         alpha_opt_state=adam.init(log_alpha),
         step=jnp.zeros((), jnp.int32),
         spec=spec,
@@ -452,7 +463,9 @@ def _update(
         critic_key,
         spec,
     )
-    updates, critic_opt_state = adam.update(grads, state.critic_opt_state, state.critic_params)
+    updates, critic_opt_state = _critic_adam(spec).update(
+        grads, state.critic_opt_state, state.critic_params
+    )
     critic_params = optax.apply_updates(state.critic_params, updates)
 
     # Actor: against the just-updated critics, plus the eq. 8 term when labels are given.
@@ -472,12 +485,15 @@ def _update(
     updates, actor_opt_state = adam.update(grads, state.actor_opt_state, state.actor_params)
     actor_params = optax.apply_updates(state.actor_params, updates)
 
-    # Temperature: toward the target entropy -|A|, on the entropy the actor step measured.
+    # Temperature: toward the target entropy -|A|, on the entropy the actor step measured
+    # (held at init_alpha when it is not tuned).
     grad, alpha_metrics = jax.grad(alpha_loss, has_aux=True)(
         state.log_alpha, actor_metrics["entropy"], spec.target_entropy
     )
-    updates, alpha_opt_state = adam.update(grad, state.alpha_opt_state, state.log_alpha)
-    log_alpha = optax.apply_updates(state.log_alpha, updates)
+    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+    if spec.config.autotune_alpha:
+        updates, alpha_opt_state = adam.update(grad, alpha_opt_state, log_alpha)
+        log_alpha = optax.apply_updates(log_alpha, updates)
 
     target_critic_params = optax.incremental_update(
         critic_params, state.target_critic_params, spec.config.tau

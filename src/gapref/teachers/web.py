@@ -8,8 +8,6 @@ arrives. Answers arriving are used at once; Ctrl-C keeps every stored answer.
 
 from __future__ import annotations
 
-import json
-import os
 import queue
 import threading
 import time
@@ -19,15 +17,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
 from gapref.types import Label, Segment
-
-
-def write_status(run_dir: Path, **status: object) -> None:
-    """Tell the page what training is doing (``RUN/status.json``, replaced atomically)."""
-    tmp = run_dir / ".status.json.tmp"
-    tmp.write_text(json.dumps(status))
-    os.replace(tmp, run_dir / "status.json")
 
 
 class WebTeacher:
@@ -45,8 +37,7 @@ class WebTeacher:
         should_stop: Callable[[], bool] = lambda: False,
     ) -> None:
         self.env_id = env_id
-        self.run_dir = run_dir
-        self.clips = run_dir / "clips"
+        self.run_dir = RunDir(run_dir)
         self.store = store
         self.console = console or Console(stderr=True)
         self.poll_seconds = poll_seconds
@@ -61,14 +52,14 @@ class WebTeacher:
         The person can answer the first query while the next ones render (the page waits for
         a query's clips to exist). Clips go to ``RUN/clips/<id>_a.mp4`` and ``<id>_b.mp4``.
         """
-        self.clips.mkdir(parents=True, exist_ok=True)
+        self.run_dir.clips.mkdir(parents=True, exist_ok=True)
         if self._worker is None:
             self._worker = threading.Thread(
                 target=self._render_loop, daemon=True, name="gapref-clips"
             )
             self._worker.start()
         for query_id, (first, second) in zip(query_ids, pairs, strict=True):
-            if not (self.clips / f"{query_id}_b.mp4").exists():
+            if not self.run_dir.clip(query_id, "b").exists():
                 self._jobs.put((query_id, first, second))
 
     def _render_loop(self) -> None:
@@ -81,7 +72,8 @@ class WebTeacher:
             renderer = ClipRenderer(self.env_id, multisamples=0)
             while True:
                 query_id, first, second = self._jobs.get()
-                renderer.render_pair(first, second, self.clips, str(query_id))
+                clips = (self.run_dir.clip(query_id, "a"), self.run_dir.clip(query_id, "b"))
+                renderer.render_pair(first, second, clips)
         except BaseException as err:  # surfaced by wait(), which would otherwise hang
             self.render_error = err
 
@@ -98,8 +90,8 @@ class WebTeacher:
             task = progress.add_task("labels", total=total)
             while True:
                 answered = self.store.active_labels(query_ids)
-                write_status(
-                    self.run_dir, phase="waiting for labels", needed=total - len(answered), **status
+                self.run_dir.write_status(
+                    phase="waiting for labels", needed=total - len(answered), **status
                 )
                 progress.update(task, completed=len(answered))
                 if len(answered) == total:
@@ -111,5 +103,5 @@ class WebTeacher:
                         f"clips for the labeling page could not be rendered: {self.render_error}"
                     ) from self.render_error
                 time.sleep(self.poll_seconds)
-        write_status(self.run_dir, phase="training", needed=0, **status)
+        self.run_dir.write_status(phase="training", needed=0, **status)
         return [answered[q] for q in query_ids]

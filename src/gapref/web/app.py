@@ -17,7 +17,6 @@ its own URL and sends it on each call.
 from __future__ import annotations
 
 import contextlib
-import json
 import secrets
 import threading
 import time
@@ -36,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
 from gapref.config import is_loopback
+from gapref.rundir import RunDir
 from gapref.store import MAX_LABELER_CHARS, PreferenceStore, UndoRefused
 from gapref.types import Label
 
@@ -134,15 +134,6 @@ def validation_sentence(errors: Sequence[Any], path: str) -> str:
     return f"{field}: {_shown(error.get('input'))} is not accepted; use {_ACCEPTED[field]}."
 
 
-def read_status(run_dir: Path) -> dict[str, Any]:
-    """``RUN/status.json`` as a dict; ``{}`` when it is missing or not a JSON object yet."""
-    try:
-        status = json.loads((run_dir / "status.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    return status if isinstance(status, dict) else {}
-
-
 def _token_matches(given: str, token: str) -> bool:
     # Bytes, because compare_digest refuses str with non-ASCII characters.
     return secrets.compare_digest(given.encode(), token.encode())
@@ -169,10 +160,10 @@ def create_app(
         )
     if not token:
         raise ValueError("the token is empty; pass a token (or None to serve() for a new one).")
+    rundir = RunDir(run_dir)
     owns_store = store is None
     if store is None:
-        store = PreferenceStore(run_dir / "prefs.sqlite")
-    clips = run_dir / "clips"
+        store = PreferenceStore(rundir.prefs)
 
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -221,9 +212,7 @@ def create_app(
             {"detail": validation_sentence(exc.errors(), request.url.path)}, status_code=422
         )
 
-    def clip_path(query_id: int, side: str) -> Path:
-        # Built from an int and one of two letters: nothing the client sends names a file.
-        return clips / f"{int(query_id)}_{'a' if side == 'a' else 'b'}.mp4"
+    clip_path = rundir.clip
 
     def unknown_query(query_id: int) -> HTTPException:
         return HTTPException(
@@ -236,7 +225,7 @@ def create_app(
             "pending": len(store.pending("human")),
             "answered": store.label_counts()["human"],
             "human_seconds": store.human_seconds(),
-            "status": read_status(run_dir),
+            "status": rundir.read_status(),
         }
 
     # Plain `def` endpoints: FastAPI runs them in its thread pool, so a store commit (an fsync)
