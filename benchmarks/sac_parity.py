@@ -7,7 +7,12 @@ gradient step per env step, and evaluates the deterministic policy over 5 episod
 "SAC with these settings learns this slowly here": the first is a bug, the second a choice
 of defaults. The two sides run one after the other in this process, each on one XLA thread.
 
+``--algo crossq`` compares the CrossQ critics instead (batch-renormalised, no target networks;
+each side with its CrossQ defaults: lr 1e-3, Adam b1 0.5, an actor step every 3rd update), at
+``--critic-width`` units per layer (CrossQ's paper: 2048; 256 is SAC's cost on a CPU).
+
     python benchmarks/sac_parity.py --env Hopper-v5 --steps 60000 --seed 0
+    python benchmarks/sac_parity.py --algo crossq --sides sbx --steps 100000
 """
 
 from __future__ import annotations
@@ -44,15 +49,17 @@ def evaluate(predict, env_id: str, seed: int) -> float:  # type: ignore[no-untyp
     return float(np.mean(returns))
 
 
-def run_sbx(env_id: str, steps: int, seed: int, learning_starts: int, every: int) -> dict:
-    from sbx import SAC
+def run_sbx(args: argparse.Namespace) -> dict:
+    from sbx import SAC, CrossQ
 
-    model = SAC(
+    env_id, steps, every = args.env, args.steps, args.eval_every
+    width = [args.critic_width] * 2
+    model = (CrossQ if args.algo == "crossq" else SAC)(
         "MlpPolicy",
         gym.make(env_id),
-        seed=seed,
-        learning_starts=learning_starts,
-        policy_kwargs={"net_arch": [256, 256]},
+        seed=args.seed,
+        learning_starts=args.learning_starts,
+        policy_kwargs={"net_arch": {"pi": [256, 256], "qf": width}},
         verbose=0,
     )
     curve, start = [], time.monotonic()
@@ -64,22 +71,26 @@ def run_sbx(env_id: str, steps: int, seed: int, learning_starts: int, every: int
     return {"curve": curve, "wall_seconds": time.monotonic() - start}
 
 
-def run_gapref(env_id: str, steps: int, seed: int, learning_starts: int, every: int) -> dict:
+def run_gapref(args: argparse.Namespace) -> dict:
     from gapref.config import TrainConfig
     from gapref.train import run
 
+    crossq = {"learner": "crossq", "lr": 1e-3} if args.algo == "crossq" else {}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrainConfig(
-            env=env_id,
+            env=args.env,
             method="real-reward",
-            steps=steps,
-            seed=seed,
+            steps=args.steps,
+            seed=args.seed,
             out=Path(tmp) / "run",
             num_envs=1,
-            learning_starts=learning_starts,
-            eval_every=every,
+            learning_starts=args.learning_starts,
+            eval_every=args.eval_every,
             eval_episodes=EPISODES,
+            actor_hidden=(256, 256),
+            critic_hidden=(args.critic_width, args.critic_width),
             progress=False,
+            **crossq,  # type: ignore[arg-type]
         )
         start = time.monotonic()
         run(cfg)
@@ -98,15 +109,27 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learning-starts", type=int, default=5_000)
     parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--algo", choices=("sac", "crossq"), default="sac")
+    parser.add_argument("--critic-width", type=int, default=256)
+    parser.add_argument(
+        "--sides", default="gapref,sbx", help="comma-separated, of gapref and sbx, run in order"
+    )
     args = parser.parse_args()
-    sides = {}
-    for name, fn in (("gapref", run_gapref), ("sbx", run_sbx)):
-        sides[name] = fn(args.env, args.steps, args.seed, args.learning_starts, args.eval_every)
+    runners = {"gapref": run_gapref, "sbx": run_sbx}
+    names = [name.strip() for name in args.sides.split(",") if name.strip()]
+    unknown = [name for name in names if name not in runners]
+    if unknown or not names:
+        parser.error(f"--sides {args.sides!r}: give some of {', '.join(runners)}")
+    sides = {name: runners[name](args) for name in names}
     final = {name: side["curve"][-1][1] for name, side in sides.items()}
-    path = save(f"sac_parity_{args.env}_{args.steps}_s{args.seed}", vars(args) | sides)
+    tag = "" if args.algo == "sac" else f"_{args.algo}{args.critic_width}"
+    path = save(
+        f"sac_parity{tag}_{args.env}_{args.steps}_s{args.seed}_{'+'.join(names)}",
+        vars(args) | sides,
+    )
     print(f"wrote {path}")
-    print(f"final_return_gapref={final['gapref']:.1f}")
-    print(f"final_return_sbx={final['sbx']:.1f}")
+    for name, value in final.items():
+        print(f"final_return_{name}={value:.1f}")
 
 
 if __name__ == "__main__":

@@ -162,6 +162,23 @@ NETS: dict[str, NetSizes] = {
     "paper": NetSizes(actor=(64, 64), critic=(64,), reward=(64, 64), discriminator=(64, 64)),
 }
 
+@dataclass(frozen=True)
+class Learner:
+    """An actor-critic: the SAC settings it brings (``learn.sac.SACConfig`` fields)."""
+
+    lr: float
+    crossq: bool = False
+    policy_delay: int = 1
+    adam_b1: float = 0.9
+
+
+LEARNERS: dict[str, Learner] = {
+    # Twin critics with Polyak-averaged targets (Haarnoja et al. 2018), SB3's and CleanRL's rate.
+    "sac": Learner(lr=3e-4),
+    # Batch-renormalised critics without targets (Bhatt et al. 2024), SBX's CrossQ settings.
+    "crossq": Learner(lr=1e-3, crossq=True, policy_delay=3, adam_b1=0.5),
+}
+
 TEACHER_NAMES = ("oracle", "simulated_human", "web")
 QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
 ACTOR_OBJECTIVES = ("sac", "preference")
@@ -301,9 +318,12 @@ class TrainConfig:
     # --- SAC ---
     batch_size: int = 256
     """SAC minibatch size."""
-    lr: float = 3e-4
-    """SAC learning rate of the actor and the temperature, and of the critics unless
-    --critic-lr is given (the paper's)."""
+    learner: str = "sac"
+    """The actor-critic: sac (twin critics, target networks) or crossq (batch-renormalised
+    critics, no targets, an actor step every 3rd critic step; Bhatt et al. 2024)."""
+    lr: float | None = None
+    """Learning rate of the actor and the temperature, and of the critics unless --critic-lr
+    is given (default: the learner's, sac 3e-4 (the paper's), crossq 1e-3)."""
     critic_lr: float | None = None
     """SAC learning rate of the critics (default: --lr)."""
     init_alpha: float = 1.0
@@ -555,6 +575,8 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
     if not 0.0 < cfg.tau <= 1.0:
         raise ConfigError(f"--tau {cfg.tau} is not accepted; it must lie in (0, 1].")
+    if cfg.learner not in LEARNERS:
+        raise ConfigError(f"--learner {cfg.learner!r} is unknown; accepted: {_names(LEARNERS)}.")
     if cfg.nets not in NETS:
         raise ConfigError(f"--nets {cfg.nets!r} is unknown; accepted: {_names(NETS)}.")
     for flag, sizes in {

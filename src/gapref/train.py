@@ -30,6 +30,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from gapref import checkpoint
 from gapref.config import (
+    LEARNERS,
     ConfigError,
     Schedule,
     TrainConfig,
@@ -137,13 +138,17 @@ def start_labeling_page(
 
 def sac_config(cfg: TrainConfig) -> SACConfig:
     sizes = net_sizes(cfg)
+    learner = LEARNERS[cfg.learner]
     return SACConfig(
         preference_weight=cfg.preference_weight,
         actor_hidden=sizes.actor,
         critic_hidden=sizes.critic,
         gamma=cfg.gamma,
         tau=cfg.tau,
-        lr=cfg.lr,
+        lr=learner.lr if cfg.lr is None else cfg.lr,
+        crossq=learner.crossq,
+        policy_delay=learner.policy_delay,
+        adam_b1=learner.adam_b1,
         critic_lr=cfg.critic_lr,
         init_alpha=cfg.init_alpha,
         autotune_alpha=cfg.autotune_alpha,
@@ -439,7 +444,9 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 absorbing_reward,
                 intrinsic=(step < pretrain_end) if pretrain_end else None,
             )
-            if updates:
+            # The last call that moved the actor (with a policy delay, some calls move only
+            # the critics).
+            if updates and float(metrics["actor_updates"]) > 0:
                 sac_metrics = metrics
             episode_return += true_reward
             for i in np.flatnonzero(done):

@@ -94,3 +94,86 @@ class EnsembleMLP(nn.Module):
             axis_size=self.n,
         )
         return members(tuple(self.hidden), self.out_dim, name="members")(x)
+
+
+class BatchRenorm(nn.Module):
+    """Batch renormalisation (Ioffe 2017) over the batch axis of ``x`` ``[B, F]``.
+
+    In training (``train=True``) a batch is normalised by its own statistics, corrected toward
+    the running ones by ``r`` (clipped to ``[1/r_max, r_max]``) and ``d`` (to ``±d_max``) once
+    ``warmup`` training calls have passed, and the running mean and variance move by
+    ``1 - momentum``. Before then it is plain batch normalisation. Outside training the
+    running statistics normalise. CrossQ's critics (Bhatt et al. 2024) use it so that their
+    joint batch of (s, a) and (s', a') rows is normalised with statistics of both.
+    The running statistics live in the ``batch_stats`` collection.
+    """
+
+    momentum: float = 0.99
+    epsilon: float = 1e-3
+    warmup: int = 100_000
+    r_max: float = 3.0
+    d_max: float = 5.0
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool) -> jax.Array:
+        features = x.shape[-1]
+        mean = self.variable("batch_stats", "mean", jnp.zeros, (features,), jnp.float32)
+        var = self.variable("batch_stats", "var", jnp.ones, (features,), jnp.float32)
+        steps = self.variable("batch_stats", "steps", jnp.zeros, (), jnp.int32)
+        scale = self.param("scale", nn.initializers.ones, (features,))
+        bias = self.param("bias", nn.initializers.zeros, (features,))
+        if train and not self.is_initializing():
+            batch_mean, batch_var = x.mean(0), x.var(0)
+            batch_std = jnp.sqrt(batch_var + self.epsilon)
+            running_std = jnp.sqrt(var.value + self.epsilon)
+            r = jax.lax.stop_gradient(jnp.clip(batch_std / running_std, 1 / self.r_max, self.r_max))
+            d = jax.lax.stop_gradient(
+                jnp.clip((batch_mean - mean.value) / running_std, -self.d_max, self.d_max)
+            )
+            warm = steps.value >= self.warmup
+            normed = (x - batch_mean) / batch_std
+            normed = jnp.where(warm, normed * r + d, normed)
+            mean.value = self.momentum * mean.value + (1 - self.momentum) * batch_mean
+            var.value = self.momentum * var.value + (1 - self.momentum) * batch_var
+            steps.value = steps.value + 1
+        else:
+            normed = (x - mean.value) / jnp.sqrt(var.value + self.epsilon)
+        return normed * scale + bias
+
+
+class RenormMLP(nn.Module):
+    """CrossQ's critic body: batch renorm of the input, then Dense, ReLU, batch renorm for
+    each hidden layer, then a Dense output. ``x`` ``[B, in]`` -> ``[B, out_dim]``."""
+
+    hidden: Sequence[int]
+    out_dim: int
+    warmup: int = 100_000
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool) -> jax.Array:
+        x = BatchRenorm(warmup=self.warmup)(x, train)
+        for size in self.hidden:
+            x = BatchRenorm(warmup=self.warmup)(nn.relu(Dense(size)(x)), train)
+        return Dense(self.out_dim)(x)
+
+
+class EnsembleRenormMLP(nn.Module):
+    """``n`` independent :class:`RenormMLP` s on one shared batch ``[B, in]`` ->
+    ``[n, B, out_dim]``; each member keeps its own running statistics."""
+
+    n: int
+    hidden: Sequence[int]
+    out_dim: int
+    warmup: int = 100_000
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
+        members = nn.vmap(
+            RenormMLP,
+            variable_axes={"params": 0, "batch_stats": 0},
+            split_rngs={"params": True},
+            in_axes=(None, None),
+            out_axes=0,
+            axis_size=self.n,
+        )
+        return members(tuple(self.hidden), self.out_dim, self.warmup, name="members")(x, train)

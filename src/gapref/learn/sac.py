@@ -33,7 +33,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from gapref.learn.nets import MLP, EnsembleMLP
+from gapref.learn.nets import MLP, EnsembleMLP, EnsembleRenormMLP
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 """Soft bounds of the pre-tanh Gaussian's log-std (as CleanRL and the torch learner)."""
@@ -74,6 +74,17 @@ class SACConfig:
     """Initial entropy temperature."""
     autotune_alpha: bool = True
     """Tune the temperature toward the target entropy -|A|; False keeps ``init_alpha`` fixed."""
+    crossq: bool = False
+    """CrossQ's critics (Bhatt et al. 2024): batch renormalisation in every critic layer, no
+    target networks, and (s, a) and (s', a') rows in one joint batch so that both share its
+    statistics; the target is that forward pass's (s', a') half, held constant."""
+    renorm_warmup: int = 100_000
+    """CrossQ: training calls of a batch-renorm layer before it corrects toward its running
+    statistics (plain batch normalisation until then, as SBX's)."""
+    policy_delay: int = 1
+    """Gradient steps of the critics per step of the actor and the temperature (CrossQ: 3)."""
+    adam_b1: float = 0.9
+    """Adam's first-moment decay for the actor and the critics (CrossQ: 0.5)."""
     preference_weight: float = 0.5
     """Weight of the preference-shaped actor term (eq. 8) when it is switched on."""
     log_prob_floor_per_dim: float = -3.0
@@ -215,8 +226,11 @@ class SACSpec:
         return Actor(tuple(self.config.actor_hidden), self.act_dim)
 
     @property
-    def critic(self) -> EnsembleMLP:
-        return EnsembleMLP(N_CRITICS, tuple(self.config.critic_hidden), 1)
+    def critic(self) -> EnsembleMLP | EnsembleRenormMLP:
+        hidden = tuple(self.config.critic_hidden)
+        if self.config.crossq:
+            return EnsembleRenormMLP(N_CRITICS, hidden, 1, self.config.renorm_warmup)
+        return EnsembleMLP(N_CRITICS, hidden, 1)
 
     @property
     def target_entropy(self) -> float:
@@ -289,8 +303,16 @@ def deterministic_action(spec: SACSpec, actor_params: Params, obs: jax.Array) ->
 
 
 def q_values(spec: SACSpec, critic_params: Params, obs: jax.Array, act: jax.Array) -> jax.Array:
-    """Every critic's Q(obs, act): ``[N_CRITICS, B]``."""
-    q = cast(jax.Array, spec.critic.apply(critic_params, jnp.concatenate([obs, act], -1)))
+    """Every critic's Q(obs, act): ``[N_CRITICS, B]``.
+
+    CrossQ's critics read their running statistics here: ``critic_params`` must then hold
+    the ``batch_stats`` collection beside ``params`` (``state.critic_params |
+    state.critic_stats``)."""
+    x = jnp.concatenate([obs, act], -1)
+    if spec.config.crossq:
+        q = cast(jax.Array, spec.critic.apply(critic_params, x, train=False))
+    else:
+        q = cast(jax.Array, spec.critic.apply(critic_params, x))
     return q[..., 0]
 
 
@@ -328,6 +350,50 @@ def critic_loss(
     q = q_values(spec, critic_params, batch.obs, batch.act)  # [N_CRITICS, B]
     loss = jnp.square(q - target).mean(-1).sum()
     return loss, {"critic_loss": loss, "q_mean": q.mean(), "reward_mean": batch.reward.mean()}
+
+
+def crossq_critic_loss(
+    critic_params: Params,
+    critic_stats: Params,
+    actor_params: Params,
+    log_alpha: jax.Array,
+    batch: Batch,
+    key: jax.Array,
+    spec: SACSpec,
+) -> tuple[jax.Array, tuple[Metrics, Params]]:
+    """CrossQ's Bellman residual: :func:`critic_loss` without target networks.
+
+    (s, a) and (s', a') rows, a' ~ pi(s'), pass through the critics as one batch in training
+    mode, so batch renormalisation normalises both with the same statistics; the (s', a')
+    half's min over critics makes the target, held constant. Returns the loss and (metrics,
+    the critics' updated ``batch_stats``).
+    """
+    # a' is data here: it enters the batch statistics that the (s, a) rows are normalised by,
+    # and no gradient may reach the actor through them.
+    next_act, next_log_prob = jax.lax.stop_gradient(
+        sample_action(spec, actor_params, batch.next_obs, key)
+    )
+    rows = jnp.concatenate(
+        [
+            jnp.concatenate([batch.obs, batch.act], -1),
+            jnp.concatenate([batch.next_obs, next_act], -1),
+        ]
+    )
+    q_all, stats = spec.critic.apply(
+        critic_params | critic_stats, rows, train=True, mutable=["batch_stats"]
+    )
+    q, q_next = jnp.split(q_all[..., 0], 2, axis=1)  # [N_CRITICS, B] each
+    alpha = jnp.exp(log_alpha)
+    gamma = spec.config.gamma
+    absorbing_value = batch.absorbing_reward / (1.0 - gamma) if gamma < 1.0 else 0.0
+    target = batch.reward + gamma * (
+        (1.0 - batch.terminal) * (q_next.min(0) - alpha * next_log_prob)
+        + batch.terminal * absorbing_value
+    )
+    target = jax.lax.stop_gradient(target)
+    loss = jnp.square(q - target).mean(-1).sum()
+    metrics = {"critic_loss": loss, "q_mean": q.mean(), "reward_mean": batch.reward.mean()}
+    return loss, (metrics, stats)
 
 
 def actor_loss(
@@ -399,6 +465,9 @@ class SACState(struct.PyTreeNode):
     actor_params: Params
     critic_params: Params
     target_critic_params: Params
+    """The critics' Polyak average (CrossQ has none: kept at the initial critics, unused)."""
+    critic_stats: Params
+    """CrossQ: the critics' running batch statistics (``{"batch_stats": ...}``); SAC: ``{}``."""
     log_alpha: jax.Array
     """0-d float32."""
     actor_opt_state: optax.OptState
@@ -410,13 +479,17 @@ class SACState(struct.PyTreeNode):
 
 
 def _adam(spec: SACSpec) -> optax.GradientTransformation:
-    return optax.adam(spec.config.lr)
+    return optax.adam(spec.config.lr, b1=spec.config.adam_b1)
 
 
 def _critic_adam(spec: SACSpec) -> optax.GradientTransformation:
     # Adam's state does not depend on its learning rate: a checkpoint loads under either.
     lr = spec.config.critic_lr
-    return optax.adam(spec.config.lr if lr is None else lr)
+    return optax.adam(spec.config.lr if lr is None else lr, b1=spec.config.adam_b1)
+
+
+def _alpha_adam(spec: SACSpec) -> optax.GradientTransformation:
+    return optax.adam(spec.config.lr)
 
 
 @partial(jax.jit, static_argnums=(0,))
@@ -428,87 +501,135 @@ def init_state(spec: SACSpec, key: jax.Array) -> SACState:
     actor_key, critic_key = jax.random.split(key)
     obs = jnp.zeros((1, spec.obs_dim), jnp.float32)
     actor_params = spec.actor.init(actor_key, obs)
-    critic_params = spec.critic.init(
+    variables = spec.critic.init(
         critic_key, jnp.zeros((1, spec.obs_dim + spec.act_dim), jnp.float32)
     )
+    critic_params = {"params": variables["params"]}
+    critic_stats = {"batch_stats": variables["batch_stats"]} if "batch_stats" in variables else {}
     log_alpha = jnp.asarray(math.log(spec.config.init_alpha), jnp.float32)
     adam = _adam(spec)
     return SACState(
         actor_params=actor_params,
         critic_params=critic_params,
         target_critic_params=jax.tree.map(jnp.copy, critic_params),
+        critic_stats=critic_stats,
         log_alpha=log_alpha,
         actor_opt_state=adam.init(actor_params),
         critic_opt_state=_critic_adam(spec).init(critic_params),
-        alpha_opt_state=adam.init(log_alpha),
+        alpha_opt_state=_alpha_adam(spec).init(log_alpha),
         step=jnp.zeros((), jnp.int32),
         spec=spec,
     )
 
 
-def _update(
+def _update_parts(
     state: SACState, batch: Batch, key: jax.Array, pref: PreferenceBatch | None = None
-) -> tuple[SACState, Metrics]:
+) -> tuple[SACState, Metrics, Metrics]:
+    """One update; the critics' metrics and the actor's (zeros on a step the actor skips,
+    see ``policy_delay``) come back apart."""
     spec = state.spec
-    adam = _adam(spec)
     critic_key, actor_key, pref_key = jax.random.split(key, 3)
 
     # Critics: one step on the soft Bellman residual.
-    grads, metrics = jax.grad(critic_loss, has_aux=True)(
-        state.critic_params,
-        state.target_critic_params,
-        state.actor_params,
-        state.log_alpha,
-        batch,
-        critic_key,
-        spec,
-    )
+    critic_stats = state.critic_stats
+    if spec.config.crossq:
+        grads, (metrics, critic_stats) = jax.grad(crossq_critic_loss, has_aux=True)(
+            state.critic_params,
+            state.critic_stats,
+            state.actor_params,
+            state.log_alpha,
+            batch,
+            critic_key,
+            spec,
+        )
+    else:
+        grads, metrics = jax.grad(critic_loss, has_aux=True)(
+            state.critic_params,
+            state.target_critic_params,
+            state.actor_params,
+            state.log_alpha,
+            batch,
+            critic_key,
+            spec,
+        )
     updates, critic_opt_state = _critic_adam(spec).update(
         grads, state.critic_opt_state, state.critic_params
     )
     critic_params = optax.apply_updates(state.critic_params, updates)
+    critics = critic_params | critic_stats  # what the actor reads (CrossQ: running stats)
 
     # Actor: against the just-updated critics, plus the eq. 8 term when labels are given.
     def total_actor_loss(actor_params: Params) -> tuple[jax.Array, Metrics]:
-        loss, m = actor_loss(
-            actor_params, critic_params, state.log_alpha, batch.obs, actor_key, spec
-        )
+        loss, m = actor_loss(actor_params, critics, state.log_alpha, batch.obs, actor_key, spec)
         if pref is not None:
             pref_loss, pref_m = preference_actor_loss(
-                actor_params, critic_params, state.log_alpha, pref, pref_key, spec
+                actor_params, critics, state.log_alpha, pref, pref_key, spec
             )
             loss = loss + spec.config.preference_weight * pref_loss
             m = m | pref_m
         return loss, m
 
-    grads, actor_metrics = jax.grad(total_actor_loss, has_aux=True)(state.actor_params)
-    updates, actor_opt_state = adam.update(grads, state.actor_opt_state, state.actor_params)
-    actor_params = optax.apply_updates(state.actor_params, updates)
+    def actor_step(_: None) -> tuple[Params, optax.OptState, jax.Array, optax.OptState, Metrics]:
+        grads, actor_metrics = jax.grad(total_actor_loss, has_aux=True)(state.actor_params)
+        updates, actor_opt_state = _adam(spec).update(
+            grads, state.actor_opt_state, state.actor_params
+        )
+        actor_params = optax.apply_updates(state.actor_params, updates)
+        # Temperature: toward the target entropy -|A|, on the entropy the actor step measured
+        # (held at init_alpha when it is not tuned).
+        grad, alpha_metrics = jax.grad(alpha_loss, has_aux=True)(
+            state.log_alpha, actor_metrics["entropy"], spec.target_entropy
+        )
+        log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+        if spec.config.autotune_alpha:
+            updates, alpha_opt_state = _alpha_adam(spec).update(grad, alpha_opt_state, log_alpha)
+            log_alpha = optax.apply_updates(log_alpha, updates)
+        out_metrics = actor_metrics | alpha_metrics | {"actor_updates": jnp.ones((), jnp.float32)}
+        return actor_params, actor_opt_state, log_alpha, alpha_opt_state, out_metrics
 
-    # Temperature: toward the target entropy -|A|, on the entropy the actor step measured
-    # (held at init_alpha when it is not tuned).
-    grad, alpha_metrics = jax.grad(alpha_loss, has_aux=True)(
-        state.log_alpha, actor_metrics["entropy"], spec.target_entropy
-    )
-    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
-    if spec.config.autotune_alpha:
-        updates, alpha_opt_state = adam.update(grad, alpha_opt_state, log_alpha)
-        log_alpha = optax.apply_updates(log_alpha, updates)
+    if spec.config.policy_delay == 1:
+        actor = actor_step(None)
+    else:
 
-    target_critic_params = optax.incremental_update(
-        critic_params, state.target_critic_params, spec.config.tau
-    )
+        def skip(_: None) -> tuple[Params, optax.OptState, jax.Array, optax.OptState, Metrics]:
+            shapes = jax.eval_shape(actor_step, None)[4]
+            zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+            return (
+                state.actor_params,
+                state.actor_opt_state,
+                state.log_alpha,
+                state.alpha_opt_state,
+                zeros,
+            )
+
+        due = state.step % spec.config.policy_delay == 0
+        actor = jax.lax.cond(due, actor_step, skip, None)
+    actor_params, actor_opt_state, log_alpha, alpha_opt_state, actor_metrics = actor
+
+    target_critic_params = state.target_critic_params
+    if not spec.config.crossq:
+        target_critic_params = optax.incremental_update(
+            critic_params, state.target_critic_params, spec.config.tau
+        )
     new_state = state.replace(
         actor_params=actor_params,
         critic_params=critic_params,
         target_critic_params=target_critic_params,
+        critic_stats=critic_stats,
         log_alpha=log_alpha,
         actor_opt_state=actor_opt_state,
         critic_opt_state=critic_opt_state,
         alpha_opt_state=alpha_opt_state,
         step=state.step + 1,
     )
-    return new_state, metrics | actor_metrics | alpha_metrics
+    return new_state, metrics, actor_metrics
+
+
+def _update(
+    state: SACState, batch: Batch, key: jax.Array, pref: PreferenceBatch | None = None
+) -> tuple[SACState, Metrics]:
+    state, critic_metrics, actor_metrics = _update_parts(state, batch, key, pref)
+    return state, critic_metrics | actor_metrics
 
 
 @partial(jax.jit, donate_argnums=(0,))
@@ -720,7 +841,7 @@ def _update_many(
 ) -> tuple[SACState, Metrics]:
     batch_size = state.spec.config.batch_size
 
-    def step(i: int | jax.Array, state: SACState) -> tuple[SACState, Metrics]:
+    def step(i: int | jax.Array, state: SACState) -> tuple[SACState, Metrics, Metrics]:
         sample_key, update_key = step_keys(key, i)
         batch = sample_batch(replay, sample_key, batch_size)
         if intrinsic is not None and intrinsic is not False:
@@ -735,18 +856,25 @@ def _update_many(
         pref = None
         if labeled is not None:
             pref = sample_preference_batch(labeled, jax.random.fold_in(sample_key, 1), batch_size)
-        return _update(state, batch, update_key, pref)
+        return _update_parts(state, batch, update_key, pref)
 
-    def one_step(i: jax.Array, carry: tuple[SACState, Metrics]) -> tuple[SACState, Metrics]:
-        state, metrics = step(i, carry[0])
-        return state, jax.tree.map(jnp.add, carry[1], metrics)
+    Carry = tuple[SACState, Metrics, Metrics]
 
-    shapes = jax.eval_shape(step, 0, state)[1]
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    def one_step(i: jax.Array, carry: Carry) -> Carry:
+        state, critic_metrics, actor_metrics = step(i, carry[0])
+        add = partial(jax.tree.map, jnp.add)
+        return state, add(carry[1], critic_metrics), add(carry[2], actor_metrics)
+
+    shapes = jax.eval_shape(step, 0, state)
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1:])
     # A Python-int count becomes a scan (unrolled by XLA when it is 1); a traced one a while.
-    state, metrics_sum = jax.lax.fori_loop(0, num_updates, one_step, (state, zeros))
+    state, critic_sum, actor_sum = jax.lax.fori_loop(0, num_updates, one_step, (state, *zeros))
+    # The actor's metrics are the mean over the steps that moved it (policy_delay);
+    # ``actor_updates`` stays a count: 0 when none did.
     count = jnp.maximum(num_updates, 1).astype(jnp.float32)
-    return state, jax.tree.map(lambda m: m / count, metrics_sum)
+    actor_count = jnp.maximum(actor_sum["actor_updates"], 1.0)
+    actor_mean = {k: v if k == "actor_updates" else v / actor_count for k, v in actor_sum.items()}
+    return state, jax.tree.map(lambda m: m / count, critic_sum) | actor_mean
 
 
 @partial(jax.jit, static_argnames=("num_updates",), donate_argnums=(0,))
@@ -989,6 +1117,7 @@ class SAC:
         self.state = self.state.replace(
             critic_params=fresh.critic_params,
             target_critic_params=fresh.target_critic_params,
+            critic_stats=fresh.critic_stats,
             critic_opt_state=fresh.critic_opt_state,
         )
 
@@ -999,7 +1128,10 @@ class SAC:
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` gave, into a SAC of the same sizes."""
-        restored = flax.serialization.from_state_dict(self.state, saved["state"])
+        state = dict(saved["state"])
+        # A checkpoint from before CrossQ has no critic_stats: a SAC's are empty.
+        state.setdefault("critic_stats", {})
+        restored = flax.serialization.from_state_dict(self.state, state)
         mine = jax.tree.map(jnp.shape, self.state)
         theirs = jax.tree.map(np.shape, restored)
         if mine != theirs:

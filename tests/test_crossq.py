@@ -1,0 +1,205 @@
+"""CrossQ's critics (gapref.learn.sac with ``crossq=True``): batch renormalisation, the joint
+(s, a) / (s', a') batch without target networks, the policy delay, checkpoints, and learning a
+known optimum."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+)
+
+import pickle  # noqa: E402
+from functools import partial  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from gapref.learn import sac as S  # noqa: E402
+from gapref.learn.nets import BatchRenorm  # noqa: E402
+
+OBS, ACT = 3, 2
+LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])
+CROSSQ = S.SACConfig(
+    actor_hidden=(32, 32),
+    critic_hidden=(32, 32),
+    batch_size=64,
+    lr=3e-3,
+    crossq=True,
+    policy_delay=3,
+    adam_b1=0.5,
+    renorm_warmup=2,
+)
+K = 5
+"""Gradient steps per update_many call: actor steps at 0 and 3 with a delay of 3."""
+
+
+def _spec() -> S.SACSpec:
+    return S.SACSpec.from_box(OBS, LOW, HIGH, CROSSQ)
+
+
+def _copy(tree: S.SACState) -> S.SACState:
+    return jax.tree.map(jnp.copy, tree)
+
+
+def _replay(rng: np.random.Generator, rows: int = 200) -> S.Replay:
+    act = rng.uniform(LOW, HIGH, size=(rows, ACT))
+    return S.replay_add(
+        S.replay_init(256, OBS, ACT),
+        rng.normal(size=(rows, OBS)),
+        act,
+        rng.normal(size=rows),
+        (rng.random(rows) < 0.1).astype(np.float32),
+        rng.normal(size=(rows, OBS)),
+    )
+
+
+def _changed(a: object, b: object) -> bool:
+    return any(
+        not np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+def test_batch_renorm_after_warmup_normalises_as_its_running_statistics_do() -> None:
+    """Once warm, a training batch is corrected by r and d to exactly what the running
+    statistics give (when r and d are inside their clips); before, it is batch norm."""
+    layer = BatchRenorm(momentum=0.9, warmup=50)
+    x = jax.random.normal(jax.random.key(0), (256, 4)) * jnp.array([1.0, 2.0, 0.5, 3.0]) + 2.0
+    variables = layer.init(jax.random.key(1), x, train=False)
+    cold, _ = layer.apply(variables, x, train=True, mutable=["batch_stats"])
+    np.testing.assert_allclose(np.asarray(cold.mean(0)), 0.0, atol=1e-4)  # batch norm
+    np.testing.assert_allclose(np.asarray(cold.std(0)), 1.0, atol=1e-2)
+    for i in range(60):
+        batch = jax.random.normal(jax.random.key(2 + i), (256, 4)) * jnp.array([1.0, 2.0, 0.5, 3.0])
+        _, stats = layer.apply(variables, batch + 2.0, train=True, mutable=["batch_stats"])
+        variables = {"params": variables["params"], **stats}
+    stats = variables["batch_stats"]
+    np.testing.assert_allclose(np.asarray(stats["mean"]), 2.0, atol=0.2)
+    np.testing.assert_allclose(np.asarray(stats["var"]), [1.0, 4.0, 0.25, 9.0], rtol=0.2)
+    warm, _ = layer.apply(variables, x, train=True, mutable=["batch_stats"])
+    np.testing.assert_allclose(
+        np.asarray(warm), np.asarray(layer.apply(variables, x, train=False)), atol=1e-4
+    )
+
+
+def test_critic_loss_moves_only_the_critics_and_updates_their_statistics(
+    rng: np.random.Generator,
+) -> None:
+    spec = _spec()
+    state = S.init_state(spec, jax.random.key(0))
+    assert state.critic_stats  # a SAC's are empty: {}
+    batch = S.sample_batch(_replay(rng), jax.random.key(1), CROSSQ.batch_size)
+    grad = partial(jax.jit, static_argnames=("spec",))
+    (critic_g, actor_g, alpha_g), (metrics, stats) = grad(
+        jax.grad(S.crossq_critic_loss, argnums=(0, 2, 3), has_aux=True)
+    )(
+        state.critic_params,
+        state.critic_stats,
+        state.actor_params,
+        jnp.asarray(-0.3),
+        batch,
+        jax.random.key(3),
+        spec=spec,
+    )
+    leaves = jax.tree.leaves
+    assert any(np.abs(np.asarray(g)).max() > 0 for g in leaves(critic_g))
+    assert all(np.abs(np.asarray(g)).max() == 0 for g in leaves(actor_g) + leaves(alpha_g))
+    assert _changed(stats, state.critic_stats)
+    assert np.isfinite(float(metrics["critic_loss"]))
+
+
+def test_the_actor_moves_every_policy_delay_steps_and_no_target_network_moves(
+    rng: np.random.Generator,
+) -> None:
+    spec = _spec()
+    replay = _replay(rng)
+    state = S.init_state(spec, jax.random.key(0))
+    target = _copy(state).target_critic_params
+    moved = []
+    for i in range(K):
+        before = _copy(state)
+        batch = S.sample_batch(replay, jax.random.key(10 + i), CROSSQ.batch_size)
+        state, metrics = S.update(state, batch, jax.random.key(20 + i))
+        assert _changed(before.critic_params, state.critic_params)
+        assert _changed(before.critic_stats, state.critic_stats)
+        moved.append(_changed(before.actor_params, state.actor_params))
+        assert float(metrics["actor_updates"]) == float(moved[-1])
+    assert moved == [True, False, False, True, False]
+    assert not _changed(target, state.target_critic_params)
+
+
+@pytest.mark.parametrize("with_labels", [False, True])
+def test_update_many_equals_single_updates_with_the_same_keys(
+    rng: np.random.Generator, with_labels: bool
+) -> None:
+    spec = _spec()
+    replay = _replay(rng)
+    labeled = None
+    if with_labels:
+        labeled = S.LabeledStates.from_arrays(
+            rng.normal(size=(20, OBS)), rng.normal(size=(30, OBS)), rng.uniform(-1, 1, (30, ACT))
+        )
+    state0 = S.init_state(spec, jax.random.key(0))
+    key = jax.random.key(7)
+    many, metrics = S.update_many(_copy(state0), replay, key, K, labeled)
+    single = _copy(state0)
+    for i in range(K):
+        sample_key, update_key = S.step_keys(key, i)
+        batch = S.sample_batch(replay, sample_key, CROSSQ.batch_size)
+        pref = None
+        if labeled is not None:
+            pref_key = jax.random.fold_in(sample_key, 1)
+            pref = S.sample_preference_batch(labeled, pref_key, CROSSQ.batch_size)
+        single, _ = S.update(single, batch, update_key, pref)
+    for a, b in zip(jax.tree.leaves(many), jax.tree.leaves(single), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    # Actor metrics are the mean over the 2 steps that moved the actor, not diluted by 5.
+    assert float(metrics["actor_updates"]) == 2.0
+    assert float(metrics["alpha"]) == pytest.approx(float(jnp.exp(many.log_alpha)), rel=0.05)
+
+
+def test_a_crossq_checkpoint_resumes_exactly_and_a_sac_one_without_stats_loads(
+    rng: np.random.Generator,
+) -> None:
+    replay = _replay(rng)
+    first = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
+    first.update_many(replay, K)
+    resumed = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(99))
+    resumed.load_state_dict(pickle.loads(pickle.dumps(first.state_dict())))
+    for agent in (first, resumed):
+        agent.update_many(replay, K)
+    assert not _changed(first.state, resumed.state)
+
+    sac = S.SAC(
+        OBS,
+        LOW,
+        HIGH,
+        S.SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)),
+        jax.random.key(0),
+    )
+    old = sac.state_dict()
+    del old["state"]["critic_stats"]  # as written before CrossQ existed
+    sac.load_state_dict(old)
+    assert sac.state.critic_stats == {}
+
+
+def test_crossq_finds_the_optimum_of_a_bandit(rng: np.random.Generator) -> None:
+    """As the SAC bandit test: one state, every step terminal, r = -|a - a*|^2."""
+    best_act = np.array([1.0, 2.0], np.float32)
+    agent = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
+    replay = S.replay_init(256, OBS, ACT)
+    obs = np.ones((1, OBS), np.float32)
+    terminal = np.ones(1, np.float32)
+    warmup, steps = 200, 2000
+    act = rng.uniform(LOW, HIGH, size=(1, ACT)).astype(np.float32)
+    for t in range(steps):
+        reward = -np.square(act - best_act).sum(-1)
+        n = 1 if t >= warmup else 0
+        replay, next_act, _ = agent.add_update_act(replay, obs, act, reward, terminal, obs, obs, n)
+        act = next_act if t >= warmup else rng.uniform(LOW, HIGH, size=(1, ACT)).astype(np.float32)
+    found = agent.act(obs, deterministic=True)[0]
+    assert np.abs((found - best_act) / ((HIGH - LOW) / 2)).max() < 0.1, found
