@@ -16,7 +16,7 @@ from gapref.learn.reward_model import RewardModel
 from gapref.replay import ReplayBuffer
 from gapref.segments import UniformSelector
 from gapref.store import PreferenceStore
-from gapref.teachers import OracleTeacher
+from gapref.teachers import OracleTeacher, ScriptedTeacher
 from gapref.train import router_config
 from gapref.types import Label, Segment
 
@@ -70,12 +70,13 @@ def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> Feed
     )  # type: ignore[arg-type]
     schedule = resolve_schedule(cfg)
     router = LabelerRouter(router_config(cfg, schedule))
+    store = PreferenceStore(tmp_path / "prefs.sqlite")
     return FeedbackLoop(
         schedule=schedule,
         cfg=cfg,
         buffer=toy_buffer(rng),
-        store=PreferenceStore(tmp_path / "prefs.sqlite"),
-        teacher=teacher,
+        store=store,
+        teacher=ScriptedTeacher(teacher, store, rng),
         selector=UniformSelector(),
         reward_model=RewardModel(3, 1, ensemble_size=2),
         rng=rng,

@@ -1,13 +1,24 @@
-"""The oracle's B-Pref knobs produce the rates they promise."""
+"""The oracle's B-Pref knobs produce the rates they promise; every registered teacher answers
+stored queries and commits its answers."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gapref.teachers import OracleTeacher, SimulatedHuman, make_teacher
+from gapref.store import PreferenceStore
+from gapref.teachers import (
+    TEACHERS,
+    OracleTeacher,
+    SimulatedHuman,
+    TeacherContext,
+    WebTeacher,
+    make_script,
+    make_teacher,
+)
 from gapref.types import Segment
 
 
@@ -94,8 +105,40 @@ def test_simulated_human_defaults_bill_time_and_make_mistakes(rng: np.random.Gen
     assert abs(wrong - 0.1) < 0.02
 
 
-def test_make_teacher_overrides_only_given_knobs() -> None:
-    t = make_teacher("simulated_human", eps_mistake=0.0, beta=None)
+def test_make_script_overrides_only_given_knobs() -> None:
+    t = make_script("simulated_human", eps_mistake=0.0, beta=None)
     assert t.eps_mistake == 0.0 and math.isinf(t.beta) and t.seconds_per_label == 5.0
     with pytest.raises(KeyError):
-        make_teacher("nobody")
+        make_script("nobody")
+
+
+@pytest.mark.parametrize("name", ["oracle", "simulated_human"])
+def test_a_scripted_teacher_commits_every_answer_to_the_store(
+    name: str, rng: np.random.Generator, tmp_path: Path
+) -> None:
+    with PreferenceStore(tmp_path / "prefs.sqlite") as store:
+        ctx = TeacherContext(store=store, rng=rng, knobs={"eps_mistake": 0.0, "beta": None})
+        teacher = make_teacher(name, ctx)
+        pairs = random_pairs(20, rng)
+        seg_ids = store.add_segments([s for pair in pairs for s in pair])
+        ids = store.add_queries(list(zip(seg_ids[::2], seg_ids[1::2], strict=True)), 0)
+        labels = teacher.answer(ids, pairs)
+        stored = store.active_labels(ids)
+        assert [stored[i].p for i in ids] == [label.p for label in labels]
+        assert {label.source for label in stored.values()} == {name}
+        assert not store.pending()
+        # eps_mistake 0 (given) and beta inf: the higher return wins, whatever else the script
+        # adds (the simulated human's "equal" for near-ties, its myopia).
+        clear = [i for i, (a, b) in enumerate(pairs) if abs(a.true_return - b.true_return) > 2]
+        assert all(labels[i].p == float(first_is_better(pairs)[i]) for i in clear)
+
+
+def test_the_registry_names_every_teacher_and_the_web_one_needs_its_run(
+    rng: np.random.Generator, tmp_path: Path
+) -> None:
+    assert set(TEACHERS) == {"oracle", "simulated_human", "web"}
+    with PreferenceStore(tmp_path / "prefs.sqlite") as store:
+        with pytest.raises(ValueError, match="run's folder"):
+            make_teacher("web", TeacherContext(store=store, rng=rng))
+        web = make_teacher("web", TeacherContext(store, rng, "Hopper-v5", tmp_path))
+        assert isinstance(web, WebTeacher) and web.source == "human"

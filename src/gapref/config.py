@@ -20,6 +20,7 @@ import gymnasium as gym
 import tyro
 
 from gapref.rundir import RunDir
+from gapref.teachers import TEACHERS
 
 
 class ConfigError(ValueError):
@@ -179,7 +180,7 @@ LEARNERS: dict[str, Learner] = {
     "crossq": Learner(lr=1e-3, crossq=True, policy_delay=3, adam_b1=0.5),
 }
 
-TEACHER_NAMES = ("oracle", "simulated_human", "web")
+TEACHER_NAMES = tuple(TEACHERS)
 QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
 ACTOR_OBJECTIVES = ("sac", "preference")
 DISCRIMINATOR_LABELS = ("pairwise", "literal")

@@ -48,8 +48,7 @@ from gapref.replay import ReplayBuffer
 from gapref.rundir import RunDir
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.store import PreferenceStore
-from gapref.teachers.oracle import Teacher
-from gapref.teachers.web import WebTeacher
+from gapref.teachers.base import Teacher
 from gapref.types import HUMAN_SOURCES, Label
 
 
@@ -248,7 +247,7 @@ class FeedbackLoop:
     cfg: TrainConfig
     buffer: ReplayBuffer
     store: PreferenceStore
-    teacher: Teacher | WebTeacher
+    teacher: Teacher
     selector: QuerySelector
     reward_model: RewardModel
     rng: np.random.Generator
@@ -286,20 +285,16 @@ class FeedbackLoop:
         Pending queries are answered as they are (never re-created); labels stored after the
         checkpoint are counted and trained on, so none is asked twice.
         """
-        pending = self.store.pending()
-        for query in pending:
+        asked: list[tuple[int, Pair]] = []
+        for query in self.store.pending():
             pair = (self.store.segment(query.seg1), self.store.segment(query.seg2))
             if query.target == "machine" and self.discriminator is not None:
                 p = float(self.discriminator.label_probability([pair])[0])
                 self.store.answer(query.id, Label(p=p, source="discriminator"))
-            elif isinstance(self.teacher, WebTeacher):
-                self.teacher.render([query.id], [pair])
             else:
-                self.store.answer(query.id, self.teacher.label([pair], self.rng)[0])
-        if isinstance(self.teacher, WebTeacher):
-            human = [q.id for q in pending if q.target == "human"]
-            if human:
-                self.teacher.wait(human, round=self.round_index)
+                asked.append((query.id, pair))
+        if asked:
+            self.teacher.answer([q for q, _ in asked], [pair for _, pair in asked])
         stored = sum(self.store.label_counts().values())
         if stored != self.labels_used:
             self.labels_used = stored
@@ -349,15 +344,7 @@ class FeedbackLoop:
         if not pairs:
             return []
         target = "human" if self.teacher.source in HUMAN_SOURCES else "machine"
-        query_ids = self._store_queries(pairs, target)
-        if isinstance(self.teacher, WebTeacher):
-            # The page commits each answer itself; the clips are rendered now, not before.
-            self.teacher.render(query_ids, pairs)
-            labels = self.teacher.wait(query_ids, round=self.round_index + 1)
-        else:
-            labels = self.teacher.label(pairs, self.rng)
-            for query_id, label in zip(query_ids, labels, strict=True):
-                self.store.answer(query_id, label)
+        labels = self.teacher.answer(self._store_queries(pairs, target), pairs)
         self.labels_used += len(labels)
         if self.router is not None:
             self.router.charge(len(labels))

@@ -60,8 +60,7 @@ from gapref.replay import ReplayBuffer, labeled_states
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
 from gapref.store import PreferenceStore
-from gapref.teachers import OracleTeacher, make_teacher
-from gapref.teachers.web import WebTeacher
+from gapref.teachers import TeacherContext, make_teacher
 
 
 class StopRequest:
@@ -285,20 +284,27 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
                 unlabeled_ratio=cfg.unlabeled_ratio,
             ),
         )
-        teacher: OracleTeacher | WebTeacher
+        teacher = make_teacher(
+            schedule.teacher,  # type: ignore[arg-type]
+            TeacherContext(
+                store=store,
+                rng=rng,
+                env_id=cfg.env,
+                run_dir=out,
+                console=console,
+                should_stop=lambda: stop.requested,
+                knobs={
+                    "beta": cfg.teacher_beta,
+                    "gamma": cfg.teacher_gamma,
+                    "eps_mistake": cfg.teacher_eps_mistake,
+                    "eps_skip": cfg.teacher_eps_skip,
+                    "eps_equal": cfg.teacher_eps_equal,
+                    "seconds_per_label": cfg.seconds_per_label,
+                },
+            ),
+        )
         if schedule.teacher == "web":
-            teacher = WebTeacher(cfg.env, out, store, console, should_stop=lambda: stop.requested)
             page = start_labeling_page(cfg, out, store, console)
-        else:
-            teacher = make_teacher(
-                schedule.teacher,  # type: ignore[arg-type]
-                beta=cfg.teacher_beta,
-                gamma=cfg.teacher_gamma,
-                eps_mistake=cfg.teacher_eps_mistake,
-                eps_skip=cfg.teacher_eps_skip,
-                eps_equal=cfg.teacher_eps_equal,
-                seconds_per_label=cfg.seconds_per_label,
-            )
         discriminator = router = None
         if schedule.discriminator:
             discriminator = Discriminator(

@@ -1,5 +1,38 @@
 """Who answers preference queries. A teacher is picked by name from :data:`TEACHERS`."""
 
-from gapref.teachers.oracle import TEACHERS, OracleTeacher, SimulatedHuman, Teacher, make_teacher
+from gapref.teachers.base import Teacher, TeacherContext, TeacherFactory
+from gapref.teachers.oracle import (
+    SCRIPTS,
+    OracleTeacher,
+    ScriptedTeacher,
+    SimulatedHuman,
+    make_script,
+    scripted,
+)
+from gapref.teachers.web import WebTeacher
 
-__all__ = ["TEACHERS", "OracleTeacher", "SimulatedHuman", "Teacher", "make_teacher"]
+#: Every teacher by the name ``--teacher`` and the method presets give it.
+TEACHERS: dict[str, TeacherFactory] = {
+    "oracle": scripted("oracle"),
+    "simulated_human": scripted("simulated_human"),
+    "web": WebTeacher.from_context,
+}
+
+
+def make_teacher(name: str, ctx: TeacherContext) -> Teacher:
+    """The teacher called ``name`` (one of :data:`TEACHERS`), built from ``ctx``."""
+    return TEACHERS[name](ctx)
+
+
+__all__ = [
+    "SCRIPTS",
+    "TEACHERS",
+    "OracleTeacher",
+    "ScriptedTeacher",
+    "SimulatedHuman",
+    "Teacher",
+    "TeacherContext",
+    "WebTeacher",
+    "make_script",
+    "make_teacher",
+]

@@ -25,11 +25,13 @@ from typing import Protocol
 
 import numpy as np
 
+from gapref.store import PreferenceStore
+from gapref.teachers.base import TeacherContext, TeacherFactory
 from gapref.types import Label, Segment
 
 
-class Teacher(Protocol):
-    """Answers a batch of queries: one Label per pair (p is None for a skipped query)."""
+class Script(Protocol):
+    """Labels a batch of pairs from the true reward: one Label per pair (p None: skipped)."""
 
     @property
     def source(self) -> str: ...
@@ -107,10 +109,42 @@ def SimulatedHuman(  # noqa: N802 - a named configuration of OracleTeacher, read
     )
 
 
-TEACHERS = {"oracle": OracleTeacher, "simulated_human": SimulatedHuman}
+SCRIPTS = {"oracle": OracleTeacher, "simulated_human": SimulatedHuman}
 
 
-def make_teacher(name: str, **overrides: float | None) -> OracleTeacher:
-    """A teacher by name with the knobs that are not None overriding its defaults."""
+def make_script(name: str, **overrides: float | None) -> OracleTeacher:
+    """A script by name (of :data:`SCRIPTS`) with the knobs that are not None overriding its
+    defaults."""
     knobs = {k: v for k, v in overrides.items() if v is not None}
-    return TEACHERS[name](**knobs)  # type: ignore[operator]
+    return SCRIPTS[name](**knobs)  # type: ignore[operator]
+
+
+@dataclass
+class ScriptedTeacher:
+    """A script as a :class:`~gapref.teachers.base.Teacher`: labels a batch at once and
+    commits every label to the store."""
+
+    script: Script
+    store: PreferenceStore
+    rng: np.random.Generator
+
+    @property
+    def source(self) -> str:
+        return self.script.source
+
+    def answer(
+        self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]
+    ) -> list[Label]:
+        labels = self.script.label(pairs, self.rng)
+        for query_id, label in zip(query_ids, labels, strict=True):
+            self.store.answer(query_id, label)
+        return labels
+
+
+def scripted(name: str) -> TeacherFactory:
+    """The factory of a scripted teacher of :data:`SCRIPTS`, for the teacher registry."""
+
+    def build(ctx: TeacherContext) -> ScriptedTeacher:
+        return ScriptedTeacher(make_script(name, **ctx.knobs), ctx.store, ctx.rng)
+
+    return build

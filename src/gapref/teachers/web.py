@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
+from gapref.teachers.base import TeacherContext
 from gapref.types import Label, Segment
 
 
@@ -45,6 +46,21 @@ class WebTeacher:
         self._jobs: queue.Queue[tuple[int, Segment, Segment]] = queue.Queue()
         self._worker: threading.Thread | None = None
         self.render_error: BaseException | None = None
+
+    @classmethod
+    def from_context(cls, ctx: TeacherContext) -> WebTeacher:
+        """The registry's factory: needs the context's env and run folder."""
+        if ctx.run_dir is None or not ctx.env_id:
+            raise ValueError("the web teacher needs the run's folder and env to render clips")
+        return cls(ctx.env_id, ctx.run_dir, ctx.store, ctx.console, should_stop=ctx.should_stop)
+
+    def answer(
+        self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]
+    ) -> list[Label]:
+        """Render the queries' clips (in the background, in order) and wait until the person
+        has answered every one on the page, which commits each answer as it arrives."""
+        self.render(query_ids, pairs)
+        return self.wait(query_ids, round=self.store.num_rounds())
 
     def render(self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]) -> None:
         """Queue both clips of each query for rendering, in order, in a background thread.
