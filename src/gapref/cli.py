@@ -116,18 +116,10 @@ def evaluate(cfg: EvalConfig) -> int:
     )
     if cfg.video is not None:
         from gapref.render import ClipRenderer
-        from gapref.types import Segment
 
-        h = len(states)
-        episode = Segment(
-            obs=np.zeros((h, 1), np.float32),
-            act=np.zeros((h, 1), np.float32),
-            true_reward=np.zeros(h, np.float32),
-            sim_state=np.stack(states),
-        )
         with ClipRenderer(env_id) as renderer:
-            renderer.write_mp4(episode, cfg.video)
-        print(f"video of the first episode ({h} steps): {cfg.video}")
+            renderer.write_mp4(np.stack(states), cfg.video)
+        print(f"video of the first episode ({len(states)} steps): {cfg.video}")
     return 0
 
 

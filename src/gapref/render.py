@@ -128,12 +128,14 @@ class ClipRenderer:
 
     # ------------------------------------------------------------------------------- frames
 
-    def render_frames(self, segment: Segment) -> np.ndarray:
-        """``[H, height, width, 3]`` uint8: the frame before each step of ``segment``."""
+    def render_frames(self, clip: Segment | np.ndarray) -> np.ndarray:
+        """``[H, height, width, 3]`` uint8: the frame before each step of a segment, or of
+        each of ``[H, S]`` saved simulator states (a whole episode, say)."""
         if self._renderer is None:
             raise RuntimeError(f"this {self.env_id} ClipRenderer is closed; make a new one")
-        frames = np.empty((segment.length, self.height, self.width, 3), dtype=np.uint8)
-        for t, state in enumerate(segment.sim_state):
+        states = clip.sim_state if isinstance(clip, Segment) else np.asarray(clip)
+        frames = np.empty((len(states), self.height, self.width, 3), dtype=np.uint8)
+        for t, state in enumerate(states):
             set_sim_state(self.env, state)  # runs mj_forward, so subtree_com is current
             self._aim_camera()
             self._renderer.update_scene(self.data, camera=self.camera)
@@ -148,9 +150,10 @@ class ClipRenderer:
 
     # --------------------------------------------------------------------------------- clips
 
-    def write_mp4(self, segment: Segment, path: Path) -> Path:
-        """Render ``segment`` and write it as an MP4 clip (see :meth:`encode_mp4`)."""
-        return self.encode_mp4(self.render_frames(segment), path)
+    def write_mp4(self, clip: Segment | np.ndarray, path: Path) -> Path:
+        """Render a segment (or ``[H, S]`` saved states) and write it as an MP4 clip (see
+        :meth:`encode_mp4`)."""
+        return self.encode_mp4(self.render_frames(clip), path)
 
     def encode_mp4(self, frames: np.ndarray, path: Path) -> Path:
         """Write ``[H, height, width, 3]`` uint8 frames as H.264 MP4 at real time; return ``path``.

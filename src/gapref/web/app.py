@@ -34,7 +34,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
-from gapref.config import is_loopback
+from gapref.config import check_host
 from gapref.rundir import RunDir
 from gapref.store import MAX_LABELER_CHARS, PreferenceStore, UndoRefused
 from gapref.types import Label
@@ -313,14 +313,6 @@ def create_app(
     return app
 
 
-def _check_host(host: str, allow_remote: bool) -> None:
-    if not is_loopback(host) and not allow_remote:
-        raise ValueError(
-            f"host {host!r} is not a loopback address; pass --allow-remote (allow_remote=True) "
-            "to serve the labeling page to other machines (every call still needs the token)."
-        )
-
-
 def page_url(host: str, port: int, token: str) -> str:
     """The URL a person opens to label, token included."""
     shown = f"[{host}]" if ":" in host else host
@@ -338,9 +330,10 @@ def serve(
     """Serve the labeling page for ``run_dir`` until Ctrl-C; prints the URL to open.
 
     Raises:
-        ValueError: if ``host`` is not loopback and ``allow_remote`` is False.
+        ConfigError (a ValueError): if ``host`` is not loopback and ``allow_remote`` is
+            False, or ``port`` is not a port.
     """
-    _check_host(host, allow_remote)
+    check_host(host, port, allow_remote)
     token = token or secrets.token_urlsafe(16)
     app = create_app(Path(run_dir), token, task)
     print(f"Label at {page_url(host, port, token)}", flush=True)
@@ -374,10 +367,11 @@ def run_in_thread(
     :func:`create_app`). Stop it with :func:`stop` (or ``server.should_exit = True``).
 
     Raises:
-        ValueError: if ``host`` is not loopback and ``allow_remote`` is False.
+        ConfigError (a ValueError): if ``host`` is not loopback and ``allow_remote`` is
+            False, or ``port`` is not a port.
         RuntimeError: if the server did not start (the port is in use, say).
     """
-    _check_host(host, allow_remote)
+    check_host(host, port, allow_remote)
     token = token or secrets.token_urlsafe(16)
     app = create_app(Path(run_dir), token, task, store)
     server = _ThreadServer(uvicorn.Config(app, host=host, port=port, log_level="warning"))
