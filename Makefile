@@ -41,8 +41,8 @@ demo: $(RUNTIME)
 	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method gan-50 \
 		--steps 40000 --feedback-every 5000 --eval-every 5000 --out $(DEMO_OUT)
 
-## test: the fast test suite
-test: $(STAMP)
+## test: the linters, then the fast test suite
+test: $(STAMP) lint
 	$(PY) -m pytest
 
 ## bench: the SAC throughput benchmark against Stable-Baselines3 and SBX
