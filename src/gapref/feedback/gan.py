@@ -1,0 +1,106 @@
+"""The discriminator's side of a feedback round (the paper's C1 and C2).
+
+Before trust the person's batches train the discriminator (eq. 1); once the router trusts it,
+it answers the round's confident queries in the person's place, the person audits some of
+its answers, and a drift alarm brings a fresh human batch that fine-tunes it. Every fit also
+flags the person's labels the discriminator confidently contradicts (``flagged_labels.json``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from gapref.metrics import (
+    GAN_AUDIT_AGREEMENT,
+    GAN_FINETUNE,
+    GAN_FLAGGED,
+    GAN_HUMAN_ASKED,
+    GAN_ORACLE_ACCURACY,
+)
+from gapref.rundir import RunDir
+from gapref.segments import Pair
+from gapref.types import HUMAN_SOURCES
+
+if TYPE_CHECKING:
+    from gapref.feedback.round import FeedbackLoop
+
+
+def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[Pair]]:
+    """Who answers this round (module docstring); its metrics and the fresh pairs of its
+    GAN-test."""
+    disc, router = loop.discriminator, loop.router
+    assert disc is not None and router is not None
+    human_before, finetune, coverage = router.human_used, False, float("nan")
+    heldout = float("nan")
+
+    # The person trains the discriminator until it is trusted (C1, eq. 1).
+    if not router.trusted:
+        n = router.human_batch_size(first=not disc.fitted)
+        if n > 0:
+            loop.ask_teacher(loop.select_pairs(n))
+            heldout = fit_discriminator(loop)
+
+    # The discriminator answers in the person's place (C2); audits watch it.
+    if router.trusted:
+        wanted = min(loop.schedule.per_round, loop.schedule.budget - loop.labels_used)
+        pairs = loop.select_pairs(wanted)
+        q = disc.label_probability(pairs)
+        routing = router.route(q, loop.rng)
+        coverage = len(routing.machine) / max(len(pairs), 1)
+        loop.ask_discriminator([pairs[i] for i in routing.machine], q[routing.machine])
+        loop.ask_teacher([pairs[i] for i in routing.human])
+        audits = loop.ask_teacher([pairs[i] for i in routing.audits])
+        human_p = np.array([np.nan if a.p is None else a.p for a in audits])
+        if router.record_audits(human_p, q[routing.audits]):
+            # Agreement fell: a fresh human batch fine-tunes the discriminator.
+            fresh_batch = router.human_batch_size(first=False)
+            loop.ask_teacher(loop.select_pairs(fresh_batch))
+            router.finetuned()
+            # Fine-tune on the recent answers (the fresh batch and the audits that raised
+            # the alarm): if the person changed their mind, older labels say otherwise.
+            heldout = fit_discriminator(loop, recent=fresh_batch + router.config.audit_window)
+            if not router.trusted:
+                # The recent answers alone do not make a trustworthy discriminator (too
+                # few, or the alarm was noise): fit on every human answer instead.
+                heldout = fit_discriminator(loop)
+            finetune = True
+
+    fresh = loop.fresh_pairs()
+    return {
+        GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
+        "gan/heldout_accuracy": heldout,
+        GAN_AUDIT_AGREEMENT: router.agreement,
+        "gan/drift_statistic": router.drift.statistic,
+        "gan/coverage": coverage,
+        "gan/trusted": router.trusted,
+        GAN_HUMAN_ASKED: router.human_used - human_before,
+        GAN_FINETUNE: finetune,
+        GAN_FLAGGED: len(loop.flagged),
+        "gan/temperature": disc.temperature,
+    }, fresh
+
+
+def fit_discriminator(loop: FeedbackLoop, recent: int | None = None) -> float:
+    """Fit on the human labels (the ``recent`` newest only, for a fine-tune); judge trust;
+    flag the person's labels it confidently contradicts."""
+    disc, router = loop.discriminator, loop.router
+    assert disc is not None and router is not None
+    human = loop.store.labeled_pairs(HUMAN_SOURCES)
+    train = human if recent is None else human.newest(recent)
+    if int(np.sum(train.p != 0.5)) < 2:
+        return float("nan")
+    fit = disc.fit(train, loop.rng)
+    router.record_fit(fit.heldout_accuracy)
+    contradicted = disc.confident_contradictions(human, loop.cfg.flag_threshold)
+    loop.flagged = tuple(query_id for query_id, _, _ in contradicted)
+    if loop.run_dir is not None:
+        sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))
+        RunDir(loop.run_dir).write_flagged_labels(
+            [
+                {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
+                for qid, p, q in contradicted
+            ]
+        )
+    return fit.heldout_accuracy

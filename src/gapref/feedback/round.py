@@ -1,0 +1,253 @@
+"""One feedback round, as the paper's Algorithm 1 runs it: select queries, ask the teacher
+(or, once trusted, the discriminator: :mod:`gapref.feedback.gan`), store every answer as it
+is given, refit the reward model on all of them and relabel the replay buffer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gapref.config import Schedule, TrainConfig
+from gapref.feedback.gan import fit_discriminator, gan_round
+from gapref.feedback.router import LabelerRouter
+from gapref.learn.discriminator import Discriminator
+from gapref.learn.reward_model import RewardModel
+from gapref.metrics import (
+    ABSORBING_REWARD,
+    FEEDBACK_ROUND,
+    HUMAN_SECONDS,
+    LABELS_TOTAL,
+    ORACLE_ACCURACY,
+    NumericalError,
+)
+from gapref.replay import ReplayBuffer
+from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
+from gapref.store import PreferenceStore
+from gapref.teachers.base import Teacher
+from gapref.types import HUMAN_SOURCES, Label
+
+
+@dataclass
+class FeedbackLoop:
+    """Runs a feedback round: select queries, route them, store every answer, refit.
+
+    Collaborators are passed in; the loop owns only the round counter and the labels used.
+    ``discriminator`` and ``router`` are None for methods without GAN assistance.
+    """
+
+    schedule: Schedule
+    cfg: TrainConfig
+    buffer: ReplayBuffer
+    store: PreferenceStore
+    teacher: Teacher
+    selector: QuerySelector
+    reward_model: RewardModel
+    rng: np.random.Generator
+    discriminator: Discriminator | None = None
+    router: LabelerRouter | None = None
+    run_dir: Path | None = None
+    labels_used: int = 0
+    round_index: int = 0
+    flagged: tuple[int, ...] = ()
+    refit_pending: bool = False
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "round_index": self.round_index,
+            "labels_used": self.labels_used,
+            "flagged": list(self.flagged),
+            "reward_model": self.reward_model.state_dict(),
+            "discriminator": self.discriminator.state_dict() if self.discriminator else None,
+            "router": self.router.state_dict() if self.router else None,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.round_index = int(state["round_index"])  # type: ignore[call-overload]
+        self.labels_used = int(state["labels_used"])  # type: ignore[call-overload]
+        self.flagged = tuple(state["flagged"])  # type: ignore[arg-type]
+        self.reward_model.load_state_dict(state["reward_model"])  # type: ignore[arg-type]
+        if self.discriminator is not None:
+            self.discriminator.load_state_dict(state["discriminator"])  # type: ignore[arg-type]
+        if self.router is not None:
+            self.router.load_state_dict(state["router"])  # type: ignore[arg-type]
+
+    def catch_up(self) -> dict[str, float | int | bool]:
+        """After a crash: answer the queries left pending, and refit if the store got ahead.
+
+        Pending queries are answered as they are (never re-created); labels stored after the
+        checkpoint are counted and trained on, so none is asked twice.
+        """
+        asked: list[tuple[int, Pair]] = []
+        for query in self.store.pending():
+            pair = (self.store.segment(query.seg1), self.store.segment(query.seg2))
+            if query.target == "machine" and self.discriminator is not None:
+                p = float(self.discriminator.label_probability([pair])[0])
+                self.store.answer(query.id, Label(p=p, source="discriminator"))
+            else:
+                asked.append((query.id, pair))
+        if asked:
+            self.teacher.answer([q for q, _ in asked], [pair for _, pair in asked])
+        stored = sum(self.store.label_counts().values())
+        if stored != self.labels_used:
+            self.labels_used = stored
+            self.round_index = self.store.num_rounds()
+            if self.router is not None:
+                self.router.human_used = sum(self.store.label_counts()[s] for s in HUMAN_SOURCES)
+            if len(self.buffer) == 0:
+                # No experience yet to fit against: fit once learning starts.
+                self.refit_pending = True
+                return {}
+            if self.discriminator is not None:
+                fit_discriminator(self)
+            if stored:
+                return self.fit_reward_model() | self.label_metrics()
+        return {}
+
+    def due(self, step: int) -> bool:
+        # Labels start after the random warm-up and PEBBLE's pre-training, if any.
+        start = self.cfg.learning_starts + self.schedule.pretrain_steps
+        if self.refit_pending:
+            return step >= start
+        next_step = start + self.round_index * self.schedule.every
+        return step >= next_step and self.labels_used < self.schedule.budget
+
+    # --- asking --------------------------------------------------------------------------
+    def select_pairs(self, n: int) -> list[Pair]:
+        """``n`` pairs chosen by the run's query selector from recent experience."""
+        scorer = self.reward_model.pair_probabilities if self.reward_model.fitted else None
+        return select_queries(
+            self.selector,
+            self.buffer,
+            n,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+            scorer,
+            self.cfg.candidates_per_query,
+        )
+
+    def _store_queries(self, pairs: list[Pair], target: str) -> list[int]:
+        seg_ids = self.store.add_segments([s for pair in pairs for s in pair])
+        return self.store.add_queries(
+            list(zip(seg_ids[::2], seg_ids[1::2], strict=True)), self.round_index, target=target
+        )
+
+    def ask_teacher(self, pairs: list[Pair]) -> list[Label]:
+        """The person (or its simulated stand-in) answers; each answer is committed at once."""
+        if not pairs:
+            return []
+        target = "human" if self.teacher.source in HUMAN_SOURCES else "machine"
+        labels = self.teacher.answer(self._store_queries(pairs, target), pairs)
+        self.labels_used += len(labels)
+        if self.router is not None:
+            self.router.charge(len(labels))
+        return labels
+
+    def ask_discriminator(self, pairs: list[Pair], q: np.ndarray) -> None:
+        query_ids = self._store_queries(pairs, "machine")
+        for query_id, p in zip(query_ids, q, strict=True):
+            self.store.answer(query_id, Label(p=float(p), source="discriminator"))
+        self.labels_used += len(pairs)
+
+    # --- the round -----------------------------------------------------------------------
+    def run_round(self) -> dict[str, float | int | bool]:
+        """One round; returns its metrics (labels by source, fits, GAN-test, audits)."""
+        metrics: dict[str, float | int | bool] = {}
+        if self.refit_pending:
+            # Resumed without a checkpoint: train on the labels already stored, ask nothing.
+            self.refit_pending = False
+            if self.discriminator is not None:
+                fit_discriminator(self)
+            return self.fit_reward_model() | {LABELS_TOTAL: self.labels_used}
+        fresh: list[Pair] | None = None
+        if self.discriminator is None:
+            wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
+            wanted = min(wanted, self.schedule.budget - self.labels_used)
+            self.ask_teacher(self.select_pairs(wanted))
+        else:
+            # The GAN-test's fresh pairs serve the reward model's oracle accuracy too.
+            gan_metrics, fresh = gan_round(self)
+            metrics |= gan_metrics
+        metrics |= self.fit_reward_model(fresh)
+        metrics |= {FEEDBACK_ROUND: self.round_index + 1, **self.label_metrics()}
+        self.round_index += 1
+        return metrics
+
+    def fresh_pairs(self) -> list[Pair]:
+        """200 fresh pairs of recent segments, to measure accuracy against the oracle only."""
+        return sample_pairs(
+            self.buffer,
+            200,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+
+    def label_metrics(self) -> dict[str, float | int]:
+        """Labels used, labels by source and the human seconds spent, for the metrics row."""
+        counts = self.store.label_counts()
+        return {
+            LABELS_TOTAL: self.labels_used,
+            **{f"feedback/labels_{src}": c for src, c in counts.items()},
+            HUMAN_SECONDS: self.store.human_seconds(),
+        }
+
+    def unlabeled_pool(self, labeled: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """SURF's unlabeled pairs from the recent buffer: ``unlabeled_ratio`` per labeled pair
+        (256 to 4096), each segment's observations and actions side by side; None without
+        pseudo-labels."""
+        if self.schedule.pseudo_threshold is None:
+            return None
+        n = int(np.clip(self.cfg.unlabeled_ratio * labeled, 256, 4096))
+        pairs = sample_pairs(
+            self.buffer,
+            n,
+            self.cfg.segment_length,
+            self.rng,
+            self.cfg.query_window // self.buffer.n_envs,
+        )
+
+        def side(k: int) -> np.ndarray:
+            return np.stack([np.concatenate([p[k].obs, p[k].act], -1) for p in pairs])
+
+        return side(0), side(1)
+
+    def fit_reward_model(self, fresh: list[Pair] | None = None) -> dict[str, float]:
+        """Eq. 5 on the person's labels plus λ·eq. 6 on the discriminator's, then relabel."""
+        data = self.store.labeled_pairs()
+        if len(data) == 0:
+            return {}
+        weights = np.ones(len(data), np.float32)
+        machine = data.sources == "discriminator"
+        # The literal eq. 6 is two cross-entropies: twice the soft-label one (docs/method.md).
+        literal = self.cfg.discriminator_label == "literal"
+        weights[machine] = self.cfg.gan_loss_weight * (2.0 if literal else 1.0)
+        weights[np.isin(data.query_ids, self.flagged)] = self.cfg.flagged_weight
+        fit = self.reward_model.fit(
+            data,
+            self.rng,
+            self.cfg.reward_epochs,
+            self.cfg.reward_batch,
+            weights=weights,
+            unlabeled=self.unlabeled_pool(len(data)),
+        )
+        oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
+        probe = self.reward_model.reward(
+            *self.buffer.sample_obs_act(1024, np.random.default_rng(0))
+        )
+        if not np.isfinite(probe).all():
+            raise NumericalError(
+                f"the reward model's output is not finite after the fit on {len(data)} labels "
+                f"(round {self.round_index + 1}); the run stopped and its last good checkpoint "
+                f"is kept."
+            )
+        # Relabel the whole replay buffer with the normalised r̂.
+        self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
+        held = self.reward_model.absorbing_reward() if self.cfg.absorbing_states else None
+        self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
+        return fit.metrics() | {
+            ORACLE_ACCURACY: oracle_accuracy,
+            ABSORBING_REWARD: self.reward_model.absorbing_reward(),
+        }

@@ -1,0 +1,211 @@
+"""Who labels each query, and when the discriminator may answer for the person.
+
+The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
+
+1. **Before trust** every query goes to the person; after each human batch the discriminator
+   is refitted, and it is trusted once its accuracy on held-out human pairs reaches
+   ``trust_accuracy``.
+2. **After trust** the discriminator answers the round's queries where its calibrated
+   probability is confident (``q ≥ confidence`` or ``q ≤ 1 − confidence``); pairs it is unsure
+   of go to the person (at most ``unsure_to_human`` a round, within the human budget) instead
+   of being guessed, and the rest are dropped.
+3. **Audits**: each round ``audits_per_round`` of the discriminator's pairs are also asked of
+   the person, half of them where it is least sure, the rest at random among its answers.
+   Their agreement over the last ``audit_window`` audits is the GAN-test figure when no
+   oracle exists (paper Fig. 3). A sequential test watches them (:class:`DriftDetector`, a
+   CUSUM); when it fires, a fresh human batch of ``finetune_size`` fine-tunes the
+   discriminator on the recent answers, and trust is judged again.
+4. **A reserve**: ``audit_reserve`` of the person's budget is kept for audits and fine-tunes
+   after trust; the batches that train the discriminator towards trust never spend it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RouterConfig:
+    """The trust-and-audit policy of the GAN-assisted methods."""
+
+    human_initial: int
+    """Labels the person gives before the discriminator may answer (gan-50: 50)."""
+    human_budget: int
+    """Most labels asked of the person over the run (initial, audits, unsure pairs, fine-tunes)."""
+    trust_accuracy: float = 0.7
+    """Held-out accuracy on human pairs the discriminator needs before it answers."""
+    confidence: float = 0.7
+    """The discriminator answers a pair only when q ≥ this or q ≤ 1 − this."""
+    unsure_to_human: int = 2
+    """Most unsure pairs a round sent to the person instead of being dropped."""
+    audits_per_round: int = 4
+    """The discriminator's pairs also asked of the person each round."""
+    audit_window: int = 10
+    """Audits over which agreement is reported (``gan/audit_agreement``)."""
+    drift_threshold: float = 3.0
+    """The drift test fires when its CUSUM of log-likelihood ratios exceeds this."""
+    person_mistake_rate: float = 0.1
+    """How often the drift test assumes the person contradicts their own preference."""
+    audit_reserve: int = 0
+    """Labels of ``human_budget`` kept for audits and fine-tunes after trust."""
+    finetune_size: int = 25
+    """Fresh human labels asked for a fine-tune (and for each retry before trust)."""
+
+
+class DriftDetector:
+    """A one-sided CUSUM (Page 1954) on audits: has the discriminator stopped knowing better
+    than a coin what the person prefers?
+
+    Under "no drift" an audited pair answered with confidence c = max(q, 1 − q) is agreed
+    with by a person who slips with rate ε with probability p0 = c(1 − ε) + (1 − c)ε (the
+    discriminator is calibrated: its temperature is fitted for it); under "drift", with
+    probability 1/2. Each audit adds its log-likelihood ratio log(P_drift / P_no drift) to a
+    sum kept at 0 or above; the test fires when the sum exceeds ``threshold``, and starts
+    afresh. A disagreement on a confident pair weighs most; an agreement pulls the sum down.
+
+    At the defaults (4 audits a round, threshold 3, ε = 0.1), measured by simulation
+    (``tests/test_router.py``): a person who flips preference is caught within 3 rounds ~92%
+    of the time, a calibrated discriminator raises 2 or more false alarms in 20 rounds ~4%
+    of the time, and a fall to agreement 0.5 is caught within 3 rounds ~40% of the time
+    (the information in 12 audits bounds this; more audits a round buy it back).
+    """
+
+    def __init__(self, threshold: float, mistake_rate: float) -> None:
+        self.threshold, self.mistake_rate = threshold, mistake_rate
+        self.statistic = 0.0
+
+    def update(self, agree: bool, confidence: float) -> bool:
+        """Add one audit; True when the test fires (the statistic is then reset)."""
+        c = min(max(confidence, 0.5), 1.0 - 1e-6)
+        eps = self.mistake_rate
+        p0 = c * (1.0 - eps) + (1.0 - c) * eps
+        ratio = 0.5 / p0 if agree else 0.5 / (1.0 - p0)
+        self.statistic = max(0.0, self.statistic + math.log(ratio))
+        if self.statistic > self.threshold:
+            self.statistic = 0.0
+            return True
+        return False
+
+
+@dataclass(frozen=True)
+class Routing:
+    """Indices into a round's selected pairs: who answers each."""
+
+    machine: np.ndarray
+    """Pairs the discriminator labels (confident)."""
+    human: np.ndarray
+    """Unsure pairs sent to the person."""
+    audits: np.ndarray
+    """A subset of ``machine`` that the person also answers."""
+    dropped: np.ndarray
+    """Unsure pairs nobody labels (over the per-round or human budget)."""
+
+
+class LabelerRouter:
+    """Trust, routing and audits for one run (see the module docstring)."""
+
+    def __init__(self, config: RouterConfig) -> None:
+        self.config = config
+        self.trusted = False
+        self.human_used = 0
+        self.finetunes = 0
+        self._audits: deque[bool] = deque(maxlen=config.audit_window)
+        self.drift = DriftDetector(config.drift_threshold, config.person_mistake_rate)
+
+    @property
+    def human_left(self) -> int:
+        return max(0, self.config.human_budget - self.human_used)
+
+    def human_batch_size(self, first: bool) -> int:
+        """Size of a human batch to (re)train the discriminator: initial or fine-tune.
+
+        Before trust (the first batch and its retries) the reserve is off limits."""
+        wanted = self.config.human_initial if first else self.config.finetune_size
+        left = self.human_left
+        if not self.trusted and self.finetunes == 0:
+            left = max(0, left - self.config.audit_reserve)
+        return min(wanted, left)
+
+    def charge(self, n: int) -> None:
+        """Count ``n`` labels asked of the person."""
+        self.human_used += n
+
+    def record_fit(self, heldout_accuracy: float) -> bool:
+        """Judge trust from a fresh fit's held-out accuracy (NaN: too few labels to judge)."""
+        self.trusted = bool(
+            np.isfinite(heldout_accuracy) and heldout_accuracy >= self.config.trust_accuracy
+        )
+        return self.trusted
+
+    def route(self, q: np.ndarray, rng: np.random.Generator) -> Routing:
+        """Split pairs with discriminator probabilities ``q`` ``[N]`` among the labelers."""
+        c = self.config.confidence
+        confident = (q >= c) | (q <= 1 - c)
+        machine = np.flatnonzero(confident)
+        unsure = np.flatnonzero(~confident)
+        # The most uncertain first: those are where a person's answer is worth most.
+        unsure = unsure[np.argsort(np.abs(q[unsure] - 0.5), kind="stable")]
+        # Audits come first: once the budget runs low, watching the discriminator is worth
+        # more than a person's answer to one unsure pair.
+        n_audits = min(len(machine), self.config.audits_per_round, self.human_left)
+        n_human = min(len(unsure), self.config.unsure_to_human, self.human_left - n_audits)
+        # Half where it is least sure (errors start there), half at random (a flip shows
+        # fastest where it is confident).
+        by_doubt = machine[np.argsort(np.abs(q[machine] - 0.5), kind="stable")]
+        unsure_half = by_doubt[: (n_audits + 1) // 2]
+        rest = by_doubt[len(unsure_half) :]
+        n_random = min(n_audits - len(unsure_half), len(rest))
+        audits = np.concatenate([unsure_half, rng.choice(rest, size=n_random, replace=False)])
+        return Routing(
+            machine=machine,
+            human=unsure[:n_human],
+            audits=np.sort(audits),
+            dropped=unsure[n_human:],
+        )
+
+    def record_audits(self, human_p: np.ndarray, machine_q: np.ndarray) -> bool:
+        """Add audits (the person's labels beside the discriminator's); True: fine-tune now.
+
+        "Equal" and "can't compare" answers (p = 0.5 or NaN) carry no verdict and are skipped.
+        """
+        fired = False
+        for p, q in zip(human_p, machine_q, strict=True):
+            if np.isfinite(p) and p != 0.5:
+                agree = bool((p > 0.5) == (q > 0.5))
+                self._audits.append(agree)
+                fired |= self.drift.update(agree, max(float(q), 1.0 - float(q)))
+        return fired and self.human_left > 0
+
+    def finetuned(self) -> None:
+        """A fine-tune happened: its audits are history; agreement is measured afresh."""
+        self.finetunes += 1
+        self._audits.clear()
+        self.drift.statistic = 0.0
+
+    @property
+    def agreement(self) -> float:
+        """Share of recent audits where the person agreed with the discriminator (NaN: none)."""
+        return float(np.mean(self._audits)) if self._audits else float("nan")
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "trusted": self.trusted,
+            "human_used": self.human_used,
+            "finetunes": self.finetunes,
+            "audits": list(self._audits),
+            "drift_statistic": self.drift.statistic,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.trusted = bool(state["trusted"])
+        self.human_used = int(state["human_used"])  # type: ignore[call-overload]
+        self.finetunes = int(state["finetunes"])  # type: ignore[call-overload]
+        self._audits = deque(state["audits"], maxlen=self.config.audit_window)  # type: ignore[call-overload]
+        self.drift.statistic = float(state.get("drift_statistic", 0.0))  # type: ignore[arg-type]
+
+
+# --- One feedback round ----------------------------------------------------------------------
