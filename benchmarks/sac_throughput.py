@@ -70,6 +70,8 @@ class GaprefFused:
         import gymnasium as gym
         import jax
 
+        from gapref.learn import agent as A
+        from gapref.learn import buffers as B
         from gapref.learn import sac as S
 
         self.envs = gym.vector.SyncVectorEnv(
@@ -84,8 +86,8 @@ class GaprefFused:
         config = S.SACConfig(
             actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
         )
-        self.agent = S.SAC(obs_dim, box.low, box.high, config, jax.random.key(seed))
-        self.replay = S.replay_init(1_000_000 // num_envs * num_envs, obs_dim, _flat_size(box))
+        self.agent = A.SAC(obs_dim, box.low, box.high, config, jax.random.key(seed))
+        self.replay = B.replay_init(1_000_000 // num_envs * num_envs, obs_dim, _flat_size(box))
         self.num_envs = num_envs
         # Env steps (over all copies) before learning starts, as SB3's learning_starts.
         self.warmup_vec = warmup // num_envs
@@ -125,9 +127,11 @@ class GaprefUnfused:
         import gymnasium as gym
         import jax
 
+        from gapref.learn import agent as A
+        from gapref.learn import buffers as B
         from gapref.learn import sac as S
 
-        self.S = S
+        self.A, self.B = A, B
         self.env = gym.make(ENV_ID)
         self.env.action_space.seed(seed)
         self.obs, _ = self.env.reset(seed=seed)
@@ -140,7 +144,7 @@ class GaprefUnfused:
         self.spec = S.SACSpec.from_box(obs_dim, box.low, box.high, config)
         self.key, init_key = jax.random.split(jax.random.key(seed))
         self.state = S.init_state(self.spec, init_key)
-        self.replay = S.replay_init(1_000_000, obs_dim, act_dim)
+        self.replay = B.replay_init(1_000_000, obs_dim, act_dim)
         self.warmup = warmup
         self.t = 0
         self.run(warmup + UNTIMED_LEARNING_STEPS)
@@ -148,17 +152,17 @@ class GaprefUnfused:
     def run(self, env_steps: int) -> None:
         import jax
 
-        S = self.S
+        A, B = self.A, self.B
         for _ in range(env_steps):
             self.key, act_key, update_key = jax.random.split(self.key, 3)
             if self.t < self.warmup:
                 act = self.env.action_space.sample()
             else:
                 act = np.asarray(
-                    S.act(self.spec, self.state.actor_params, self.obs[None], act_key)
+                    A.act(self.spec, self.state.actor_params, self.obs[None], act_key)
                 )[0]
             next_obs, reward, terminated, truncated, _ = self.env.step(act)
-            self.replay = S.replay_add(
+            self.replay = B.replay_add(
                 self.replay,
                 self.obs[None],
                 act[None],
@@ -167,7 +171,7 @@ class GaprefUnfused:
                 next_obs[None],
             )
             if self.t >= self.warmup:
-                self.state, _ = S.update_many(self.state, self.replay, update_key, 1)
+                self.state, _ = A.update_many(self.state, self.replay, update_key, 1)
             self.obs = self.env.reset()[0] if terminated or truncated else next_obs
             self.t += 1
         jax.block_until_ready(self.state)

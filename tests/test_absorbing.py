@@ -24,6 +24,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gapref.learn import agent as A  # noqa: E402
+from gapref.learn import buffers as B  # noqa: E402
+from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.replay import ReplayBuffer  # noqa: E402
@@ -73,7 +76,7 @@ def _random_data(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
         act = rng.uniform(-1.0, 1.0, size=(n, ACT)).astype(np.float32)
         final, reward, terminated, done = env.step(act)
         buffer.add(obs, act, reward, terminated, final, obs.astype(np.float64), episode_step)
-        buffer.learner = S.replay_add(buffer.learner, obs, act, reward, terminated, final)
+        buffer.learner = B.replay_add(buffer.learner, obs, act, reward, terminated, final)
         episode_step = np.where(done, 0, episode_step + 1)
     return buffer
 
@@ -112,7 +115,7 @@ def _train(absorbing_reward: float, seed: int, steps: int = 4000) -> tuple[float
     env = Trip(n, rng)
     spec = S.SACSpec.from_box(OBS, LOW, HIGH, CONFIG)
     state = S.init_state(spec, jax.random.key(seed))
-    replay = S.replay_init(steps, OBS, ACT)
+    replay = B.replay_init(steps, OBS, ACT)
     key = jax.random.key(seed + 1)
     for i in range(steps // n):
         obs = env.obs()
@@ -120,12 +123,12 @@ def _train(absorbing_reward: float, seed: int, steps: int = 4000) -> tuple[float
         if i < 250:
             act = rng.uniform(-1.0, 1.0, size=(n, ACT)).astype(np.float32)
         else:
-            act = np.asarray(S.act(spec, state.actor_params, jnp.asarray(obs), sub))
+            act = np.asarray(A.act(spec, state.actor_params, jnp.asarray(obs), sub))
         final, reward, terminated, _ = env.step(act)
         held = np.where(terminated, absorbing_reward, 0.0).astype(np.float32)
-        replay = S.replay_add(replay, obs, act, reward * ALIVE, terminated, final, held)
+        replay = B.replay_add(replay, obs, act, reward * ALIVE, terminated, final, held)
         if i >= 50:
-            state, _ = S.update_many(state, replay, sub, n)
+            state, _ = A.update_many(state, replay, sub, n)
     lengths = [_episode_length(spec, state, seed, stochastic) for stochastic in (True, False)]
     return lengths[0], lengths[1]
 
@@ -138,7 +141,7 @@ def _episode_length(spec: S.SACSpec, state: S.SACState, seed: int, stochastic: b
     for _ in range(HORIZON):
         key, sub = jax.random.split(key)
         obs = jnp.asarray(env.obs())
-        act = np.asarray(S.act(spec, state.actor_params, obs, sub, deterministic=not stochastic))
+        act = np.asarray(A.act(spec, state.actor_params, obs, sub, deterministic=not stochastic))
         _, _, terminated, _ = env.step(act)
         alive &= ~terminated
         length += alive
@@ -200,8 +203,8 @@ def test_a_terminal_row_bootstraps_through_the_absorbing_value_and_no_other_row_
     terminal = jnp.asarray([1.0, 1.0, 0.0, 0.0])
 
     def loss(absorbing: list[float]) -> float:
-        batch = S.Batch(obs, act, jnp.ones(4), terminal, obs, jnp.asarray(absorbing))
-        value, _ = S.critic_loss(
+        batch = B.Batch(obs, act, jnp.ones(4), terminal, obs, jnp.asarray(absorbing))
+        value, _ = L.critic_loss(
             state.critic_params,
             state.target_critic_params,
             state.actor_params,
@@ -212,7 +215,7 @@ def test_a_terminal_row_bootstraps_through_the_absorbing_value_and_no_other_row_
         )
         return float(value)
 
-    q = np.asarray(S.q_values(spec, state.critic_params, obs[:2], act[:2]))  # [2, 2]
+    q = np.asarray(L.q_values(spec, state.critic_params, obs[:2], act[:2]))  # [2, 2]
     target = 1.0 + CONFIG.gamma * np.array([-2.0, 3.0]) / (1.0 - CONFIG.gamma)
     terminal_part = np.square(q - target).sum(0).sum() / 4
     baseline = loss([0.0, 0.0, 0.0, 0.0])

@@ -18,6 +18,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from gapref.learn import agent as A  # noqa: E402
+from gapref.learn import buffers as B  # noqa: E402
+from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn.nets import BatchRenorm  # noqa: E402
 
@@ -45,10 +48,10 @@ def _copy(tree: S.SACState) -> S.SACState:
     return jax.tree.map(jnp.copy, tree)
 
 
-def _replay(rng: np.random.Generator, rows: int = 200) -> S.Replay:
+def _replay(rng: np.random.Generator, rows: int = 200) -> B.Replay:
     act = rng.uniform(LOW, HIGH, size=(rows, ACT))
-    return S.replay_add(
-        S.replay_init(256, OBS, ACT),
+    return B.replay_add(
+        B.replay_init(256, OBS, ACT),
         rng.normal(size=(rows, OBS)),
         act,
         rng.normal(size=rows),
@@ -92,10 +95,10 @@ def test_critic_loss_moves_only_the_critics_and_updates_their_statistics(
     spec = _spec()
     state = S.init_state(spec, jax.random.key(0))
     assert state.critic_stats  # a SAC's are empty: {}
-    batch = S.sample_batch(_replay(rng), jax.random.key(1), CROSSQ.batch_size)
+    batch = B.sample_batch(_replay(rng), jax.random.key(1), CROSSQ.batch_size)
     grad = partial(jax.jit, static_argnames=("spec",))
     (critic_g, actor_g, alpha_g), (metrics, stats) = grad(
-        jax.grad(S.crossq_critic_loss, argnums=(0, 2, 3), has_aux=True)
+        jax.grad(L.crossq_critic_loss, argnums=(0, 2, 3), has_aux=True)
     )(
         state.critic_params,
         state.critic_stats,
@@ -122,7 +125,7 @@ def test_the_actor_moves_every_policy_delay_steps_and_no_target_network_moves(
     moved = []
     for i in range(K):
         before = _copy(state)
-        batch = S.sample_batch(replay, jax.random.key(10 + i), CROSSQ.batch_size)
+        batch = B.sample_batch(replay, jax.random.key(10 + i), CROSSQ.batch_size)
         state, metrics = S.update(state, batch, jax.random.key(20 + i))
         assert _changed(before.critic_params, state.critic_params)
         assert _changed(before.critic_stats, state.critic_stats)
@@ -140,20 +143,20 @@ def test_update_many_equals_single_updates_with_the_same_keys(
     replay = _replay(rng)
     labeled = None
     if with_labels:
-        labeled = S.LabeledStates.from_arrays(
+        labeled = B.LabeledStates.from_arrays(
             rng.normal(size=(20, OBS)), rng.normal(size=(30, OBS)), rng.uniform(-1, 1, (30, ACT))
         )
     state0 = S.init_state(spec, jax.random.key(0))
     key = jax.random.key(7)
-    many, metrics = S.update_many(_copy(state0), replay, key, K, labeled)
+    many, metrics = A.update_many(_copy(state0), replay, key, K, labeled)
     single = _copy(state0)
     for i in range(K):
-        sample_key, update_key = S.step_keys(key, i)
-        batch = S.sample_batch(replay, sample_key, CROSSQ.batch_size)
+        sample_key, update_key = A.step_keys(key, i)
+        batch = B.sample_batch(replay, sample_key, CROSSQ.batch_size)
         pref = None
         if labeled is not None:
             pref_key = jax.random.fold_in(sample_key, 1)
-            pref = S.sample_preference_batch(labeled, pref_key, CROSSQ.batch_size)
+            pref = B.sample_preference_batch(labeled, pref_key, CROSSQ.batch_size)
         single, _ = S.update(single, batch, update_key, pref)
     for a, b in zip(jax.tree.leaves(many), jax.tree.leaves(single), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
@@ -166,15 +169,15 @@ def test_a_crossq_checkpoint_resumes_exactly_and_a_sac_one_without_stats_loads(
     rng: np.random.Generator,
 ) -> None:
     replay = _replay(rng)
-    first = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
+    first = A.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
     first.update_many(replay, K)
-    resumed = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(99))
+    resumed = A.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(99))
     resumed.load_state_dict(pickle.loads(pickle.dumps(first.state_dict())))
     for agent in (first, resumed):
         agent.update_many(replay, K)
     assert not _changed(first.state, resumed.state)
 
-    sac = S.SAC(
+    sac = A.SAC(
         OBS,
         LOW,
         HIGH,
@@ -190,8 +193,8 @@ def test_a_crossq_checkpoint_resumes_exactly_and_a_sac_one_without_stats_loads(
 def test_crossq_finds_the_optimum_of_a_bandit(rng: np.random.Generator) -> None:
     """As the SAC bandit test: one state, every step terminal, r = -|a - a*|^2."""
     best_act = np.array([1.0, 2.0], np.float32)
-    agent = S.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
-    replay = S.replay_init(256, OBS, ACT)
+    agent = A.SAC(OBS, LOW, HIGH, CROSSQ, jax.random.key(0))
+    replay = B.replay_init(256, OBS, ACT)
     obs = np.ones((1, OBS), np.float32)
     terminal = np.ones(1, np.float32)
     warmup, steps = 200, 2000

@@ -19,6 +19,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from gapref.learn import agent as A  # noqa: E402
+from gapref.learn import buffers as B  # noqa: E402
+from gapref.learn import losses as L  # noqa: E402
+from gapref.learn import pebble as PB  # noqa: E402
+from gapref.learn import policy as P  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn.nets import MLP, EnsembleMLP  # noqa: E402
 
@@ -41,10 +46,10 @@ def _copy(tree: S.SACState) -> S.SACState:
     return jax.tree.map(jnp.copy, tree)
 
 
-def _filled_replay(rng: np.random.Generator, rows: int = 200, capacity: int = 256) -> S.Replay:
-    replay = S.replay_init(capacity, OBS, ACT)
+def _filled_replay(rng: np.random.Generator, rows: int = 200, capacity: int = 256) -> B.Replay:
+    replay = B.replay_init(capacity, OBS, ACT)
     act = rng.uniform(LOW, HIGH, size=(rows, ACT))
-    return S.replay_add(
+    return B.replay_add(
         replay,
         rng.normal(size=(rows, OBS)),
         act,
@@ -54,12 +59,12 @@ def _filled_replay(rng: np.random.Generator, rows: int = 200, capacity: int = 25
     )
 
 
-def _columns(replay: S.Replay) -> tuple[jax.Array, ...]:
+def _columns(replay: B.Replay) -> tuple[jax.Array, ...]:
     return replay.obs, replay.act, replay.reward, replay.terminal, replay.next_obs
 
 
-def _labeled(rng: np.random.Generator) -> S.LabeledStates:
-    return S.LabeledStates.from_arrays(
+def _labeled(rng: np.random.Generator) -> B.LabeledStates:
+    return B.LabeledStates.from_arrays(
         rng.normal(size=(40, OBS)),
         rng.normal(size=(30, OBS)),
         rng.uniform(LOW, HIGH, size=(30, ACT)),
@@ -114,16 +119,16 @@ def test_update_many_equals_single_updates_with_the_same_keys(
     state0 = S.init_state(spec, jax.random.key(0))
     key = jax.random.key(7)
 
-    many, metrics = S.update_many(_copy(state0), replay, key, K, labeled)
+    many, metrics = A.update_many(_copy(state0), replay, key, K, labeled)
 
     single = _copy(state0)
     for i in range(K):
-        sample_key, update_key = S.step_keys(key, i)
-        batch = S.sample_batch(replay, sample_key, spec.config.batch_size)
+        sample_key, update_key = A.step_keys(key, i)
+        batch = B.sample_batch(replay, sample_key, spec.config.batch_size)
         pref = None
         if labeled is not None:
             pref_key = jax.random.fold_in(sample_key, 1)
-            pref = S.sample_preference_batch(labeled, pref_key, spec.config.batch_size)
+            pref = B.sample_preference_batch(labeled, pref_key, spec.config.batch_size)
         single, _ = S.update(single, batch, update_key, pref)
 
     assert int(many.step) == int(single.step) == K
@@ -142,7 +147,7 @@ def test_add_update_act_equals_add_then_update_many_then_act(rng: np.random.Gene
     reward, terminal = np.array([0.5, -1.0], np.float32), np.array([0.0, 1.0], np.float32)
     key = jax.random.key(3)
 
-    fused_state, fused_replay, fused_act, _ = S.add_update_act(
+    fused_state, fused_replay, fused_act, _ = A.add_update_act(
         _copy(state0),
         jax.tree.map(jnp.copy, replay),
         obs,
@@ -156,9 +161,9 @@ def test_add_update_act_equals_add_then_update_many_then_act(rng: np.random.Gene
     )
 
     update_key, act_key = jax.random.split(key)
-    replay = S.replay_add(replay, obs, act, reward, terminal, next_obs)
-    state, _ = S.update_many(_copy(state0), replay, update_key, K)
-    action = S.act(spec, state.actor_params, policy_obs, act_key)
+    replay = B.replay_add(replay, obs, act, reward, terminal, next_obs)
+    state, _ = A.update_many(_copy(state0), replay, update_key, K)
+    action = A.act(spec, state.actor_params, policy_obs, act_key)
 
     _assert_trees_close(fused_state, state)
     _assert_trees_close(fused_replay, replay, atol=0.0)
@@ -169,7 +174,7 @@ def test_add_update_act_with_no_updates_leaves_the_learner_alone(rng: np.random.
     state0 = S.init_state(_spec(), jax.random.key(0))
     obs = np.zeros((2, OBS), np.float32)
     zeros = np.zeros(2, np.float32)
-    state, replay, _, _ = S.add_update_act(
+    state, replay, _, _ = A.add_update_act(
         _copy(state0), _filled_replay(rng), obs, np.zeros((2, ACT), np.float32), zeros, zeros,
         obs, obs, jax.random.key(1), 0,
     )  # fmt: skip
@@ -188,14 +193,14 @@ def test_each_loss_has_gradient_only_toward_its_own_parameters(rng: np.random.Ge
     spec = _spec()
     state = S.init_state(spec, jax.random.key(0))
     replay = _filled_replay(rng)
-    batch = S.sample_batch(replay, jax.random.key(1), SMALL.batch_size)
-    pref = S.sample_preference_batch(_labeled(rng), jax.random.key(2), SMALL.batch_size)
+    batch = B.sample_batch(replay, jax.random.key(1), SMALL.batch_size)
+    pref = B.sample_preference_batch(_labeled(rng), jax.random.key(2), SMALL.batch_size)
     key = jax.random.key(3)
     log_alpha = jnp.asarray(-0.3)
 
     # Under jit: run eagerly, every operation of the backward pass compiles on its own.
     grad = partial(jax.jit, static_argnames=("spec",))
-    own, actor_g, alpha_g = grad(jax.grad(S.critic_loss, argnums=(0, 2, 3), has_aux=True))(
+    own, actor_g, alpha_g = grad(jax.grad(L.critic_loss, argnums=(0, 2, 3), has_aux=True))(
         state.critic_params,
         state.target_critic_params,
         state.actor_params,
@@ -206,20 +211,20 @@ def test_each_loss_has_gradient_only_toward_its_own_parameters(rng: np.random.Ge
     )[0]
     assert _nonzero(own) and not _nonzero(actor_g) and not _nonzero(alpha_g)
 
-    for loss, data in ((S.actor_loss, batch.obs), (S.preference_actor_loss, pref)):
+    for loss, data in ((L.actor_loss, batch.obs), (L.preference_actor_loss, pref)):
         own, critic_g, alpha_g = grad(jax.grad(loss, argnums=(0, 1, 2), has_aux=True))(
             state.actor_params, state.critic_params, log_alpha, data, key, spec=spec
         )[0]
         assert _nonzero(own) and not _nonzero(critic_g) and not _nonzero(alpha_g)
 
-    own, entropy_g = jax.grad(S.alpha_loss, argnums=(0, 1), has_aux=True)(
+    own, entropy_g = jax.grad(L.alpha_loss, argnums=(0, 1), has_aux=True)(
         log_alpha, jnp.asarray(0.7), spec.target_entropy
     )[0]
     assert own != 0 and entropy_g == 0
 
 
 def test_alpha_loss_raises_alpha_when_entropy_is_below_target() -> None:
-    grad = jax.grad(lambda la: S.alpha_loss(la, jnp.asarray(-5.0), -2.0)[0])(jnp.asarray(0.0))
+    grad = jax.grad(lambda la: L.alpha_loss(la, jnp.asarray(-5.0), -2.0)[0])(jnp.asarray(0.0))
     assert grad < 0  # gradient descent raises log_alpha
 
 
@@ -231,12 +236,12 @@ def test_state_dict_round_trip_makes_the_same_next_update(rng: np.random.Generat
     obs = rng.normal(size=(1, OBS)).astype(np.float32)
     act = np.zeros((1, ACT), np.float32)
     reward, terminal = np.ones(1, np.float32), np.zeros(1, np.float32)
-    first = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
+    first = A.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
     first.update_many(replay, K)
     saved = pickle.loads(pickle.dumps(first.state_dict()))
     assert all(isinstance(leaf, np.ndarray) for leaf in jax.tree.leaves(saved)), "numpy only"
 
-    resumed = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(99))
+    resumed = A.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(99))
     resumed.load_state_dict(saved)
     actions, replays = [], []
     for agent in (first, resumed):  # the next updates, the next actions: all the same
@@ -252,7 +257,7 @@ def test_state_dict_round_trip_makes_the_same_next_update(rng: np.random.Generat
 
 
 def test_loading_a_checkpoint_of_other_sizes_is_refused() -> None:
-    agent = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
+    agent = A.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
     saved = agent.state_dict()
     first_layer = saved["state"]["actor_params"]["params"]["MLP_0"]["Dense_0"]
     first_layer["kernel"] = first_layer["kernel"][:-1]  # as if saved for one obs dim fewer
@@ -267,8 +272,8 @@ def test_sac_finds_the_optimum_of_a_bandit(rng: np.random.Generator) -> None:
     """One state, every step terminal, r = -|a - a*|^2 with a* = (1, 2) inside the box
     [-2, 2] x [-1, 3] (the middle of each half-range: a tanh-space 0.5 in both dimensions)."""
     best_act = np.array([1.0, 2.0], np.float32)
-    agent = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
-    replay = S.replay_init(256, OBS, ACT)  # wraps around: the newest 256 steps
+    agent = A.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
+    replay = B.replay_init(256, OBS, ACT)  # wraps around: the newest 256 steps
     obs = np.ones((1, OBS), np.float32)
     terminal = np.ones(1, np.float32)
     warmup, steps = 200, 2000
@@ -296,8 +301,8 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
     spec = _spec()
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = jax.random.normal(jax.random.key(1), (256, OBS)) * 2.0
-    act, log_prob = S.sample_action(spec, params, obs, jax.random.key(2))
-    mean, log_std = S.pre_tanh_gaussian(spec, params, obs)
+    act, log_prob = P.sample_action(spec, params, obs, jax.random.key(2))
+    mean, log_std = P.pre_tanh_gaussian(spec, params, obs)
     scale, centre = (HIGH - LOW) / 2, (HIGH + LOW) / 2
 
     def t64(x: object) -> Any:
@@ -313,7 +318,7 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
     assert ok.sum() > 128
     np.testing.assert_allclose(np.asarray(log_prob)[ok], expected[ok], atol=2e-3, rtol=1e-4)
     # The density of given actions agrees with the density of the sampled ones.
-    again = S.action_log_prob(spec, params, obs, act)
+    again = P.action_log_prob(spec, params, obs, act)
     np.testing.assert_allclose(np.asarray(again)[ok], np.asarray(log_prob)[ok], atol=2e-3)
     assert ((np.asarray(act) >= LOW) & (np.asarray(act) <= HIGH)).all()
 
@@ -327,18 +332,18 @@ def test_log_std_is_soft_clamped() -> None:
     spec = _spec()
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = 1e4 * jax.random.normal(jax.random.key(1), (64, OBS))
-    log_std = np.asarray(S.pre_tanh_gaussian(spec, params, obs)[1])
-    assert (log_std >= S.LOG_STD_MIN).all() and (log_std <= S.LOG_STD_MAX).all()
+    log_std = np.asarray(P.pre_tanh_gaussian(spec, params, obs)[1])
+    assert (log_std >= P.LOG_STD_MIN).all() and (log_std <= P.LOG_STD_MAX).all()
 
 
 # --- (f) the device replay buffer ----------------------------------------------------------
 
 
 def test_replay_add_wraps_around_at_capacity() -> None:
-    replay = S.replay_init(5, 1, 1)
+    replay = B.replay_init(5, 1, 1)
     for start in (0, 3, 6):  # three vector steps of 3 rows into 5 rows
         rows = np.arange(start, start + 3, dtype=np.float32)
-        replay = S.replay_add(
+        replay = B.replay_add(
             replay, rows[:, None], -rows[:, None], 10 * rows, rows % 2, rows[:, None] + 0.5
         )
     # Rows 0..8 written in order into slots 0,1,2,3,4,0,1,2,3: the newest win.
@@ -352,19 +357,19 @@ def test_replay_add_wraps_around_at_capacity() -> None:
 
 def test_replay_samples_only_filled_rows_and_relabels_outside(rng: np.random.Generator) -> None:
     replay = _filled_replay(rng, rows=10, capacity=256)
-    batch = S.sample_batch(replay, jax.random.key(0), 512)
+    batch = B.sample_batch(replay, jax.random.key(0), 512)
     stored = {tuple(np.round(r, 5)) for r in np.asarray(replay.obs[:10])}
     assert {tuple(np.round(r, 5)) for r in np.asarray(batch.obs)} <= stored
     relabelled = replay.replace(reward=jnp.full_like(replay.reward, 2.0))
-    assert (S.sample_batch(relabelled, jax.random.key(1), 64).reward == 2.0).all()
+    assert (B.sample_batch(relabelled, jax.random.key(1), 64).reward == 2.0).all()
 
 
 def test_replay_numpy_round_trip(rng: np.random.Generator) -> None:
     replay = _filled_replay(rng, rows=200, capacity=256)
-    replay = S.replay_add(replay, *(jnp.asarray(c[:100]) for c in _columns(_filled_replay(rng))))
+    replay = B.replay_add(replay, *(jnp.asarray(c[:100]) for c in _columns(_filled_replay(rng))))
     assert (int(replay.size), int(replay.pos)) == (256, 44)  # wrapped
-    saved = pickle.loads(pickle.dumps(S.replay_to_numpy(replay)))
-    back = S.replay_from_numpy(saved)
+    saved = pickle.loads(pickle.dumps(B.replay_to_numpy(replay)))
+    back = B.replay_from_numpy(saved)
     _assert_trees_close(back, replay, atol=0.0)
 
 
@@ -373,21 +378,21 @@ def test_labeled_states_are_padded_and_only_real_rows_are_sampled(
 ) -> None:
     labeled = _labeled(rng)
     assert labeled.preferred_obs.shape == (64, OBS)  # 40 and 30 rows, padded to 64
-    batch = S.sample_preference_batch(labeled, jax.random.key(0), 512)
+    batch = B.sample_preference_batch(labeled, jax.random.key(0), 512)
     real = {tuple(np.round(r, 5)) for r in np.asarray(labeled.nonpreferred_obs[:30])}
     assert {tuple(np.round(r, 5)) for r in np.asarray(batch.nonpreferred_obs)} <= real
     assert (np.abs(np.asarray(batch.preferred_obs)).sum(-1) > 0).all()  # no padding drawn
     with pytest.raises(ValueError, match="non-preferred"):
-        S.LabeledStates.from_arrays(np.zeros((3, OBS)), np.zeros((0, OBS)), np.zeros((0, ACT)))
+        B.LabeledStates.from_arrays(np.zeros((3, OBS)), np.zeros((0, OBS)), np.zeros((0, ACT)))
 
 
 def test_state_entropy_reward_is_highest_where_states_are_rare() -> None:
     rng = np.random.default_rng(0)
     crowd = rng.normal(scale=0.1, size=(1000, 2)).astype(np.float32)
-    near = 5.0 + rng.normal(scale=0.01, size=(S.KNN_K, 2))  # k stored states right by (5, 5)
+    near = 5.0 + rng.normal(scale=0.01, size=(PB.KNN_K, 2))  # k stored states right by (5, 5)
     reference = jnp.asarray(np.concatenate([crowd, near]).astype(np.float32))
     obs = jnp.asarray(np.array([[0.0, 0.0], [1.0, 1.0], [5.0, 5.0], [3.0, -3.0]], np.float32))
-    reward = np.asarray(S.state_entropy_reward(obs, reference))
+    reward = np.asarray(PB.state_entropy_reward(obs, reference))
     assert reward[0] < reward[1] < reward[3]  # farther from the crowd: rarer
     assert reward[2] < reward[1]  # far from the crowd, but k stored states lie right by it
     assert np.isfinite(reward).all()
@@ -400,10 +405,10 @@ def test_pre_training_learns_from_the_state_entropy_not_the_stored_reward() -> N
     key = jax.random.key(1)
     # The stored reward is scaled by 1000 in one copy: pre-training must not see it.
     loud = replay.replace(reward=replay.reward * 1000.0)
-    a, ma = S.update_many(_copy(state), replay, key, K, None)
-    b, mb = S.update_many(_copy(state), replay, key, K, None)
+    a, ma = A.update_many(_copy(state), replay, key, K, None)
+    b, mb = A.update_many(_copy(state), replay, key, K, None)
     assert float(ma["q_mean"]) == float(mb["q_mean"])
-    pre = jax.jit(S._update_many, static_argnums=(3,))
+    pre = jax.jit(A._update_many, static_argnums=(3,))
     c, mc = pre(_copy(state), replay, key, K, None, jnp.asarray(True))
     d, md = pre(_copy(state), loud, key, K, None, jnp.asarray(True))
     _assert_trees_close(c.critic_params, d.critic_params)
@@ -412,7 +417,7 @@ def test_pre_training_learns_from_the_state_entropy_not_the_stored_reward() -> N
 
 
 def test_reset_critics_keeps_the_actor_and_draws_fresh_critics() -> None:
-    sac = S.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
+    sac = A.SAC(OBS, LOW, HIGH, SMALL, jax.random.key(0))
     replay = _filled_replay(np.random.default_rng(0))
     sac.update_many(replay, K)
     actor = _copy(sac.state.actor_params)

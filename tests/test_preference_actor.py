@@ -7,16 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from gapref.learn.sac import (
-    PreferenceBatch,
-    SACConfig,
-    SACSpec,
-    action_log_prob,
-    deterministic_action,
-    init_state,
-    preference_actor_loss,
-    q_values,
-)
+from gapref.learn.buffers import PreferenceBatch
+from gapref.learn.losses import preference_actor_loss, q_values
+from gapref.learn.policy import action_log_prob, deterministic_action
+from gapref.learn.sac import SACConfig, SACSpec, init_state
 
 PREFERRED, NON_PREFERRED = -0.5, 0.8
 SPEC = SACSpec.from_box(

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gapref.learn.sac import replay_add, sample_batch
+from gapref.learn.buffers import replay_add, sample_batch
 from gapref.replay import NoSegmentsError, ReplayBuffer
 
 

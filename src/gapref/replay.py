@@ -2,7 +2,7 @@
 
 Rows are laid out time-major, ``row = (t % capacity) * n_envs + env``, so that the H steps of
 one env copy's episode can be read back as a segment. The learner's columns (obs, act, reward,
-terminal, next_obs) live on the JAX device as :class:`gapref.learn.sac.Replay`, in the same
+terminal, next_obs) live on the JAX device as :class:`gapref.learn.buffers.Replay`, in the same
 layout, so that SAC samples its minibatches inside its jitted update and a relabel is one
 batched call; the host copy (numpy) keeps what segments and the oracle need: observations and
 actions, the true reward, MuJoCo states and episode bookkeeping, out of the learner's reach.
@@ -17,7 +17,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gapref.learn.sac import LabeledStates, Replay, replay_from_numpy, replay_init, replay_to_numpy
+from gapref.learn.buffers import (
+    LabeledStates,
+    Replay,
+    replay_from_numpy,
+    replay_init,
+    replay_to_numpy,
+)
 from gapref.types import LabeledPairs, Segment
 
 RewardFn = Callable[[jax.Array, jax.Array], jax.Array]
@@ -32,7 +38,7 @@ class ReplayBuffer:
     """Fixed-capacity circular buffer of ``capacity`` vector steps of ``n_envs`` copies.
 
     ``learner`` is the device-held buffer SAC trains from; the trainer's fused step
-    (:meth:`gapref.learn.sac.SAC.add_update_act`) writes its rows and hands back a new one,
+    (:meth:`gapref.learn.agent.SAC.add_update_act`) writes its rows and hands back a new one,
     which the trainer assigns to ``learner``; :meth:`add` writes the host columns of the same
     vector step.
     """

@@ -42,9 +42,11 @@ from gapref.config import (
 )
 from gapref.envs import make_env, make_vec_env, sim_state, vec_sim_states
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.learn.agent import SAC
+from gapref.learn.buffers import LabeledStates
 from gapref.learn.discriminator import Discriminator, DiscriminatorConfig
 from gapref.learn.reward_model import RewardModel, RewardModelConfig
-from gapref.learn.sac import SAC, LabeledStates, SACConfig
+from gapref.learn.sac import SACConfig
 from gapref.metrics import (
     DONE,
     EVAL_LENGTH,

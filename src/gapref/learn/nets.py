@@ -18,6 +18,7 @@ a difference between the two is then the port's, not the init's.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -177,3 +178,9 @@ class EnsembleRenormMLP(nn.Module):
             axis_size=self.n,
         )
         return members(tuple(self.hidden), self.out_dim, self.warmup, name="members")(x, train)
+
+
+Params = Any
+"""A flax parameter pytree (``{"params": ...}``)."""
+Metrics = dict[str, jax.Array]
+"""Scalar (0-d) metrics of an update, still on the device: read them when logging only."""
