@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gapref.build import router_config
 from gapref.config import TrainConfig, resolve_schedule
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.learn.discriminator import Discriminator
@@ -17,7 +18,6 @@ from gapref.replay import ReplayBuffer
 from gapref.segments import UniformSelector
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, ScriptedTeacher
-from gapref.train import router_config
 from gapref.types import Label, Segment
 
 W = np.array([1.0, -1.0, 0.5], np.float32)

@@ -91,9 +91,9 @@ def evaluate(cfg: EvalConfig) -> int:
     if cfg.episodes <= 0:
         return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
     configure_jax(1)  # before JAX is imported
+    from gapref.build import load_policy
     from gapref.envs import make_env
-    from gapref.train import evaluate as run_episodes
-    from gapref.train import load_policy
+    from gapref.evaluation import evaluate as run_episodes
 
     env_id = RunDir(cfg.run).read_config()["env"]
     try:
