@@ -228,14 +228,7 @@ class RunDir:
             ValueError: if it is not such a list; the message names the file and entry.
         """
         path = self.flagged_labels
-        if not path.is_file():
-            raise FileNotFoundError(f"No flagged-labels file at {path}.")
-        try:
-            flagged = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: flagged labels are not valid JSON ({err}).") from err
-        if not isinstance(flagged, list):
-            raise ValueError(f"{path}: expected a JSON list, got {type(flagged).__name__}.")
+        flagged = _read_json(path, "the flagged-labels file", list, f"No flagged-labels file at {path}.")
         for index, entry in enumerate(flagged):
             ok = isinstance(entry, dict) and isinstance(entry.get("query_id"), int)
             ok = ok and all(
@@ -306,12 +299,25 @@ def read_config(path: Path) -> dict[str, Any]:
         ValueError: if the file is not a JSON object.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"No config file at {path}; a run directory holds {CONFIG}.")
-    try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: config is not valid JSON ({err}).") from err
-    if not isinstance(config, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(config).__name__}.")
+    missing = f"No config file at {path}; a run directory holds {CONFIG}."
+    config: dict[str, Any] = _read_json(path, "config", dict, missing)
     return config
+
+
+def _read_json(path: Path, what: str, kind: type, missing: str) -> Any:
+    """The JSON value in ``path``, which must be a ``kind`` (dict: an object, list: a list).
+
+    Raises:
+        FileNotFoundError: ``missing``, if there is no such file.
+        ValueError: naming the file, if it is not valid JSON or not a ``kind``.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(missing)
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: {what} is not valid JSON ({err}).") from err
+    if not isinstance(value, kind):
+        expected = "a JSON object" if kind is dict else "a JSON list"
+        raise ValueError(f"{path}: expected {expected}, got {type(value).__name__}.")
+    return value
