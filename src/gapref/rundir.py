@@ -228,7 +228,8 @@ class RunDir:
             ValueError: if it is not such a list; the message names the file and entry.
         """
         path = self.flagged_labels
-        flagged = _read_json(path, "the flagged-labels file", list, f"No flagged-labels file at {path}.")
+        missing = f"No flagged-labels file at {path}."
+        flagged = _read_json(path, "the flagged-labels file", list, missing)
         for index, entry in enumerate(flagged):
             ok = isinstance(entry, dict) and isinstance(entry.get("query_id"), int)
             ok = ok and all(
