@@ -150,11 +150,7 @@ def test_add_update_act_equals_add_then_update_many_then_act(rng: np.random.Gene
     fused_state, fused_replay, fused_act, _ = A.add_update_act(
         _copy(state0),
         jax.tree.map(jnp.copy, replay),
-        obs,
-        act,
-        reward,
-        terminal,
-        next_obs,
+        B.Batch.of(obs, act, reward, terminal, next_obs),
         policy_obs,
         key,
         K,
@@ -174,10 +170,10 @@ def test_add_update_act_with_no_updates_leaves_the_learner_alone(rng: np.random.
     state0 = S.init_state(_spec(), jax.random.key(0))
     obs = np.zeros((2, OBS), np.float32)
     zeros = np.zeros(2, np.float32)
+    rows = B.Batch.of(obs, np.zeros((2, ACT), np.float32), zeros, zeros, obs)
     state, replay, _, _ = A.add_update_act(
-        _copy(state0), _filled_replay(rng), obs, np.zeros((2, ACT), np.float32), zeros, zeros,
-        obs, obs, jax.random.key(1), 0,
-    )  # fmt: skip
+        _copy(state0), _filled_replay(rng), rows, obs, jax.random.key(1), 0
+    )
     _assert_trees_close(state, state0, atol=0.0)
     assert int(replay.size) == 202
 

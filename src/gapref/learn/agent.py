@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gapref.learn.buffers import (
+    Batch,
     LabeledStates,
     Replay,
     _replay_add,
@@ -106,20 +107,15 @@ def update_many(
 def _add_update_act(
     state: SACState,
     replay: Replay,
-    obs: jax.Array,
-    act: jax.Array,
-    reward: jax.Array,
-    terminal: jax.Array,
-    next_obs: jax.Array,
+    rows: Batch,
     policy_obs: jax.Array,
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
-    absorbing_reward: jax.Array | None = None,
     intrinsic: jax.Array | bool | None = None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     update_key, act_key = jax.random.split(key)
-    replay = _replay_add(replay, obs, act, reward, terminal, next_obs, absorbing_reward)
+    replay = _replay_add(replay, rows)
     # num_updates is traced, so the updates are a while loop that XLA cannot unroll. Unrolled
     # (a static count of 1), XLA fuses the row write into the minibatch gathers, which then
     # read the buffer from before the write, so the whole buffer gets copied (~1 ms per 100k
@@ -135,41 +131,23 @@ def _add_update_act(
 def add_update_act(
     state: SACState,
     replay: Replay,
-    obs: jax.Array,
-    act: jax.Array,
-    reward: jax.Array,
-    terminal: jax.Array,
-    next_obs: jax.Array,
+    rows: Batch,
     policy_obs: jax.Array,
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None = None,
-    absorbing_reward: jax.Array | None = None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     """One env step's learner work in one call: store, update, act.
 
-    Stores the vector step (as :func:`replay_add`, ``absorbing_reward`` included), takes
+    Stores the vector step's ``rows`` (as :func:`~gapref.learn.buffers.replay_add`), takes
     ``num_updates`` gradient steps (as :func:`update_many`, with the first of
-    ``jax.random.split(key)``) and samples the next
-    actions ``[N, A]`` for ``policy_obs`` ``[N, O]`` with the updated actor (the second).
-    ``policy_obs`` is ``next_obs`` except where an episode ended and the env reset.
-    ``num_updates`` is traced, not static: one compilation serves every count (0 included,
-    for steps before learning starts). ``state`` and ``replay`` are donated.
+    ``jax.random.split(key)``) and samples the next actions ``[N, A]`` for ``policy_obs``
+    ``[N, O]`` with the updated actor (the second). ``policy_obs`` is ``rows.next_obs``
+    except where an episode ended and the env reset. ``num_updates`` is traced, not static:
+    one compilation serves every count (0 included, for steps before learning starts).
+    ``state`` and ``replay`` are donated.
     """
-    return _add_update_act(
-        state,
-        replay,
-        obs,
-        act,
-        reward,
-        terminal,
-        next_obs,
-        policy_obs,
-        key,
-        num_updates,
-        labeled,
-        absorbing_reward,
-    )
+    return _add_update_act(state, replay, rows, policy_obs, key, num_updates, labeled)
 
 
 @partial(jax.jit, static_argnames=("spec", "deterministic"))
@@ -212,34 +190,15 @@ def _update_many_split(
 def _add_update_act_split(
     state: SACState,
     replay: Replay,
-    obs: jax.Array,
-    act: jax.Array,
-    reward: jax.Array,
-    terminal: jax.Array,
-    next_obs: jax.Array,
+    rows: Batch,
     policy_obs: jax.Array,
     key: jax.Array,
     num_updates: int | jax.Array,
     labeled: LabeledStates | None,
-    absorbing_reward: jax.Array | None,
     intrinsic: jax.Array | None,
 ) -> tuple[SACState, Replay, jax.Array, Metrics, jax.Array]:
     key, sub = jax.random.split(key)
-    out = _add_update_act(
-        state,
-        replay,
-        obs,
-        act,
-        reward,
-        terminal,
-        next_obs,
-        policy_obs,
-        sub,
-        num_updates,
-        labeled,
-        absorbing_reward,
-        intrinsic,
-    )
+    out = _add_update_act(state, replay, rows, policy_obs, sub, num_updates, labeled, intrinsic)
     return (*out, key)
 
 
@@ -300,16 +259,11 @@ class SAC:
         self.state, replay, action, metrics, self._key = _add_update_act_split(
             self.state,
             replay,
-            obs,
-            act,
-            reward,
-            terminal,
-            next_obs,
+            Batch.of(obs, act, reward, terminal, next_obs, absorbing_reward),
             policy_obs,
             self._key,
             n,
             labeled,
-            absorbing_reward,
             None if intrinsic is None else jnp.asarray(intrinsic),
         )
         return replay, np.asarray(action), metrics

@@ -4,7 +4,7 @@ replay buffer itself, so that a jitted call can sample its own minibatches."""
 from __future__ import annotations
 
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +27,23 @@ class Batch(struct.PyTreeNode):
     terminal: jax.Array
     next_obs: jax.Array
     absorbing_reward: jax.Array
+
+    @classmethod
+    def of(
+        cls,
+        obs: jax.Array | np.ndarray,
+        act: jax.Array | np.ndarray,
+        reward: jax.Array | np.ndarray,
+        terminal: jax.Array | np.ndarray,
+        next_obs: jax.Array | np.ndarray,
+        absorbing_reward: jax.Array | np.ndarray | None = None,
+    ) -> Batch:
+        """Rows from arrays of any float-like dtype (a vector step's, say); a missing
+        ``absorbing_reward`` is 0 (the true reward's)."""
+        if absorbing_reward is None:
+            absorbing_reward = np.zeros(len(obs), np.float32)
+        columns = (obs, act, reward, terminal, next_obs, absorbing_reward)
+        return cls(*(cast(jax.Array, column) for column in columns))
 
 
 class PreferenceBatch(struct.PyTreeNode):
@@ -133,30 +150,16 @@ def replay_init(capacity: int, obs_dim: int, act_dim: int) -> Replay:
     )
 
 
-def _replay_add(
-    replay: Replay,
-    obs: jax.Array,
-    act: jax.Array,
-    reward: jax.Array,
-    terminal: jax.Array,
-    next_obs: jax.Array,
-    absorbing_reward: jax.Array | None = None,
-) -> Replay:
-    n = obs.shape[0]
+def _replay_add(replay: Replay, rows: Batch) -> Replay:
+    n = rows.obs.shape[0]
     capacity = replay.capacity
-    rows = (replay.pos + jnp.arange(n)) % capacity
-    f32 = jnp.float32
-    if absorbing_reward is None:
-        absorbing_reward = jnp.zeros((n,), f32)
+    at = (replay.pos + jnp.arange(n)) % capacity
+    written = {
+        name: getattr(replay, name).at[at].set(jnp.asarray(getattr(rows, name), jnp.float32))
+        for name in LEARNER_COLUMNS
+    }
     return replay.replace(
-        obs=replay.obs.at[rows].set(obs.astype(f32)),
-        act=replay.act.at[rows].set(act.astype(f32)),
-        reward=replay.reward.at[rows].set(reward.astype(f32)),
-        terminal=replay.terminal.at[rows].set(terminal.astype(f32)),
-        next_obs=replay.next_obs.at[rows].set(next_obs.astype(f32)),
-        absorbing_reward=replay.absorbing_reward.at[rows].set(absorbing_reward.astype(f32)),
-        size=jnp.minimum(replay.size + n, capacity),
-        pos=(replay.pos + n) % capacity,
+        **written, size=jnp.minimum(replay.size + n, capacity), pos=(replay.pos + n) % capacity
     )
 
 
@@ -173,7 +176,7 @@ def replay_add(
     """Store N rows (one vector step): obs/next_obs ``[N, O]``, act ``[N, A]``,
     reward/terminal/absorbing_reward ``[N]`` (the last 0 if not given), N <= capacity; the
     oldest rows are overwritten once full. ``replay`` is donated (updated in place)."""
-    return _replay_add(replay, obs, act, reward, terminal, next_obs, absorbing_reward)
+    return _replay_add(replay, Batch.of(obs, act, reward, terminal, next_obs, absorbing_reward))
 
 
 LEARNER_COLUMNS = ("obs", "act", "reward", "terminal", "next_obs", "absorbing_reward")
