@@ -10,16 +10,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gapref.experiments.report import (
+from gapref.experiments.plots import (
     _person_asked_points,
-    format_duration,
-    has_gan_data,
     plot_gan_test,
     plot_learning_curve,
     plot_reward_accuracy,
     series,
-    write_report,
 )
+from gapref.experiments.report import format_duration, has_gan_data, write_report
 from gapref.rundir import RunDir, read_metrics
 
 CONFIG: dict[str, Any] = {

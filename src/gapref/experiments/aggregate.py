@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from gapref.config import METHODS
-from gapref.experiments.report import _label_counts, _new_figure, _save, _table, series
+from gapref.experiments.plots import new_figure, save_figure, series
+from gapref.experiments.report import label_counts, markdown_table
 from gapref.metrics import DONE, EVAL_MEAN, GAN_HUMAN_ASKED, GAN_ORACLE_ACCURACY, HUMAN_SECONDS
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
@@ -90,7 +91,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         raise ValueError(f"The final-return window must be a positive integer, got {window}.")
     rows = RunDir(run_dir).read_metrics()
     _, returns = series(rows, EVAL_MEAN)
-    _, counts = _label_counts(rows)
+    _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
@@ -238,7 +239,7 @@ def _method_curves(
 
 def plot_curves(env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Path) -> Path:
     """Fig. 2 for one env: each method's mean eval return vs env steps, ±std over seeds."""
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     drawn = 0
     for index, (method, seeds) in enumerate(methods.items()):
@@ -262,7 +263,7 @@ def plot_curves(env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Pa
     ax.set_title(f"{env}: mean over seeds, band ± std")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_gan_tests(
@@ -277,7 +278,7 @@ def plot_gan_tests(
         ``out_png``, or None (nothing written, a stale file removed) when no method of the
         env logged ``gan/oracle_accuracy``.
     """
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     drawn = 0
     for index, (method, seeds) in enumerate(methods.items()):
@@ -308,7 +309,7 @@ def plot_gan_tests(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize="small")
     fig.tight_layout()
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 # --------------------------------------------------------------------------------------
@@ -359,7 +360,7 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         "Human labels (human + simulated human) and human hours: the mean per run over every "
         "env and seed of the method.",
         "",
-        *_table(header, ours),
+        *markdown_table(header, ours),
         "",
         f"## {PAPER_HEADING}",
         "",
@@ -375,7 +376,7 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         ]
         for key, row in PAPER_TABLE1.items()
     ]
-    return lines + [*_table(["method", *PAPER_ENVS], paper), ""]
+    return lines + [*markdown_table(["method", *PAPER_ENVS], paper), ""]
 
 
 def _json_safe(value: Any) -> Any:
