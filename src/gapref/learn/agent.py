@@ -35,7 +35,7 @@ def step_keys(key: jax.Array, i: int | jax.Array) -> tuple[jax.Array, jax.Array]
 
     Step i draws its minibatch with ``sample_batch(replay, sample_key, batch_size)`` (and its
     preference batch, if any, with ``fold_in(sample_key, 1)``) and passes ``update_key`` to
-    :func:`update`, so a test can replay the same steps one by one.
+    :func:`gapref.learn.sac.update`, so a test can replay the same steps one by one.
     """
     sample_key, update_key = jax.random.split(jax.random.fold_in(key, i))
     return sample_key, update_key
@@ -253,9 +253,10 @@ class SAC:
         :func:`add_update_act`). ``replay`` is donated: keep the returned one.
 
         ``intrinsic`` (PEBBLE's pre-training): the updates learn from the k-NN state entropy
-        of the stored states instead of their reward (:func:`state_entropy_reward`). A run
-        that ever pre-trains passes a bool every step (one compilation serves both); None
-        leaves the switch out of the compiled call."""
+        of the stored states instead of their reward
+        (:func:`gapref.learn.pebble.state_entropy_reward`). A run that ever pre-trains passes
+        a bool every step (one compilation serves both); None leaves the switch out of the
+        compiled call."""
         self.state, replay, action, metrics, self._key = _add_update_act_split(
             self.state,
             replay,
