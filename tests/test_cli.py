@@ -41,6 +41,11 @@ from gapref.cli import main
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),
         (["--audit-reserve", "1.2"], "--audit-reserve 1.2"),
+        # The learner (issue F).
+        (["--learner", "td3"], "--learner 'td3' is unknown; accepted: crossq, sac"),
+        (["--lr", "0"], "--lr 0.0 is not accepted"),
+        (["--critic-lr", "-1e-3"], "--critic-lr -0.001 is not accepted"),
+        (["--init-alpha", "0"], "--init-alpha 0.0 is not accepted"),
     ],
 )
 def test_bad_train_flags_exit_2_with_one_sentence(
