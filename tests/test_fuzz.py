@@ -12,9 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gapref.config import ConfigError, TrainConfig, validate_train
+from gapref.config import ConfigError, TrainConfig
 from gapref.store import PreferenceStore
 from gapref.types import LABEL_SOURCES, Label, Segment
+from gapref.validate import validate_train
 
 EXAMPLES = 300
 

@@ -17,7 +17,6 @@ from rich.console import Console
 
 from gapref import checkpoint
 from gapref.config import (
-    LEARNERS,
     Schedule,
     TrainConfig,
     net_sizes,
@@ -32,6 +31,7 @@ from gapref.learn.agent import SAC
 from gapref.learn.discriminator import Discriminator, DiscriminatorConfig
 from gapref.learn.reward_model import RewardModel, RewardModelConfig
 from gapref.learn.sac import SACConfig
+from gapref.presets import LEARNERS
 from gapref.replay import ReplayBuffer
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS

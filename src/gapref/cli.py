@@ -19,15 +19,14 @@ from gapref.config import (
     ExportConfig,
     LabelConfig,
     TrainConfig,
-    check_host,
     configure_jax,
     resume_config,
     run_dir,
     task_of,
-    validate_train,
 )
 from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
 from gapref.rundir import PREFS, RunDir
+from gapref.validate import check_host, validate_train
 
 
 def _fail(message: str, code: int = 2) -> int:

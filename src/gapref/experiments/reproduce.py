@@ -35,11 +35,11 @@ from gapref.config import (
     resume_config,
     run_dir,
     to_json,
-    validate_train,
 )
 from gapref.experiments.aggregate import find_cells, write_outputs
 from gapref.metrics import DONE
 from gapref.rundir import RunDir, read_config
+from gapref.validate import validate_train
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,10 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
-from gapref.config import check_host
 from gapref.rundir import RunDir
 from gapref.store import MAX_LABELER_CHARS, PreferenceStore, UndoRefused
 from gapref.types import Label
+from gapref.validate import check_host
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Gapref-Token"
