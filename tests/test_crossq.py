@@ -206,3 +206,15 @@ def test_crossq_finds_the_optimum_of_a_bandit(rng: np.random.Generator) -> None:
         act = next_act if t >= warmup else rng.uniform(LOW, HIGH, size=(1, ACT)).astype(np.float32)
     found = agent.act(obs, deterministic=True)[0]
     assert np.abs((found - best_act) / ((HIGH - LOW) / 2)).max() < 0.1, found
+
+
+def test_the_default_learner_is_crossq_and_the_papers_networks_run_sac() -> None:
+    from gapref.build import sac_config
+    from gapref.config import TrainConfig
+
+    default = sac_config(TrainConfig())
+    assert default.crossq and default.policy_delay == 3 and default.lr == 1e-3
+    paper = sac_config(TrainConfig(nets="paper"))
+    assert not paper.crossq and paper.lr == 3e-4 and paper.critic_hidden == (64,)
+    chosen = sac_config(TrainConfig(learner="sac", lr=1e-3))
+    assert not chosen.crossq and chosen.lr == 1e-3

@@ -19,6 +19,7 @@ from gapref import checkpoint
 from gapref.config import (
     Schedule,
     TrainConfig,
+    learner_of,
     net_sizes,
     resolve_schedule,
     run_dir,
@@ -214,7 +215,7 @@ def start_labeling_page(
 
 def sac_config(cfg: TrainConfig) -> SACConfig:
     sizes = net_sizes(cfg)
-    learner = LEARNERS[cfg.learner]
+    learner = LEARNERS[learner_of(cfg)]
     return SACConfig(
         preference_weight=cfg.preference_weight,
         actor_hidden=sizes.actor,

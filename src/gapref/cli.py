@@ -19,12 +19,12 @@ from gapref.config import (
     ExportConfig,
     LabelConfig,
     TrainConfig,
-    configure_jax,
     resume_config,
     run_dir,
     task_of,
 )
 from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
+from gapref.learn import configure_jax
 from gapref.rundir import PREFS, RunDir
 from gapref.validate import check_host, validate_train
 

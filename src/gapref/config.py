@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -163,9 +162,11 @@ class TrainConfig:
     # --- SAC ---
     batch_size: int = 256
     """SAC minibatch size."""
-    learner: str = "sac"
-    """The actor-critic: sac (twin critics, target networks) or crossq (batch-renormalised
-    critics, no targets, an actor step every 3rd critic step; Bhatt et al. 2024)."""
+    learner: str | None = None
+    """The actor-critic: crossq (batch-renormalised critics, no targets, an actor step every
+    3rd critic step; Bhatt et al. 2024) or sac (twin critics, target networks: the paper's).
+    Default: crossq, which learns several times faster per env step (docs/results.md), and
+    sac with --nets paper, the paper as written."""
     lr: float | None = None
     """Learning rate of the actor and the temperature, and of the critics unless --critic-lr
     is given (default: the learner's, sac 3e-4 (the paper's), crossq 1e-3)."""
@@ -265,6 +266,13 @@ def resolve_schedule(cfg: TrainConfig) -> Schedule:
     )
 
 
+def learner_of(cfg: TrainConfig) -> str:
+    """The run's learner: --learner, else crossq, or sac for the paper's networks."""
+    if cfg.learner is not None:
+        return cfg.learner
+    return "sac" if cfg.nets == "paper" else "crossq"
+
+
 def net_sizes(cfg: TrainConfig) -> NetSizes:
     """The run's network sizes: --nets's, with each --*-hidden flag that was given."""
     preset = NETS[cfg.nets]
@@ -274,28 +282,6 @@ def net_sizes(cfg: TrainConfig) -> NetSizes:
         reward=cfg.reward_hidden or preset.reward,
         discriminator=cfg.discriminator_hidden or preset.discriminator,
     )
-
-
-def configure_jax(threads: int) -> None:
-    """Set up this process's JAX CPU learner: ``threads`` XLA threads and a compilation cache.
-
-    Must run before JAX is imported (XLA reads its flags once). A thread count the user put
-    in XLA_FLAGS is left alone. Compiled updates are kept in JAX's persistent cache
-    (``$XDG_CACHE_HOME/gapref/jax``, or ``JAX_COMPILATION_CACHE_DIR`` if set): a run, a
-    resumed run or a grid worker then starts in seconds instead of compiling every update
-    again.
-    """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "intra_op_parallelism_threads" not in flags:
-        ours = (
-            f"--xla_cpu_multi_thread_eigen={'true' if threads > 1 else 'false'} "
-            f"intra_op_parallelism_threads={threads}"
-        )
-        os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gapref" / "jax"
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache))
-    # Cache every compiled update, however quick: a run compiles a few dozen.
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def run_dir(cfg: TrainConfig) -> Path:

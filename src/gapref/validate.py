@@ -144,7 +144,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
     if not 0.0 < cfg.tau <= 1.0:
         raise ConfigError(f"--tau {cfg.tau} is not accepted; it must lie in (0, 1].")
-    if cfg.learner not in LEARNERS:
+    if cfg.learner is not None and cfg.learner not in LEARNERS:
         raise ConfigError(f"--learner {cfg.learner!r} is unknown; accepted: {_names(LEARNERS)}.")
     if cfg.nets not in NETS:
         raise ConfigError(f"--nets {cfg.nets!r} is unknown; accepted: {_names(NETS)}.")

@@ -31,12 +31,12 @@ from rich.text import Text
 from gapref.config import (
     ConfigError,
     TrainConfig,
-    configure_jax,
     resume_config,
     run_dir,
     to_json,
 )
 from gapref.experiments.aggregate import find_cells, write_outputs
+from gapref.learn import configure_jax
 from gapref.metrics import DONE
 from gapref.rundir import RunDir, read_config
 from gapref.validate import validate_train
