@@ -10,8 +10,10 @@ os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 )
 
+import json  # noqa: E402
 import pickle  # noqa: E402
 from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -218,3 +220,15 @@ def test_the_default_learner_is_crossq_and_the_papers_networks_run_sac() -> None
     assert not paper.crossq and paper.lr == 3e-4 and paper.critic_hidden == (64,)
     chosen = sac_config(TrainConfig(learner="sac", lr=1e-3))
     assert not chosen.crossq and chosen.lr == 1e-3
+
+
+def test_a_run_keeps_its_learner_when_resumed(tmp_path: Path) -> None:
+    """A run saved before --learner existed trained with SAC and resumes with it; a new run
+    saves its learner resolved, so a later default cannot change it under a resume."""
+    from gapref.build import sac_config
+    from gapref.config import TrainConfig, resume_config, to_json
+
+    old = {k: v for k, v in to_json(TrainConfig()).items() if k != "learner"}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert resume_config(tmp_path).learner == "sac"
+    assert not sac_config(resume_config(tmp_path)).crossq

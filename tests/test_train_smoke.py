@@ -82,6 +82,7 @@ def test_outputs_and_report(smoke_run: Path) -> None:
     assert (
         config["method"] == "christiano" and config["schedule"]["query_selection"] == "disagreement"
     )
+    assert config["learner"] == "crossq"  # saved resolved: a resume keeps it
     assert (smoke_run / "checkpoints" / "final.ckpt").is_file()
     assert any((smoke_run / "tb").iterdir())
     report = (smoke_run / "report.md").read_text()

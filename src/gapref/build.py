@@ -4,6 +4,7 @@ checkpoint for ``gapref eval``."""
 
 from __future__ import annotations
 
+import dataclasses
 import secrets
 import threading
 from dataclasses import dataclass
@@ -78,6 +79,8 @@ def build(
 
     ``should_stop``: polled by a teacher that waits (the person at the labeling page).
     """
+    # The learner is saved resolved, so a resumed run keeps it whatever a later default says.
+    cfg = dataclasses.replace(cfg, learner=learner_of(cfg))
     schedule = resolve_schedule(cfg)
     out = run_dir(cfg)
     rundir = RunDir(out)

@@ -332,6 +332,8 @@ def resume_config(run: Path) -> TrainConfig:
         elif isinstance(value, str) and value in ("inf", "-inf", "nan"):
             value = float(value)
         values[key] = value
+    if "learner" not in data:
+        values["learner"] = "sac"  # saved before --learner existed: it trained with SAC
     values["out"] = run
     values["resume"] = None
     try:
