@@ -54,18 +54,11 @@ def run_gapref(env: str, spec: str, steps: int, seed: int, nets: str, out: Path)
     }
 
 
-def run_sb3(env_id: str, steps: int, seed: int) -> dict:
-    import torch
-    from stable_baselines3 import SAC
-
-    torch.set_num_threads(1)
-    start = time.monotonic()
-    model = SAC("MlpPolicy", gym.make(env_id), seed=seed, device="cpu", verbose=0)
-    model.learn(steps)
+def _deterministic_return(model, env_id: str, episodes: int, seed: int) -> float:
     env = gym.make(env_id)
     returns = []
-    for i in range(10):
-        obs, _ = env.reset(seed=10_000 + steps + i)
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
         done, total = False, 0.0
         while not done:
             act, _ = model.predict(obs, deterministic=True)
@@ -73,8 +66,30 @@ def run_sb3(env_id: str, steps: int, seed: int) -> dict:
             total += float(r)
             done = term or trunc
         returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+def run_sb3(env_id: str, steps: int, seed: int) -> dict:
+    """SB3's SAC with its defaults, evaluated as gapref's grid is: every steps/10 env steps,
+    10 deterministic episodes; final = the mean of the last three evaluations."""
+    import torch
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(1)
+    start = time.monotonic()
+    model = SAC("MlpPolicy", gym.make(env_id), seed=seed, device="cpu", verbose=0)
+    every = max(steps // 10, 1)
+    curve = []
+    while model.num_timesteps < steps:
+        model.learn(min(every, steps - model.num_timesteps), reset_num_timesteps=False)
+        score = _deterministic_return(model, env_id, 10, 10_000 + model.num_timesteps)
+        curve.append((model.num_timesteps, score))
+        print(f"  sb3-sac seed {seed} step {model.num_timesteps}: {score:.1f}", flush=True)
     return {
-        "final_return": float(np.mean(returns)),
+        "final_return": float(np.mean([score for _, score in curve[-3:]])),
+        "last_return": curve[-1][1],
+        "curve": curve,
         "human_labels": 0,
         "human_seconds": 0.0,
         "wall_seconds": time.monotonic() - start,
@@ -88,7 +103,7 @@ def main() -> None:
         "--methods",
         default="real-reward",
         help="comma-separated gapref methods; METHOD@flag=value overrides a flag, "
-        "e.g. gan-50@actor_objective=sac",
+        "e.g. gan-50@actor_objective=sac; empty for SB3 alone (with --sb3)",
     )
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, default=2)
@@ -99,7 +114,7 @@ def main() -> None:
     args = parser.parse_args()
     rows: dict[str, list[dict]] = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        for method in args.methods.split(","):
+        for method in filter(None, args.methods.split(",")):
             out = args.out / f"{args.env}-{method}-s{seed}-{int(time.time())}"
             rows.setdefault(method, []).append(
                 run_gapref(args.env, method, args.steps, seed, args.nets, out)
@@ -127,7 +142,8 @@ def main() -> None:
         }
         print(f"{method:<15} {mean:>12.1f} ± {std:<6.1f} {labels:>13.0f} {seconds / 60:>8.1f} min")
     seeds = f"s{args.first_seed}-{args.first_seed + args.seeds - 1}"
-    name = f"learning_{args.env}_{args.steps}_{args.methods.replace(',', '+')}_{seeds}"
+    sides = args.methods.replace(",", "+") + ("+sb3" if args.sb3 else "")
+    name = f"learning_{args.env}_{args.steps}_{sides.strip('+')}_{seeds}"
     path = save(name, {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary})
     print(f"results: {path}")
 
