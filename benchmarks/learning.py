@@ -23,14 +23,13 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 
-def run_gapref(env: str, spec: str, steps: int, seed: int, nets: str, out: Path) -> dict:
-    from gapref.config import TrainConfig
-    from gapref.experiments.reproduce import parse_extra
+def run_gapref(
+    env: str, method: str, steps: int, seed: int, nets: str, extra: dict, out: Path
+) -> dict:
+    from gapref.config import train_config
     from gapref.train import run
 
-    method, *overrides = spec.split("@")
-    extra = parse_extra(overrides)
-    cfg = TrainConfig(
+    cfg = train_config(
         **extra,
         env=env,
         method=method,
@@ -102,8 +101,20 @@ def main() -> None:
     parser.add_argument(
         "--methods",
         default="real-reward",
-        help="comma-separated gapref methods; METHOD@flag=value overrides a flag, "
-        "e.g. gan-50@actor_objective=sac; empty for SB3 alone (with --sb3)",
+        help="comma-separated gapref methods; empty for SB3 alone (with --sb3)",
+    )
+    parser.add_argument(
+        "--extra",
+        nargs="*",
+        default=[],
+        help="gapref train settings for every gapref run, as flag=value (as gapref "
+        "reproduce's), e.g. actor_objective=sac",
+    )
+    parser.add_argument(
+        "--name",
+        default=None,
+        help="the result file's name under benchmarks/results (default: from env, steps, "
+        "methods and seeds); name an ablation run with --extra here",
     )
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, default=2)
@@ -112,12 +123,15 @@ def main() -> None:
     parser.add_argument("--sb3", action="store_true", help="also train SB3's SAC (real reward)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
     args = parser.parse_args()
+    from gapref.experiments.reproduce import parse_extra
+
+    extra = parse_extra(args.extra)
     rows: dict[str, list[dict]] = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for method in filter(None, args.methods.split(",")):
             out = args.out / f"{args.env}-{method}-s{seed}-{int(time.time())}"
             rows.setdefault(method, []).append(
-                run_gapref(args.env, method, args.steps, seed, args.nets, out)
+                run_gapref(args.env, method, args.steps, seed, args.nets, extra, out)
             )
             print(method, seed, rows[method][-1], flush=True)
         if args.sb3:
@@ -143,7 +157,7 @@ def main() -> None:
         print(f"{method:<15} {mean:>12.1f} ± {std:<6.1f} {labels:>13.0f} {seconds / 60:>8.1f} min")
     seeds = f"s{args.first_seed}-{args.first_seed + args.seeds - 1}"
     sides = args.methods.replace(",", "+") + ("+sb3" if args.sb3 else "")
-    name = f"learning_{args.env}_{args.steps}_{sides.strip('+')}_{seeds}"
+    name = args.name or f"learning_{args.env}_{args.steps}_{sides.strip('+')}_{seeds}"
     path = save(name, {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary})
     print(f"results: {path}")
 

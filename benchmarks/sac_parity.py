@@ -72,12 +72,12 @@ def run_sbx(args: argparse.Namespace) -> dict:
 
 
 def run_gapref(args: argparse.Namespace) -> dict:
-    from gapref.config import TrainConfig
+    from gapref.config import train_config
     from gapref.train import run
 
-    crossq = {"learner": "crossq", "lr": 1e-3} if args.algo == "crossq" else {}
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = TrainConfig(
+        cfg = train_config(
+            learner=args.algo,  # the learner's own settings (lr, policy delay, Adam's b1)
             env=args.env,
             method="real-reward",
             steps=args.steps,
@@ -90,7 +90,6 @@ def run_gapref(args: argparse.Namespace) -> dict:
             actor_hidden=(256, 256),
             critic_hidden=(args.critic_width, args.critic_width),
             progress=False,
-            **crossq,  # type: ignore[arg-type]
         )
         start = time.monotonic()
         run(cfg)

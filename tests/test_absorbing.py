@@ -168,7 +168,7 @@ def test_preferences_teach_that_the_fallen_state_is_worse_than_any_alive_one() -
 
 
 def test_the_padding_of_a_fall_and_nothing_else_is_the_absorbing_state() -> None:
-    from gapref.learn.reward_model import absorbing_steps
+    from gapref.learn.reward_fns import absorbing_steps
 
     rng = np.random.default_rng(0)
     buffer = _random_data(rng)

@@ -4,6 +4,7 @@ known optimum."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault(
@@ -211,24 +212,39 @@ def test_crossq_finds_the_optimum_of_a_bandit(rng: np.random.Generator) -> None:
 
 
 def test_the_default_learner_is_crossq_and_the_papers_networks_run_sac() -> None:
-    from gapref.build import sac_config
-    from gapref.config import TrainConfig
+    from gapref.config import TrainConfig, train_config
 
-    default = sac_config(TrainConfig())
+    default = train_config().sac
     assert default.crossq and default.policy_delay == 3 and default.lr == 1e-3
-    paper = sac_config(TrainConfig(nets="paper"))
-    assert not paper.crossq and paper.lr == 3e-4 and paper.critic_hidden == (64,)
-    chosen = sac_config(TrainConfig(learner="sac", lr=1e-3))
+    assert default == TrainConfig().sac  # the dataclass's own default is the same learner
+    paper = train_config(nets="paper")
+    assert paper.learner == "sac" and not paper.sac.crossq and paper.sac.lr == 3e-4
+    assert paper.sac.critic_hidden == (64,) and paper.sac.policy_delay == 1
+    chosen = train_config(learner="sac", lr=1e-3).sac
     assert not chosen.crossq and chosen.lr == 1e-3
+    crossq_paper = train_config(nets="paper", learner="crossq").sac
+    assert crossq_paper.crossq and crossq_paper.actor_hidden == (64, 64)
 
 
 def test_a_run_keeps_its_learner_when_resumed(tmp_path: Path) -> None:
-    """A run saved before --learner existed trained with SAC and resumes with it; a new run
-    saves its learner resolved, so a later default cannot change it under a resume."""
-    from gapref.build import sac_config
-    from gapref.config import TrainConfig, resume_config, to_json
+    """Runs saved by earlier gapref resume as they trained: one saved before --learner existed
+    trained with SAC; one saved with learner crossq and lr None (the learner's) gets CrossQ's
+    settings back. A new run saves every setting resolved."""
+    from gapref.config import resume_config, to_json, train_config
 
-    old = {k: v for k, v in to_json(TrainConfig()).items() if k != "learner"}
-    (tmp_path / "config.json").write_text(json.dumps(old))
-    assert resume_config(tmp_path).learner == "sac"
-    assert not sac_config(resume_config(tmp_path)).crossq
+    saved = Path(__file__).parent.parent / "benchmarks/results/learner100k"
+    for grid, learner, lr, delay in (
+        ("learn100k", "sac", 3e-4, 1),
+        ("crossq100k", "crossq", 1e-3, 3),
+    ):
+        run = tmp_path / grid
+        run.mkdir()
+        text = (saved / grid / "Hopper-v5/real-reward/s0/config.json").read_text()
+        (run / "config.json").write_text(text)
+        cfg = resume_config(run)
+        assert cfg.learner == learner and cfg.sac.crossq == (learner == "crossq")
+        assert cfg.sac.lr == lr and cfg.sac.policy_delay == delay
+        assert cfg.method == "real-reward" and not cfg.feedback.uses_preferences
+    new = train_config(method="gan-50", learner="sac", lr=1e-3)
+    (tmp_path / "config.json").write_text(json.dumps(to_json(new)))
+    assert resume_config(tmp_path) == dataclasses.replace(new, out=tmp_path)

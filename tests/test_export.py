@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from gapref.cli import main
-from gapref.store import HISTORY_COLUMNS, PreferenceStore
-from gapref.types import Label, Segment
+from gapref.store import PreferenceStore
+from gapref.types import HISTORY_COLUMNS, Label, Segment
 
 
 def make_run(tmp_path: Path, queries: int) -> tuple[Path, list[int]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sqlite3
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gapref.config import ConfigError, TrainConfig
+from gapref.config import ConfigError, override, train_config
 from gapref.store import PreferenceStore
 from gapref.types import LABEL_SOURCES, Label, Segment
 from gapref.validate import validate_train
@@ -70,7 +69,7 @@ INVALID = [
 def test_invalid_config_values_are_refused_by_name(data: st.DataObject, tmp_path_factory) -> None:  # type: ignore[no-untyped-def]
     field, flag, strategy = data.draw(st.sampled_from(INVALID))
     value = data.draw(strategy)
-    cfg = replace(TrainConfig(out=Path("/nonexistent/never-written")), **{field: value})
+    cfg = override(train_config(out=Path("/nonexistent/never-written")), **{field: value})
     with pytest.raises(ConfigError) as err:
         validate_train(cfg)
     message = str(err.value)

@@ -20,19 +20,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import toy  # noqa: E402
-from gapref.learn.discriminator import (  # noqa: E402
-    Discriminator,
-    DiscriminatorConfig,
-    discriminator_loss,
-    dropout_noise,
-)
+from gapref.learn.discriminator import Discriminator, DiscriminatorConfig  # noqa: E402
+from gapref.learn.discriminator_fns import discriminator_loss, dropout_noise  # noqa: E402
 from gapref.learn.fit import PairData  # noqa: E402
-from gapref.learn.reward_model import (  # noqa: E402
-    RewardModel,
-    RewardModelConfig,
-    bradley_terry_loss,
-    gan_loss_literal,
-)
+from gapref.learn.reward_fns import bradley_terry_loss, gan_loss_literal  # noqa: E402
+from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 
 W = np.array([1.0, -1.0, 0.5], np.float32)
@@ -168,7 +160,7 @@ def test_config_and_arguments_build_the_same_discriminator() -> None:
     with pytest.raises(ValueError, match="label_form 'soft' is unknown"):
         Discriminator(3, 1, label_form="soft")
     with pytest.raises(ValueError, match="dropout 1.0 is not a rate"):
-        DiscriminatorConfig(dropout=1.0)
+        Discriminator(3, 1, config=DiscriminatorConfig(dropout=1.0))
     with pytest.raises(ValueError, match="at least two decided"):
         data = labeled(pairs[:3], np.random.default_rng(0))
         ties = LabeledPairs(

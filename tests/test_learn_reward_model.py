@@ -24,12 +24,8 @@ import pytest  # noqa: E402
 
 import toy  # noqa: E402
 from gapref.learn import fit as F  # noqa: E402
-from gapref.learn.reward_model import (  # noqa: E402
-    RewardModel,
-    RewardModelConfig,
-    bradley_terry_loss,
-    reward_fn,
-)
+from gapref.learn.reward_fns import bradley_terry_loss, reward_fn  # noqa: E402
+from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 
 W = np.array([1.0, -2.0, 0.5], np.float32)
@@ -270,7 +266,7 @@ def test_fit_refuses_no_labels_and_wrong_weights(rng: np.random.Generator) -> No
 
 
 def test_crop_masks_are_one_window_of_a_common_length_per_pair() -> None:
-    from gapref.learn.reward_model import crop_masks
+    from gapref.learn.reward_fns import crop_masks
 
     masks = np.asarray(crop_masks(jax.random.key(0), (3, 200), 20, 0.7))  # [2, n, B, H]
     lengths = masks.sum(-1)

@@ -19,23 +19,16 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from gapref.config import ConfigError, TrainConfig, resume_config, run_dir, to_json
+from gapref.config import ConfigError, resume_config, run_dir, to_json, train_config
 from gapref.experiments.aggregate import (
     PAPER_HEADING,
     aggregate,
     cell_summary,
-    on_common_grid,
     write_outputs,
 )
-from gapref.experiments.reproduce import (
-    ReproduceConfig,
-    _init_worker,
-    cell_state,
-    cells,
-    parse_extra,
-    plot,
-    reproduce,
-)
+from gapref.experiments.backends import _init_worker, cell_state
+from gapref.experiments.plots import on_common_grid
+from gapref.experiments.reproduce import ReproduceConfig, cells, parse_extra, plot, reproduce
 from procs import wait_for
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -166,7 +159,7 @@ def test_plot_needs_a_grid(tmp_path: Path) -> None:
 
 def test_cell_state(grid: Path, tmp_path: Path) -> None:
     def state(run: Path) -> str:
-        return cell_state(TrainConfig(out=run))
+        return cell_state(train_config(out=run))
 
     assert state(grid / ENV / "real-reward" / "s0") == "done"
     assert state(grid / ENV / "gan-50" / "s1") == "partial"

@@ -9,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gapref.build import router_config
-from gapref.config import TrainConfig, resolve_schedule
+from gapref.config import train_config
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -58,38 +57,38 @@ def toy_buffer(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
 
 def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> FeedbackLoop:
     rng = np.random.default_rng(0)
-    cfg = TrainConfig(
+    cfg = train_config(
         method="gan-50",
         segment_length=10,
         query_window=3000,
         learning_starts=0,
         feedback_every=1,
         reward_epochs=10,
+        reward_ensemble=2,
+        reward_hidden=(64, 64),
         out=tmp_path,
         **flags,
-    )  # type: ignore[arg-type]
-    schedule = resolve_schedule(cfg)
-    router = LabelerRouter(router_config(cfg, schedule))
+    )
+    fb = cfg.feedback
+    router = LabelerRouter(cfg.router, fb.labels_initial, fb.human_budget)
     store = PreferenceStore(tmp_path / "prefs.sqlite")
     return FeedbackLoop(
-        schedule=schedule,
-        cfg=cfg,
+        config=fb,
+        learning_starts=cfg.learning_starts,
         buffer=toy_buffer(rng),
         store=store,
         teacher=ScriptedTeacher(teacher, store, rng),
         selector=UniformSelector(),
-        reward_model=RewardModel(3, 1, ensemble_size=2),
+        reward_model=RewardModel(3, 1, config=cfg.reward),
         rng=rng,
-        discriminator=Discriminator(3, 1, lr=1e-3, label_form=cfg.discriminator_label),
+        discriminator=Discriminator(3, 1, lr=1e-3, label_form=cfg.discriminator.label_form),
         router=router,
         run_dir=tmp_path,
     )
 
 
 def test_router_unit_rules() -> None:
-    router = LabelerRouter(
-        RouterConfig(human_initial=50, human_budget=60, unsure_to_human=1, audits_per_round=2)
-    )
+    router = LabelerRouter(RouterConfig(unsure_to_human=1, audits_per_round=2), 50, 60)
     assert not router.record_fit(0.65) and router.record_fit(0.85)
     rng = np.random.default_rng(0)
     routing = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
@@ -128,7 +127,10 @@ def test_hand_over_after_trust(tmp_path: Path) -> None:
     counts = loop.store.label_counts()
     assert counts["discriminator"] > 40  # it answered most of two rounds of 50
     # Audits (4) and unsure pairs (at most 2) only.
-    assert second["gan/human_asked"] <= loop.cfg.audits_per_round + loop.cfg.unsure_to_human
+    assert (
+        second["gan/human_asked"]
+        <= loop.router.config.audits_per_round + loop.router.config.unsure_to_human
+    )
     assert first["gan/oracle_accuracy"] >= 0.8
 
 
@@ -153,11 +155,13 @@ def test_discriminator_labels_are_stored_soft(tmp_path: Path, form: str) -> None
     machine = loop.store.labeled_pairs(["discriminator"])
     assert len(machine) > 0
     assert np.all((machine.p >= 0.0) & (machine.p <= 1.0))
-    assert np.all(np.abs(machine.p - 0.5) >= loop.cfg.gan_confidence - 0.5 - 1e-6)  # confident only
+    assert np.all(
+        np.abs(machine.p - 0.5) >= loop.router.config.confidence - 0.5 - 1e-6
+    )  # confident only
 
 
 def test_audits_need_clear_evidence_before_a_fine_tune() -> None:
-    router = LabelerRouter(RouterConfig(human_initial=50, human_budget=500))
+    router = LabelerRouter(RouterConfig(), 50, 500)
     # 2 of 4 audits agree: a good discriminator audited by a person who slips can do that.
     assert not router.record_audits(np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.9, 0.9, 0.1, 0.1]))
     # 0 of 4 more, all confident: clearly drifted.
@@ -173,7 +177,7 @@ def _audit_rounds(
     drift test fired. Each round it answers 50 pairs with confidence c in [0.7, 1): it is
     right with probability c, the person answers the truth but slips with ``mistakes``, and
     from round ``flip_at`` on the person prefers the opposite."""
-    router = LabelerRouter(RouterConfig(human_initial=50, human_budget=10_000))
+    router = LabelerRouter(RouterConfig(), 50, 10_000)
     router.trusted = True
     fired = []
     for r in range(rounds):
@@ -209,9 +213,7 @@ def test_a_good_discriminator_raises_at_most_one_false_alarm_in_twenty_rounds() 
 
 
 def test_the_reserve_is_never_spent_before_trust() -> None:
-    router = LabelerRouter(
-        RouterConfig(human_initial=50, human_budget=100, audit_reserve=40, finetune_size=25)
-    )
+    router = LabelerRouter(RouterConfig(audit_reserve=0.4, finetune_size=25), 50, 100)
     assert router.human_batch_size(first=True) == 50
     router.charge(50)
     assert router.human_batch_size(first=False) == 10  # a retry: 100 - 50 - 40 reserved

@@ -15,6 +15,7 @@ from gapref.teachers import (
     OracleTeacher,
     SimulatedHuman,
     TeacherContext,
+    TeacherKnobs,
     WebTeacher,
     make_script,
     make_teacher,
@@ -117,7 +118,7 @@ def test_a_scripted_teacher_commits_every_answer_to_the_store(
     name: str, rng: np.random.Generator, tmp_path: Path
 ) -> None:
     with PreferenceStore(tmp_path / "prefs.sqlite") as store:
-        ctx = TeacherContext(store=store, rng=rng, knobs={"eps_mistake": 0.0, "beta": None})
+        ctx = TeacherContext(store=store, rng=rng, knobs=TeacherKnobs(eps_mistake=0.0))
         teacher = make_teacher(name, ctx)
         pairs = random_pairs(20, rng)
         seg_ids = store.add_segments([s for pair in pairs for s in pair])

@@ -79,10 +79,9 @@ def test_labels_reached_the_store_with_their_source_and_time(smoke_run: Path) ->
 
 def test_outputs_and_report(smoke_run: Path) -> None:
     config = json.loads((smoke_run / "config.json").read_text())
-    assert (
-        config["method"] == "christiano" and config["schedule"]["query_selection"] == "disagreement"
-    )
-    assert config["learner"] == "crossq"  # saved resolved: a resume keeps it
+    # Every setting is saved resolved, presets included: a resume keeps them.
+    assert config["method"] == "christiano" and config["query_selection"] == "disagreement"
+    assert config["learner"] == "crossq" and config["labels_per_round"] == 10
     assert (smoke_run / "checkpoints" / "final.ckpt").is_file()
     assert any((smoke_run / "tb").iterdir())
     report = (smoke_run / "report.md").read_text()
@@ -145,10 +144,38 @@ def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -
     # No label during the random warm-up (400) and the pre-training (400 more).
     assert [r["step"] for r in feedback] == [800, 1200]
     assert [r["reward/num_labels"] for r in feedback] == [20, 30]
-    schedule = json.loads((out / "config.json").read_text())["schedule"]
-    assert schedule["pretrain_steps"] == 400 and schedule["pseudo_threshold"] == 0.99
-    assert schedule["crop_min"] == 0.9 and schedule["query_selection"] == "disagreement"
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["pretrain_steps"] == 400 and saved["pseudo_label_threshold"] == 0.99
+    assert saved["temporal_crop"] == 0.9 and saved["query_selection"] == "disagreement"
     # Pre-training learned from the state entropy (normalised to unit spread, so its mean is
     # well above 0), not from the unfitted reward model's r̂, which is exactly 0.
     pre = [r["sac/reward_mean"] for r in metrics if "sac/reward_mean" in r and r["step"] <= 800]
     assert pre and min(pre) > 0.5, pre
+
+
+#: The smoke run's metrics rows as gapref wrote them before the component configs (495d250).
+PINNED = Path(__file__).parent / "data" / "smoke_rows_495d250.json"
+#: Keys that measure the machine, not the run.
+_TIMING = ("rollout/steps_per_second", "time")
+
+
+def test_the_smoke_run_logs_what_it_logged_before_the_redesign(smoke_run: Path) -> None:
+    """Same flags and seed, same run (issue J): every row has the keys it had; steps, label
+    counts and rounds are equal; the rows of the random warm-up (before --learning-starts)
+    agree to float tolerance. Later floats pass through JAX's CPU kernels, whose summation
+    order differs between CPUs, so only their presence and finiteness are pinned there."""
+    before = json.loads(PINNED.read_text())
+    now = rows(smoke_run)
+    assert len(now) == len(before)
+    for old, new in zip(before, now, strict=True):
+        keys = {k for k in old if not k.startswith(_TIMING)}
+        assert keys == {k for k in new if not k.startswith(_TIMING)}, old["step"]
+        warmup = old["step"] < 400  # no JAX has run yet
+        for key in sorted(keys):
+            a, b = old[key], new[key]
+            if isinstance(a, int) or a is None:  # bools and counts
+                assert a == b, (old["step"], key, a, b)
+            elif warmup:
+                assert b == pytest.approx(a, rel=1e-4, abs=1e-6), (old["step"], key, a, b)
+            else:
+                assert isinstance(b, float) and (b == b) == (a == a), (old["step"], key)

@@ -148,7 +148,7 @@ def test_a_full_disk_is_507_in_one_sentence_and_keeps_earlier_answers(
 ) -> None:
     assert answer(client, 1).status_code == 200
     store = store_of(app)
-    real = store._conn
+    real = store._file.conn  # the connection the store's transactions commit on
 
     class FullDisk:
         """The store's connection, but every COMMIT fails as SQLite does on a full disk."""
@@ -162,13 +162,13 @@ def test_a_full_disk_is_507_in_one_sentence_and_keeps_earlier_answers(
             return real.execute(sql, *args)
 
     full = FullDisk()
-    monkeypatch.setattr(store, "_conn", full)
+    monkeypatch.setattr(store._file, "conn", full)
     monkeypatch.setattr(sqlite3.OperationalError, "sqlite_errorname", "SQLITE_FULL", raising=False)
     response = answer(client, 2)
     assert response.status_code == 507
     detail = response.json()["detail"]
     assert "the disk is full" in detail and "prefs.sqlite" in detail and "answer again" in detail
-    monkeypatch.setattr(store, "_conn", real)
+    monkeypatch.setattr(store._file, "conn", real)
     assert not real.in_transaction  # rolled back whole
     assert [r[1] for r in label_rows(run_dir)] == [1]
     assert answer(client, 2).status_code == 200  # space is back: the store works on

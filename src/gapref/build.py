@@ -4,7 +4,6 @@ checkpoint for ``gapref eval``."""
 
 from __future__ import annotations
 
-import dataclasses
 import secrets
 import threading
 from dataclasses import dataclass
@@ -17,23 +16,12 @@ import numpy as np
 from rich.console import Console
 
 from gapref import checkpoint
-from gapref.config import (
-    Schedule,
-    TrainConfig,
-    learner_of,
-    net_sizes,
-    resolve_schedule,
-    run_dir,
-    task_of,
-    to_json,
-)
+from gapref.config import TrainConfig, run_dir, task_of, to_json
 from gapref.envs import make_env, make_vec_env, sim_state
-from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.feedback import FeedbackLoop, LabelerRouter
 from gapref.learn.agent import SAC
-from gapref.learn.discriminator import Discriminator, DiscriminatorConfig
-from gapref.learn.reward_model import RewardModel, RewardModelConfig
-from gapref.learn.sac import SACConfig
-from gapref.presets import LEARNERS
+from gapref.learn.discriminator import Discriminator
+from gapref.learn.reward_model import RewardModel
 from gapref.replay import ReplayBuffer
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
@@ -46,7 +34,6 @@ class Parts:
     """What a run is made of (:func:`build`); the training loop owns none of it."""
 
     cfg: TrainConfig
-    schedule: Schedule
     rundir: RunDir
     rng: np.random.Generator
     envs: gym.vector.SyncVectorEnv
@@ -68,7 +55,7 @@ class Parts:
             "obs_dim": self.obs_dim,
             "act_low": self.act_space.low,
             "act_high": self.act_space.high,
-            "sac_config": sac_config(self.cfg),
+            "sac_config": self.cfg.sac,
         }
 
 
@@ -79,14 +66,12 @@ def build(
 
     ``should_stop``: polled by a teacher that waits (the person at the labeling page).
     """
-    # The learner is saved resolved, so a resumed run keeps it whatever a later default says.
-    cfg = dataclasses.replace(cfg, learner=learner_of(cfg))
-    schedule = resolve_schedule(cfg)
     out = run_dir(cfg)
     rundir = RunDir(out)
     rundir.checkpoints.mkdir(parents=True, exist_ok=True)
     if not resume:
-        rundir.write_config(to_json(cfg) | {"schedule": to_json(schedule)})
+        # Every setting, presets resolved: a resumed run keeps them whatever a later default says.
+        rundir.write_config(to_json(cfg))
     rng = np.random.default_rng(cfg.seed)
 
     envs = make_vec_env(cfg.env, cfg.num_envs)
@@ -99,18 +84,17 @@ def build(
     capacity = max(1, min(cfg.buffer_size, cfg.steps) // cfg.num_envs)
     parts = Parts(
         cfg=cfg,
-        schedule=schedule,
         rundir=rundir,
         rng=rng,
         envs=envs,
         eval_env=eval_env,
         act_space=act_space,
         obs_dim=obs_dim,
-        sac=SAC(obs_dim, act_space.low, act_space.high, sac_config(cfg), jax.random.key(cfg.seed)),
+        sac=SAC(obs_dim, act_space.low, act_space.high, cfg.sac, jax.random.key(cfg.seed)),
         buffer=ReplayBuffer(capacity, cfg.num_envs, obs_dim, act_dim, state_dim),
         store=PreferenceStore(rundir.prefs),
     )
-    if schedule.uses_preferences:
+    if cfg.feedback.uses_preferences:
         _build_feedback(parts, act_dim, console, should_stop)
     return parts
 
@@ -118,23 +102,10 @@ def build(
 def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: Any) -> None:
     """The reward model, the teacher (and the labeling page), the discriminator and its
     router, and the feedback loop over them."""
-    cfg, schedule = parts.cfg, parts.schedule
-    parts.reward_model = RewardModel(
-        parts.obs_dim,
-        act_dim,
-        seed=cfg.seed + 1,
-        config=RewardModelConfig(
-            ensemble_size=schedule.ensemble_size,
-            hidden=net_sizes(cfg).reward,
-            lr=cfg.reward_lr,
-            crop_min=schedule.crop_min,
-            pseudo_threshold=schedule.pseudo_threshold,
-            pseudo_weight=cfg.pseudo_label_weight,
-            unlabeled_ratio=cfg.unlabeled_ratio,
-        ),
-    )
+    cfg = parts.cfg
+    parts.reward_model = RewardModel(parts.obs_dim, act_dim, seed=cfg.seed + 1, config=cfg.reward)
     teacher = make_teacher(
-        schedule.teacher,  # type: ignore[arg-type]
+        cfg.feedback.teacher,  # type: ignore[arg-type]
         TeacherContext(
             store=parts.store,
             rng=parts.rng,
@@ -142,59 +113,29 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
             run_dir=parts.rundir.path,
             console=console,
             should_stop=should_stop,
-            knobs={
-                "beta": cfg.teacher_beta,
-                "gamma": cfg.teacher_gamma,
-                "eps_mistake": cfg.teacher_eps_mistake,
-                "eps_skip": cfg.teacher_eps_skip,
-                "eps_equal": cfg.teacher_eps_equal,
-                "seconds_per_label": cfg.seconds_per_label,
-            },
+            knobs=cfg.knobs,
         ),
     )
-    if schedule.teacher == "web":
+    if cfg.feedback.teacher == "web":
         parts.page = start_labeling_page(cfg, parts.rundir.path, parts.store, console)
     discriminator = router = None
-    if schedule.discriminator:
+    if cfg.feedback.discriminator:
         discriminator = Discriminator(
-            parts.obs_dim,
-            act_dim,
-            seed=cfg.seed + 2,
-            config=DiscriminatorConfig(
-                hidden=net_sizes(cfg).discriminator, label_form=cfg.discriminator_label
-            ),
+            parts.obs_dim, act_dim, seed=cfg.seed + 2, config=cfg.discriminator
         )
-        router = LabelerRouter(router_config(cfg, schedule))
+        router = LabelerRouter(cfg.router, cfg.feedback.labels_initial, cfg.feedback.human_budget)
     parts.feedback = FeedbackLoop(
-        schedule=schedule,
-        cfg=cfg,
+        config=cfg.feedback,
+        learning_starts=cfg.learning_starts,
         buffer=parts.buffer,
         store=parts.store,
         teacher=teacher,
-        selector=SELECTORS[schedule.query_selection](),
+        selector=SELECTORS[cfg.feedback.query_selection](),
         reward_model=parts.reward_model,
         rng=parts.rng,
         discriminator=discriminator,
         router=router,
         run_dir=parts.rundir.path,
-    )
-
-
-def router_config(cfg: TrainConfig, schedule: Schedule) -> RouterConfig:
-    return RouterConfig(
-        human_initial=schedule.initial,
-        human_budget=schedule.human_budget,
-        trust_accuracy=cfg.trust_accuracy,
-        confidence=cfg.gan_confidence,
-        unsure_to_human=cfg.unsure_to_human,
-        audits_per_round=cfg.audits_per_round,
-        drift_threshold=cfg.drift_threshold,
-        person_mistake_rate=cfg.person_mistake_rate,
-        audit_reserve=min(
-            int(round(cfg.audit_reserve * schedule.human_budget)),
-            max(0, schedule.human_budget - schedule.initial),
-        ),
-        finetune_size=cfg.finetune_size,
     )
 
 
@@ -209,31 +150,11 @@ def start_labeling_page(
 
     token = secrets.token_urlsafe(16)
     server, thread = run_in_thread(
-        out, cfg.host, cfg.port, token, task_of(cfg), cfg.allow_remote, store=store
+        out, cfg.page.host, cfg.page.port, token, task_of(cfg), cfg.page.allow_remote, store=store
     )
-    console.print(f"Label at {page_url(cfg.host, cfg.port, token)}")
+    console.print(f"Label at {page_url(cfg.page.host, cfg.page.port, token)}")
     RunDir(out).write_status(phase="training", env_step=0, steps=cfg.steps)
     return server, thread
-
-
-def sac_config(cfg: TrainConfig) -> SACConfig:
-    sizes = net_sizes(cfg)
-    learner = LEARNERS[learner_of(cfg)]
-    return SACConfig(
-        preference_weight=cfg.preference_weight,
-        actor_hidden=sizes.actor,
-        critic_hidden=sizes.critic,
-        gamma=cfg.gamma,
-        tau=cfg.tau,
-        lr=learner.lr if cfg.lr is None else cfg.lr,
-        crossq=learner.crossq,
-        policy_delay=learner.policy_delay,
-        adam_b1=learner.adam_b1,
-        critic_lr=cfg.critic_lr,
-        init_alpha=cfg.init_alpha,
-        autotune_alpha=cfg.autotune_alpha,
-        batch_size=cfg.batch_size,
-    )
 
 
 def load_policy(run: Path, name: str = "final") -> SAC:

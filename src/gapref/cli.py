@@ -6,8 +6,10 @@ stderr and exit status 2; nothing is written for a rejected command.
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
+from typing import Annotated, Any, Union
 
 import numpy as np
 import tyro
@@ -22,6 +24,7 @@ from gapref.config import (
     resume_config,
     run_dir,
     task_of,
+    train_config,
 )
 from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
 from gapref.learn import configure_jax
@@ -125,11 +128,12 @@ def evaluate(cfg: EvalConfig) -> int:
 def label(cfg: LabelConfig) -> int:
     if not RunDir(cfg.run).prefs.is_file():
         return _fail(f"{cfg.run} holds no {PREFS}; pass the directory of a gapref train run.")
-    check_host(cfg.host, cfg.port, cfg.allow_remote)
+    page = cfg.page
+    check_host(page.host, page.port, page.allow_remote)
     from gapref.web.app import serve
 
-    task = task_of(resume_config(cfg.run))
-    serve(cfg.run, host=cfg.host, port=cfg.port, task=task, allow_remote=cfg.allow_remote)
+    task = page.task or task_of(resume_config(cfg.run))
+    serve(cfg.run, host=page.host, port=page.port, task=task, allow_remote=page.allow_remote)
     return 0
 
 
@@ -176,17 +180,43 @@ def plot_grid(cfg: PlotConfig) -> int:
     return 0
 
 
+def _train_defaults(argv: list[str]) -> TrainConfig:
+    """The defaults of ``gapref train``: the presets its --nets, --learner and --method name
+    (the flags given after them win, as tyro parses them over these)."""
+    if not argv or argv[0] != "train":
+        return train_config()
+    chooser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    for flag in ("--method", "--nets", "--learner"):
+        chooser.add_argument(flag)
+    chosen, _ = chooser.parse_known_args(argv[1:])
+    return train_config(**{k: v for k, v in vars(chosen).items() if v is not None})
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    cfg = tyro.extras.subcommand_cli_from_dict(
-        {
-            "train": TrainConfig,
-            "label": LabelConfig,
-            "eval": EvalConfig,
-            "export": ExportConfig,
-            "reproduce": ReproduceConfig,
-            "plot": PlotConfig,
-        },
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        defaults = _train_defaults(argv)
+    except ConfigError as err:
+        return _fail(str(err))
+    commands: dict[str, Any] = {
+        "train": TrainConfig,
+        "label": LabelConfig,
+        "eval": EvalConfig,
+        "export": ExportConfig,
+        "reproduce": ReproduceConfig,
+        "plot": PlotConfig,
+    }
+    choices = []
+    for name, kind in commands.items():
+        about = (kind.__doc__ or "").split("\n\n")[0]
+        if kind is TrainConfig:  # its defaults are the presets named on its command line
+            marker = tyro.conf.subcommand(name, default=defaults, description=about)
+        else:
+            marker = tyro.conf.subcommand(name, description=about)
+        choices.append(Annotated[kind, marker])
+    cfg = tyro.cli(
+        Union[tuple(choices)],  # type: ignore[call-overload]  # noqa: UP007
         args=argv,
         prog="gapref",
         description="Teach a simulated robot from pairwise preferences (GAN-assisted PbRL).",

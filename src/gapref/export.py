@@ -15,7 +15,8 @@ from pathlib import Path
 
 from gapref.config import ConfigError
 from gapref.rundir import PREFS, RunDir
-from gapref.store import HISTORY_COLUMNS, PreferenceStore
+from gapref.store import PreferenceStore
+from gapref.types import HISTORY_COLUMNS
 
 FORMATS = ("jsonl", "csv")
 _SUFFIXES = {".jsonl": "jsonl", ".csv": "csv"}

@@ -1,10 +1,9 @@
 """The named presets, as data: envs (their task sentence), methods (the paper's Table 1 rows
 and the baselines beside them), network sizes and learners. A preset is chosen by name on the
-command line; ``gapref.config`` resolves it into a run's settings."""
+command line and is a partial config (:data:`Preset`); ``gapref.config`` applies it."""
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 
@@ -26,72 +25,70 @@ ENV_PRESETS: dict[str, EnvPreset] = {
 }
 
 
-@dataclass(frozen=True)
-class MethodPreset:
-    """A row of the paper's Table 1 as data: who labels, how many, how often.
-
-    ``teacher is None`` means the learner trains on the true reward (no preferences at all).
-    The paper schedules rounds "every 100 episodes" or "per episode"; episodes of a learning
-    hopper grow from ~20 to 1000 steps, so rounds are placed every ``every`` env steps instead.
-    """
-
-    teacher: str | None
-    initial: int = 0
-    per_round: int = 0
-    every: int = 10_000
-    budget: int = 0
-    query_selection: str = "uniform"
-    ensemble_size: int = 3
-    discriminator: bool = False
-    """GAN-assisted: ``initial`` labels come from the person to train the discriminator, which
-    then gives ``per_round`` labels a round; ``human_budget`` caps the person's labels."""
-    human_budget: int = 0
-    actor_objective: str = "sac"
-    pretrain_steps: int = 0
-    """PEBBLE: env steps after the random warm-up spent maximising the k-NN state entropy
-    before the first label is asked (the critics are then reset)."""
-    crop_min: float = 1.0
-    """SURF: shortest temporal crop of a labeled pair, as a share of the segment (1: none)."""
-    pseudo_threshold: float | None = None
-    """SURF: a reward-model member pseudo-labels an unlabeled pair at this confidence."""
+Preset = dict[str, object]
+"""A partial config: settings of ``gapref train`` by their flag names (``labels_initial`` for
+``--labels-initial``), applied over the defaults with :func:`gapref.config.override` (each
+component's ``dataclasses.replace``). A flag given on the command line wins over a preset."""
 
 
-_PERSON_100 = MethodPreset(teacher="simulated_human", initial=50, per_round=5, budget=100)
+_PERSON_100: Preset = {
+    "teacher": "simulated_human",
+    "labels_initial": 50,
+    "labels_per_round": 5,
+    "feedback_every": 10_000,
+    "label_budget": 100,
+}
 """gan-50's person budget on gan-50's schedule: human-100, pebble and surf compare at it."""
 
 
-_PEBBLE = dataclasses.replace(_PERSON_100, query_selection="disagreement", pretrain_steps=5_000)
+_PEBBLE: Preset = _PERSON_100 | {"query_selection": "disagreement", "pretrain_steps": 5_000}
 
 
-METHODS: dict[str, MethodPreset] = {
+#: The paper's Table 1 rows and the baselines beside them. The paper schedules rounds "every
+#: 100 episodes" or "per episode"; episodes of a learning hopper grow from ~20 to 1000 steps,
+#: so rounds are placed every ``feedback_every`` env steps instead.
+METHODS: dict[str, Preset] = {
     # SAC on the environment's reward: the upper reference line.
-    "real-reward": MethodPreset(teacher=None),
+    "real-reward": {
+        "teacher": None,
+        "labels_initial": 0,
+        "labels_per_round": 0,
+        "feedback_every": 10_000,
+        "label_budget": 0,
+    },
     # A synthetic oracle: 175 labels first, then 175 per round (paper: per 100 episodes).
-    "synthetic-175": MethodPreset(
-        teacher="oracle", initial=175, per_round=175, every=20_000, budget=1750
-    ),
+    # These are the defaults (gapref.feedback.config), so the preset sets nothing.
+    "synthetic-175": {},
     # A (simulated) person: 175 or 345 labels first, then 6 online clips per round; the
     # budget keeps the bill under the paper's "less than 1 hour" at 5 s a label.
-    "human-175": MethodPreset(
-        teacher="simulated_human", initial=175, per_round=6, every=1_000, budget=700
-    ),
-    "human-345": MethodPreset(
-        teacher="simulated_human", initial=345, per_round=6, every=1_000, budget=700
-    ),
+    "human-175": {
+        "teacher": "simulated_human",
+        "labels_initial": 175,
+        "labels_per_round": 6,
+        "feedback_every": 1_000,
+        "label_budget": 700,
+    },
+    "human-345": {
+        "teacher": "simulated_human",
+        "labels_initial": 345,
+        "labels_per_round": 6,
+        "feedback_every": 1_000,
+        "label_budget": 700,
+    },
     # Christiano et al. 2017: reward ensemble, queries chosen by its disagreement, 700 labels.
-    "christiano": MethodPreset(
-        teacher="simulated_human",
-        initial=100,
-        per_round=50,
-        every=10_000,
-        budget=700,
-        query_selection="disagreement",
-    ),
+    "christiano": {
+        "teacher": "simulated_human",
+        "labels_initial": 100,
+        "labels_per_round": 50,
+        "feedback_every": 10_000,
+        "label_budget": 700,
+        "query_selection": "disagreement",
+    },
     # An ablation of gan-50: the same person's budget of 100 labels (50 first, then 5 every
     # 10k steps, as gan-50's audits and fine-tunes come) and the same actor objective, but no
     # discriminator answering in the person's place. What the discriminator adds is gan-50
     # against this row.
-    "human-100": dataclasses.replace(_PERSON_100, actor_objective="preference"),
+    "human-100": _PERSON_100 | {"actor_objective": "preference"},
     # PEBBLE (Lee et al. 2021): unsupervised pre-training on the k-NN state entropy, then
     # queries chosen by the ensemble's disagreement, the buffer relabelled after every fit.
     # The person's budget and schedule are human-100's, so the three rows compare at 100.
@@ -99,77 +96,59 @@ METHODS: dict[str, MethodPreset] = {
     # SURF (Park et al. 2022), on PEBBLE as in its paper: each reward-model member also fits
     # unlabeled pairs it is >= 99% sure of, and labeled pairs are compared on temporal crops
     # of 90-100% of the segment.
-    "surf": dataclasses.replace(_PEBBLE, crop_min=0.9, pseudo_threshold=0.99),
+    "surf": _PEBBLE | {"temporal_crop": 0.9, "pseudo_label_threshold": 0.99},
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
     # after that, within a human budget of 100 (250) labels.
-    "gan-50": MethodPreset(
-        teacher="simulated_human",
-        initial=50,
-        per_round=50,
-        every=10_000,
-        budget=10_000,
-        discriminator=True,
-        human_budget=100,
-        actor_objective="preference",
-    ),
-    "gan-175": MethodPreset(
-        teacher="simulated_human",
-        initial=175,
-        per_round=175,
-        every=10_000,
-        budget=10_000,
-        discriminator=True,
-        human_budget=250,
-        actor_objective="preference",
-    ),
+    "gan-50": {
+        "teacher": "simulated_human",
+        "labels_initial": 50,
+        "labels_per_round": 50,
+        "feedback_every": 10_000,
+        "label_budget": 10_000,
+        "discriminator": True,
+        "human_budget": 100,
+        "actor_objective": "preference",
+    },
+    "gan-175": {
+        "teacher": "simulated_human",
+        "labels_initial": 175,
+        "labels_per_round": 175,
+        "feedback_every": 10_000,
+        "label_budget": 10_000,
+        "discriminator": True,
+        "human_budget": 250,
+        "actor_objective": "preference",
+    },
 }
 
 
-@dataclass(frozen=True)
-class NetSizes:
-    """Hidden layer sizes of every network of a run."""
-
-    actor: tuple[int, ...]
-    critic: tuple[int, ...]
-    reward: tuple[int, ...]
-    discriminator: tuple[int, ...]
-
-
-NETS: dict[str, NetSizes] = {
-    # The usual SAC (CleanRL, SB3, Tianshou, SBX) and PEBBLE/SURF-sized reward models: what
-    # learns best per env step (docs/results.md has the measurement). The discriminator keeps
-    # the paper's size: it is trained on 50-250 labels only.
-    "default": NetSizes(
-        actor=(256, 256), critic=(256, 256), reward=(256, 256), discriminator=(64, 64)
-    ),
+#: Network sizes. The defaults (each component's config) are the usual SAC's (CleanRL, SB3,
+#: Tianshou, SBX: 256 256) with PEBBLE/SURF-sized reward models, what learns best per env
+#: step (docs/results.md has the measurement); the discriminator keeps the paper's size, as
+#: it is trained on 50-250 labels only.
+NETS: dict[str, Preset] = {
+    "default": {},
     # The paper as written: actor 2 x 64, critics 1 x 64, reward model and discriminator 2 x 64.
-    "paper": NetSizes(actor=(64, 64), critic=(64,), reward=(64, 64), discriminator=(64, 64)),
+    "paper": {
+        "actor_hidden": (64, 64),
+        "critic_hidden": (64,),
+        "reward_hidden": (64, 64),
+        "discriminator_hidden": (64, 64),
+    },
 }
 
 
-@dataclass(frozen=True)
-class Learner:
-    """An actor-critic: the SAC settings it brings (``learn.sac.SACConfig`` fields)."""
-
-    lr: float
-    crossq: bool = False
-    policy_delay: int = 1
-    adam_b1: float = 0.9
-
-
-LEARNERS: dict[str, Learner] = {
+#: The actor-critics: each sets every SAC field in which they differ.
+LEARNERS: dict[str, Preset] = {
     # Twin critics with Polyak-averaged targets (Haarnoja et al. 2018), SB3's and CleanRL's rate.
-    "sac": Learner(lr=3e-4),
-    # Batch-renormalised critics without targets (Bhatt et al. 2024), SBX's CrossQ settings.
-    "crossq": Learner(lr=1e-3, crossq=True, policy_delay=3, adam_b1=0.5),
+    "sac": {"crossq": False, "policy_delay": 1, "adam_b1": 0.9, "lr": 3e-4},
+    # Batch-renormalised critics without targets (Bhatt et al. 2024) with SBX's CrossQ optimiser
+    # settings. SBX also batch-renormalises the actor and makes the critics 1024 wide; gapref
+    # keeps a plain actor and 256-wide critics (2048 ran at under 10 env steps/s here).
+    "crossq": {"crossq": True, "policy_delay": 3, "adam_b1": 0.5, "lr": 1e-3},
 }
 
 
-QUERY_SELECTIONS = ("uniform", "disagreement", "entropy")
-
-
+#: The actor's objectives: SAC's, or SAC's with the paper's eq. 8 term on labeled pairs.
 ACTOR_OBJECTIVES = ("sac", "preference")
-
-
-DISCRIMINATOR_LABELS = ("pairwise", "literal")

@@ -3,7 +3,7 @@
 ::
 
     runs/<name>/
-      config.json          the TrainConfig the run started with, and its resolved schedule
+      config.json          every setting of the run (flat, by flag name; presets resolved)
       metrics.jsonl        one JSON object per log step, each with ``step`` and ``time``
       status.json          what training is doing, for the labeling page (replaced atomically)
       prefs.sqlite         every query and label (only :mod:`gapref.store` opens it)

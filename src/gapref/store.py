@@ -1,9 +1,10 @@
 """The preference store: segments, queries and labels in one SQLite file.
 
-This is the one contract between the trainer and the labeling web page, and the only module
-that touches SQL. A person's labels are the most precious data of a run, so every label is
-committed in its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer`
-returns, and no label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
+This is the one contract between the trainer and the labeling web page; it and the file
+beneath it (:mod:`gapref.sqlite_file`: opening, durability, transactions) are all that touch
+SQL. A person's labels are the most precious data of a run, so every label is committed in
+its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer` returns, and no
+label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
 
 Safe with other readers and writers (issue K). SQLite's locks are POSIX advisory locks, which
 belong to the process and are all dropped when *any* descriptor of the file is closed in it
@@ -18,149 +19,35 @@ shell) may open the file at any time.
 
 from __future__ import annotations
 
-import datetime
-import errno
-import io
-import math
-import numbers
-import sqlite3
 import threading
 import time
-from collections.abc import Collection, Iterable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
 
 import numpy as np
 
-from gapref.types import HUMAN_SOURCES, LABEL_SOURCES, Label, LabeledPairs, Segment
+from gapref.sqlite_file import StoreError as StoreError  # raised by the file, the store's error
+from gapref.sqlite_file import StoreFile, from_blob, insert_row, to_blob
+from gapref.types import (
+    HUMAN_SOURCES,
+    LABEL_SOURCES,
+    Label,
+    LabeledPairs,
+    Query,
+    Segment,
+    check_choice,
+    check_label,
+    history_entry,
+)
 
-SCHEMA_VERSION = 1
 #: Who should answer a query: a person on the web page, or a machine source.
 TARGETS = ("human", "machine")
 QUERY_STATUSES = ("pending", "answered")
-MAX_LABELER_CHARS = 100
-
-_SCHEMA = (
-    "CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT)",
-    """CREATE TABLE IF NOT EXISTS segments(
-        id INTEGER PRIMARY KEY, start_step INT, env_index INT, length INT,
-        obs BLOB, act BLOB, true_reward BLOB, sim_state BLOB, created REAL)""",
-    """CREATE TABLE IF NOT EXISTS queries(
-        id INTEGER PRIMARY KEY, seg1 INT REFERENCES segments, seg2 INT REFERENCES segments,
-        round INT, target TEXT, status TEXT CHECK(status IN ('pending', 'answered')),
-        created REAL)""",
-    """CREATE TABLE IF NOT EXISTS labels(
-        id INTEGER PRIMARY KEY, query_id INT REFERENCES queries, p REAL NULL, source TEXT,
-        seconds REAL, labeler TEXT, active INT, created REAL)""",
-    # At most one active label per query; undone labels stay behind as inactive history.
-    "CREATE UNIQUE INDEX IF NOT EXISTS labels_one_active ON labels(query_id) WHERE active = 1",
-    "CREATE INDEX IF NOT EXISTS queries_status ON queries(status, target)",
-)
-
-
-class StoreError(Exception):
-    """A file that cannot be used as a gapref preference store."""
 
 
 class UndoRefused(Exception):
     """An undo that would reopen an answer the caller may not take back (the message says why)."""
-
-
-#: The columns of :meth:`PreferenceStore.label_history`, in order.
-HISTORY_COLUMNS = (
-    "label_id",
-    "query_id",
-    "round",
-    "target",
-    "seg1",
-    "seg2",
-    "p",
-    "source",
-    "seconds",
-    "labeler",
-    "active",
-    "created",
-    "created_utc",
-)
-
-
-@dataclass(frozen=True)
-class Query:
-    """One pair of segments to compare ("is ``seg1`` better than ``seg2``?").
-
-    Attributes:
-        id: the query's id in the store.
-        seg1, seg2: ids of the two segments.
-        round: the label round of the training loop that asked it.
-        target: who should answer: ``"human"`` or ``"machine"``.
-        status: ``"pending"`` or ``"answered"``.
-    """
-
-    id: int
-    seg1: int
-    seg2: int
-    round: int
-    target: str
-    status: str
-
-
-def _to_blob(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, np.asarray(array), allow_pickle=False)
-    return buffer.getvalue()
-
-
-def _from_blob(blob: bytes) -> np.ndarray:
-    return np.load(io.BytesIO(blob), allow_pickle=False)
-
-
-def _check_choice(name: str, value: object, accepted: Sequence[str]) -> None:
-    if value not in accepted:
-        raise ValueError(f"{name} {value!r} is not one of the accepted values {list(accepted)}.")
-
-
-def _is_finite_number(value: object) -> bool:
-    # bool is an int subclass, but True as a probability is a caller's mistake.
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _check_label(label: Label) -> None:
-    """Raise ValueError naming the first bad field of ``label``, before anything is written."""
-    p = label.p
-    if p is not None and not (_is_finite_number(p) and 0.0 <= p <= 1.0):
-        raise ValueError(f"label p {p!r} is not accepted; pass a number in [0, 1] or None.")
-    _check_choice("label source", label.source, LABEL_SOURCES)
-    s = label.seconds
-    if not (_is_finite_number(s) and s >= 0.0):
-        raise ValueError(f"label seconds {s!r} is not accepted; pass a finite number >= 0.")
-    if not isinstance(label.labeler, str) or len(label.labeler) > MAX_LABELER_CHARS:
-        raise ValueError(
-            f"label labeler {label.labeler!r} is not accepted; pass a string of at most "
-            f"{MAX_LABELER_CHARS} characters."
-        )
-
-
-def _insert(conn: sqlite3.Connection, sql: str, params: tuple) -> int:
-    """Run one INSERT and return the new row's id."""
-    row_id = conn.execute(sql, params).lastrowid
-    assert row_id is not None  # always set after a successful single-row INSERT
-    return int(row_id)
-
-
-def _as_os_error(err: sqlite3.OperationalError, path: Path) -> OSError | None:
-    """SQLite's "disk is full" and I/O errors as the OSError they are; None for others."""
-    name = getattr(err, "sqlite_errorname", "")
-    if name == "SQLITE_FULL":
-        return OSError(errno.ENOSPC, "the disk is full", str(path))
-    if name.startswith("SQLITE_IOERR"):
-        return OSError(errno.EIO, f"a write failed ({err})", str(path))
-    return None
-
-
-def _query_from_row(row: tuple) -> Query:
-    return Query(int(row[0]), int(row[1]), int(row[2]), int(row[3]), str(row[4]), str(row[5]))
 
 
 class PreferenceStore:
@@ -181,130 +68,16 @@ class PreferenceStore:
             StoreError: if ``path`` holds something that is not a gapref store (never
                 overwritten), is unreadable, or has a newer schema than this gapref knows.
         """
-        self.path = Path(path)
-        self.readonly = readonly
+        self._file = StoreFile(path, readonly)
+        self.path, self.readonly = self._file.path, readonly
+        self._conn = self._file.conn
+        self._transaction = self._file.transaction
         self._lock = threading.Lock()
-        if self.path.is_dir():
-            raise StoreError(f"{self.path} is a directory; pass a path to a .sqlite file.")
-        if readonly and not self.path.is_file():
-            raise StoreError(f"{self.path} does not exist; pass the store of a gapref run.")
-        if not readonly:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            # Autocommit mode: transactions are opened explicitly by _transaction().
-            if readonly:
-                self._conn = sqlite3.connect(
-                    self.path.resolve().as_uri() + "?mode=ro",
-                    uri=True,
-                    check_same_thread=False,
-                    isolation_level=None,
-                    timeout=30.0,
-                )
-            else:
-                self._conn = sqlite3.connect(
-                    self.path, check_same_thread=False, isolation_level=None, timeout=30.0
-                )
-        except sqlite3.Error as err:
-            raise StoreError(
-                f"{self.path} could not be opened ({err}); pass a readable path."
-            ) from err
-        try:
-            # Checked before any PRAGMA or CREATE, which would write into a foreign file.
-            self._check_not_foreign()
-            if not readonly:
-                self._conn.execute("PRAGMA journal_mode=WAL")
-                self._conn.execute("PRAGMA synchronous=FULL")
-                self._conn.execute("PRAGMA foreign_keys=ON")
-                with self._transaction():
-                    for statement in _SCHEMA:
-                        self._conn.execute(statement)
-                    self._conn.executemany(
-                        "INSERT OR IGNORE INTO meta(key, value) VALUES (?, ?)",
-                        [("app", "gapref"), ("schema_version", str(SCHEMA_VERSION))],
-                    )
-            elif "labels" not in self._tables():
-                raise self._not_a_store("no labels table")
-        except sqlite3.DatabaseError as err:
-            self._conn.close()
-            raise StoreError(
-                f"{self.path} is unreadable or corrupt ({err}); pass a new path or restore "
-                "the file from a backup."
-            ) from err
-        except (StoreError, OSError):
-            self._conn.close()
-            raise
-
-    def _not_a_store(self, why: str) -> StoreError:
-        return StoreError(
-            f"{self.path} is not a gapref preference store ({why}); pass a new path or the "
-            "store of a gapref run."
-        )
-
-    def _check_not_foreign(self) -> None:
-        """Refuse a SQLite file made by something else, or by a newer gapref."""
-        try:
-            tables = self._tables()
-        except sqlite3.DatabaseError as err:
-            if getattr(err, "sqlite_errorname", "") == "SQLITE_NOTADB":
-                raise self._not_a_store("not a SQLite database") from None
-            raise
-        if not tables:
-            return  # A new (or empty) database: nothing to overwrite.
-        if "meta" not in tables:
-            raise self._not_a_store("no gapref metadata")
-        meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
-        if meta.get("app") != "gapref":
-            raise self._not_a_store("no gapref metadata")
-        version = meta.get("schema_version", "")
-        if not str(version).isdigit():
-            raise self._not_a_store(f"schema_version {version!r} is not a number")
-        if int(version) > SCHEMA_VERSION:
-            raise StoreError(
-                f"{self.path} has gapref schema version {version}, newer than the version "
-                f"{SCHEMA_VERSION} this gapref reads; open it with a newer gapref."
-            )
-
-    def _tables(self) -> set[str]:
-        rows = self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
-        return {row[0] for row in rows}
-
-    @contextmanager
-    def _transaction(self) -> Iterator[sqlite3.Connection]:
-        """One write transaction: committed whole, or rolled back whole (a full disk too).
-
-        A full disk or a failed write is raised as OSError naming the file, the exception the
-        rest of gapref answers with "free space, then --resume".
-        """
-        if self.readonly:
-            raise StoreError(f"{self.path} is open read-only; nothing can be written to it.")
-        try:
-            # IMMEDIATE takes the write lock up front, so a second process (a separate web
-            # server) waits instead of failing halfway through a read-then-write.
-            self._conn.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._conn
-                self._conn.execute("COMMIT")
-            except BaseException:
-                if self._conn.in_transaction:  # a failed COMMIT leaves it open
-                    self._conn.execute("ROLLBACK")
-                raise
-        except sqlite3.OperationalError as err:
-            converted = _as_os_error(err, self.path)
-            if converted is None:
-                raise
-            raise converted from err
-
-    def _require(self, table: str, row_id: int) -> None:
-        """Raise KeyError unless ``table`` (segments or queries) has a row ``row_id``."""
-        sql = f"SELECT 1 FROM {table} WHERE id = ?"  # table is one of two literals, never input
-        if self._conn.execute(sql, (int(row_id),)).fetchone() is None:
-            noun = {"segments": "segment", "queries": "query"}[table]
-            raise KeyError(f"{noun} id {row_id} is not in the store {self.path}.")
 
     def close(self) -> None:
         """Close the connection; every write was already committed."""
         with self._lock:
-            self._conn.close()
+            self._file.close()
 
     def __enter__(self) -> PreferenceStore:
         return self
@@ -337,7 +110,7 @@ class PreferenceStore:
                         f"segments of length {length}."
                     )
                 ids.append(
-                    _insert(
+                    insert_row(
                         conn,
                         "INSERT INTO segments(start_step, env_index, length, obs, act, true_reward,"
                         " sim_state, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
@@ -345,10 +118,10 @@ class PreferenceStore:
                             int(seg.start_step),
                             int(seg.env_index),
                             seg.length,
-                            _to_blob(seg.obs),
-                            _to_blob(seg.act),
-                            _to_blob(seg.true_reward),
-                            _to_blob(seg.sim_state),
+                            to_blob(seg.obs),
+                            to_blob(seg.act),
+                            to_blob(seg.true_reward),
+                            to_blob(seg.sim_state),
                             time.time(),
                         ),
                     )
@@ -369,7 +142,7 @@ class PreferenceStore:
             ).fetchone()
         if row is None:
             raise KeyError(f"segment id {segment_id} is not in the store {self.path}.")
-        obs, act, true_reward, sim_state = (_from_blob(blob) for blob in row[:4])
+        obs, act, true_reward, sim_state = (from_blob(blob) for blob in row[:4])
         return Segment(obs, act, true_reward, sim_state, int(row[4]), int(row[5]))
 
     # ---- queries --------------------------------------------------------------------------
@@ -383,13 +156,13 @@ class PreferenceStore:
             ValueError: if ``target`` is not one of :data:`TARGETS`.
             KeyError: if a pair names a segment id that is not in the store.
         """
-        _check_choice("query target", target, TARGETS)
+        check_choice("query target", target, TARGETS)
         with self._lock, self._transaction() as conn:
             for segment_id in {int(i) for pair in pairs for i in pair}:
-                self._require("segments", segment_id)
+                self._file.require("segments", segment_id)
             now = time.time()
             return [
-                _insert(
+                insert_row(
                     conn,
                     "INSERT INTO queries(seg1, seg2, round, target, status, created)"
                     " VALUES (?, ?, ?, ?, 'pending', ?)",
@@ -411,29 +184,29 @@ class PreferenceStore:
             ).fetchone()
         if row is None:
             raise KeyError(f"query id {query_id} is not in the store {self.path}.")
-        return _query_from_row(row)
+        return Query.from_row(row)
 
     def pending(self, target: str | None = None) -> list[Query]:
         """Return the pending queries, oldest first, optionally only those for ``target``."""
         sql = "SELECT id, seg1, seg2, round, target, status FROM queries WHERE status = 'pending'"
         params: tuple = ()
         if target is not None:
-            _check_choice("query target", target, TARGETS)
+            check_choice("query target", target, TARGETS)
             sql, params = sql + " AND target = ?", (target,)
         with self._lock:
             rows = self._conn.execute(sql + " ORDER BY id", params).fetchall()
-        return [_query_from_row(row) for row in rows]
+        return [Query.from_row(row) for row in rows]
 
     def next_pending(self, target: str = "human") -> Query | None:
         """Return the oldest pending query for ``target``, or None if there is none."""
-        _check_choice("query target", target, TARGETS)
+        check_choice("query target", target, TARGETS)
         with self._lock:
             row = self._conn.execute(
                 "SELECT id, seg1, seg2, round, target, status FROM queries"
                 " WHERE status = 'pending' AND target = ? ORDER BY id LIMIT 1",
                 (target,),
             ).fetchone()
-        return None if row is None else _query_from_row(row)
+        return None if row is None else Query.from_row(row)
 
     def num_queries(self, status: str | None = None) -> int:
         """Return how many queries the store holds, optionally only those with ``status``."""
@@ -441,7 +214,7 @@ class PreferenceStore:
         if status is None:
             sql = "SELECT COUNT(*) FROM queries"
         else:
-            _check_choice("query status", status, QUERY_STATUSES)
+            check_choice("query status", status, QUERY_STATUSES)
             sql, params = "SELECT COUNT(*) FROM queries WHERE status = ?", (status,)
         with self._lock:
             return int(self._conn.execute(sql, params).fetchone()[0])
@@ -465,10 +238,10 @@ class PreferenceStore:
             ValueError: if the label is malformed (nothing is written).
             KeyError: if ``query_id`` is not in the store.
         """
-        _check_label(label)
+        check_label(label)
         p = None if label.p is None else float(label.p)
         with self._lock, self._transaction() as conn:
-            self._require("queries", query_id)
+            self._file.require("queries", query_id)
             if conn.execute(
                 "SELECT 1 FROM labels WHERE query_id = ? AND active = 1", (int(query_id),)
             ).fetchone():
@@ -521,7 +294,7 @@ class PreferenceStore:
                 (nothing is written).
         """
         with self._lock, self._transaction() as conn:
-            self._require("queries", query_id)
+            self._file.require("queries", query_id)
             row = conn.execute(
                 "SELECT id, source, labeler FROM labels WHERE query_id = ? AND active = 1",
                 (int(query_id),),
@@ -557,13 +330,7 @@ class PreferenceStore:
                 " l.seconds, l.labeler, l.active, l.created FROM labels l"
                 " JOIN queries q ON q.id = l.query_id ORDER BY l.id"
             ).fetchall()
-        history = []
-        for row in rows:
-            created = float(row[11])
-            utc = datetime.datetime.fromtimestamp(created, tz=datetime.UTC)
-            values = (*row[:10], bool(row[10]), created, utc.isoformat(timespec="milliseconds"))
-            history.append(dict(zip(HISTORY_COLUMNS, values, strict=True)))
-        return history
+        return [history_entry(row) for row in rows]
 
     def labeled_pairs(self, sources: Iterable[str] | None = None) -> LabeledPairs:
         """Return the trainable labels (active, comparable) in label order.
@@ -580,7 +347,7 @@ class PreferenceStore:
         if sources is not None:
             params = tuple(sources)
             for source in params:
-                _check_choice("label source", source, LABEL_SOURCES)
+                check_choice("label source", source, LABEL_SOURCES)
             sql += f" AND l.source IN ({', '.join('?' * len(params))})"
         with self._lock:
             rows = self._conn.execute(sql + " ORDER BY l.id", params).fetchall()
@@ -590,18 +357,9 @@ class PreferenceStore:
                 obs, act = self._conn.execute(
                     "SELECT obs, act FROM segments WHERE id = ?", (segment_id,)
                 ).fetchone()
-                arrays[segment_id] = (_from_blob(obs), _from_blob(act))
+                arrays[segment_id] = (from_blob(obs), from_blob(act))
         if not rows:
-            empty = np.zeros((0, 0, 0), dtype=np.float32)
-            return LabeledPairs(
-                empty,
-                empty,
-                empty.copy(),
-                empty.copy(),
-                np.zeros(0, np.float32),
-                np.array([], dtype=str),
-                np.zeros(0, np.int64),
-            )
+            return LabeledPairs.empty()
 
         def stack(column: int, which: int) -> np.ndarray:
             return np.stack([arrays[int(row[column])][which] for row in rows]).astype(np.float32)

@@ -167,7 +167,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         caught_up = parts.feedback.catch_up()
         if caught_up:
             logger.log(loop.counters["vstep"] * cfg.num_envs, caught_up)
-        if parts.schedule.actor_objective == "preference":
+        if parts.cfg.sac.actor_objective == "preference":
             labeled = labeled_states(parts.store.labeled_pairs())
     with stop:
         step = train_loop(parts, loop, logger, labeled, stop, console, started)
@@ -228,7 +228,7 @@ def train_loop(
     started: float,
 ) -> int:
     """Algorithm 1 from the loop's counters to ``--steps``; the last env step reached."""
-    cfg, schedule, counters = parts.cfg, parts.schedule, loop.counters
+    cfg, counters = parts.cfg, loop.counters
     sac, buffer, envs, act_space = parts.sac, parts.buffer, parts.envs, parts.act_space
     feedback, reward_model, rundir = parts.feedback, parts.reward_model, parts.rundir
     n = cfg.num_envs
@@ -241,7 +241,8 @@ def train_loop(
     policy_act: np.ndarray | None = None  # the actions the learner drew for ``obs``
     total_vsteps = math.ceil(cfg.steps / n)
     # PEBBLE's pre-training: from --learning-starts, this many steps on the state entropy.
-    pretrain_end = cfg.learning_starts + schedule.pretrain_steps if schedule.pretrain_steps else 0
+    pretrain = cfg.feedback.pretrain_steps
+    pretrain_end = cfg.learning_starts + pretrain if pretrain else 0
     # The absorbing state's r̂ (DESIGN.md), read once per fit rather than every step.
     held = reward_model.absorbing_reward() if reward_model is not None else 0.0
     tick, tick_step = time.monotonic(), counters["vstep"] * n
@@ -273,7 +274,7 @@ def train_loop(
                 reward = true_reward.astype(np.float32)
             else:
                 reward = reward_model.reward(obs, act)
-                if cfg.absorbing_states:
+                if cfg.feedback.absorbing_states:
                     absorbing_reward[terminated] = held
             buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
             # ---- SAC: store the step, one gradient step per env step on r̂, next actions:
@@ -311,7 +312,7 @@ def train_loop(
                 progress.update(task, phase="feedback round")
                 logger.log(step, feedback.run_round())
                 held = reward_model.absorbing_reward() if reward_model is not None else 0.0
-                if schedule.actor_objective == "preference":
+                if cfg.sac.actor_objective == "preference":
                     labeled = labeled_states(parts.store.labeled_pairs())
                 progress.update(task, labels=feedback.labels_used, phase="")
 

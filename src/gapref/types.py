@@ -6,6 +6,10 @@ MuJoCo's saved state (nq + nv, ``qpos`` then ``qvel``).
 
 from __future__ import annotations
 
+import datetime
+import math
+import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +98,13 @@ class LabeledPairs:
     def __len__(self) -> int:
         return int(self.p.shape[0])
 
+    @classmethod
+    def empty(cls) -> LabeledPairs:
+        """No pairs (every array of length 0)."""
+        none = np.zeros((0, 0, 0), dtype=np.float32)
+        return cls(none, none, none.copy(), none.copy(), np.zeros(0, np.float32),
+                   np.array([], dtype=str), np.zeros(0, np.int64))  # fmt: skip
+
     def newest(self, n: int) -> LabeledPairs:
         """The last ``n`` pairs (the store orders them by when they were answered)."""
         return LabeledPairs(
@@ -115,3 +126,85 @@ def oracle_agreement(pairs: list[tuple[Segment, Segment]], predicts_first: np.nd
     if not decided.any():
         return float("nan")
     return float(np.mean(predicts_first[decided] == (true_diff[decided] > 0)))
+
+
+MAX_LABELER_CHARS = 100
+"""The longest name a person may give on the labeling page."""
+
+
+def check_choice(name: str, value: object, accepted: Sequence[str]) -> None:
+    if value not in accepted:
+        raise ValueError(f"{name} {value!r} is not one of the accepted values {list(accepted)}.")
+
+
+def _is_finite_number(value: object) -> bool:
+    # bool is an int subclass, but True as a probability is a caller's mistake.
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_label(label: Label) -> None:
+    """Raise ValueError naming the first bad field of ``label``, before anything is written."""
+    p = label.p
+    if p is not None and not (_is_finite_number(p) and 0.0 <= p <= 1.0):
+        raise ValueError(f"label p {p!r} is not accepted; pass a number in [0, 1] or None.")
+    check_choice("label source", label.source, LABEL_SOURCES)
+    s = label.seconds
+    if not (_is_finite_number(s) and s >= 0.0):
+        raise ValueError(f"label seconds {s!r} is not accepted; pass a finite number >= 0.")
+    if not isinstance(label.labeler, str) or len(label.labeler) > MAX_LABELER_CHARS:
+        raise ValueError(
+            f"label labeler {label.labeler!r} is not accepted; pass a string of at most "
+            f"{MAX_LABELER_CHARS} characters."
+        )
+
+
+#: The columns of :meth:`PreferenceStore.label_history`, in order.
+HISTORY_COLUMNS = (
+    "label_id",
+    "query_id",
+    "round",
+    "target",
+    "seg1",
+    "seg2",
+    "p",
+    "source",
+    "seconds",
+    "labeler",
+    "active",
+    "created",
+    "created_utc",
+)
+
+
+def history_entry(row: tuple) -> dict[str, object]:
+    """A label's history entry (the keys of :data:`HISTORY_COLUMNS`) from the store's row of
+    its first 12 columns (the time as seconds since the epoch)."""
+    created = float(row[11])
+    utc = datetime.datetime.fromtimestamp(created, tz=datetime.UTC)
+    values = (*row[:10], bool(row[10]), created, utc.isoformat(timespec="milliseconds"))
+    return dict(zip(HISTORY_COLUMNS, values, strict=True))
+
+
+@dataclass(frozen=True)
+class Query:
+    """One pair of segments to compare ("is ``seg1`` better than ``seg2``?").
+
+    Attributes:
+        id: the query's id in the store.
+        seg1, seg2: ids of the two segments.
+        round: the label round of the training loop that asked it.
+        target: who should answer: ``"human"`` or ``"machine"``.
+        status: ``"pending"`` or ``"answered"``.
+    """
+
+    id: int
+    seg1: int
+    seg2: int
+    round: int
+    target: str
+    status: str
+
+    @classmethod
+    def from_row(cls, row: tuple) -> Query:
+        """A query from a ``queries`` row (id, seg1, seg2, round, target, status)."""
+        return cls(int(row[0]), int(row[1]), int(row[2]), int(row[3]), str(row[4]), str(row[5]))

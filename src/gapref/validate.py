@@ -12,23 +12,19 @@ from gapref.config import (
     TEACHER_NAMES,
     ConfigError,
     TrainConfig,
-    resolve_schedule,
+    names_of,
     run_dir,
 )
+from gapref.learn.discriminator import LABEL_FORMS
 from gapref.presets import (
     ACTOR_OBJECTIVES,
-    DISCRIMINATOR_LABELS,
     ENV_PRESETS,
     LEARNERS,
     METHODS,
     NETS,
-    QUERY_SELECTIONS,
 )
 from gapref.rundir import RunDir
-
-
-def _names(options: object) -> str:
-    return ", ".join(sorted(options))  # type: ignore[call-overload]
+from gapref.segments import SELECTORS
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -36,7 +32,7 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
     spec = gym.envs.registry.get(env_id)
     mujoco_ids = [k for k, s in gym.envs.registry.items() if "mujoco" in str(s.entry_point)]
     if spec is None or "mujoco" not in str(spec.entry_point):
-        hint = _names(ENV_PRESETS)
+        hint = names_of(ENV_PRESETS)
         raise ConfigError(
             f"--env {env_id!r} is not a Gymnasium MuJoCo env; use one of the presets ({hint}) "
             f"or another of the {len(mujoco_ids)} registered MuJoCo ids, e.g. InvertedPendulum-v5."
@@ -44,173 +40,178 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
     return spec
 
 
-def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
-    """Raise ConfigError (one sentence) for the first value of ``cfg`` that is not accepted."""
-    spec = check_env_id(cfg.env)
-    if cfg.method not in METHODS:
-        raise ConfigError(f"--method {cfg.method!r} is unknown; accepted: {_names(METHODS)}.")
-    if cfg.teacher is not None and cfg.teacher not in TEACHER_NAMES:
+def _check_names(cfg: TrainConfig) -> None:
+    """The named choices: method, teacher, learner objective, discriminator label, selector."""
+    fb = cfg.feedback
+    for flag, name, table in (
+        ("--method", cfg.method, METHODS),
+        ("--nets", cfg.nets, NETS),
+        ("--learner", cfg.learner, LEARNERS),
+    ):
+        if name not in table:
+            raise ConfigError(f"{flag} {name!r} is unknown; accepted: {names_of(table)}.")
+    if METHODS[cfg.method].get("teacher", True) is None and fb.teacher is not None:
         raise ConfigError(
-            f"--teacher {cfg.teacher!r} is unknown; accepted: {_names(TEACHER_NAMES)}."
+            f"--teacher {fb.teacher} is not used by --method {cfg.method}, which trains on the "
+            f"true reward and asks no label; choose a preference method (e.g. synthetic-175)."
         )
-    if cfg.actor_objective is not None and cfg.actor_objective not in ACTOR_OBJECTIVES:
-        raise ConfigError(
-            f"--actor-objective {cfg.actor_objective!r} is unknown; "
-            f"accepted: {_names(ACTOR_OBJECTIVES)}."
-        )
-    if cfg.discriminator_label not in DISCRIMINATOR_LABELS:
-        raise ConfigError(
-            f"--discriminator-label {cfg.discriminator_label!r} is unknown; "
-            f"accepted: {_names(DISCRIMINATOR_LABELS)}."
-        )
-    for flag, prob in {
-        "--trust-accuracy": cfg.trust_accuracy,
-        "--audit-reserve": cfg.audit_reserve,
-    }.items():
-        if not 0.0 <= prob <= 1.0:
-            raise ConfigError(f"{flag} {prob} is not accepted; it must lie in [0, 1].")
-    if not 0.0 <= cfg.person_mistake_rate < 0.5:
-        raise ConfigError(
-            f"--person-mistake-rate {cfg.person_mistake_rate} is not accepted; it must lie "
-            f"in [0, 0.5) (at 0.5 a person's answers say nothing)."
-        )
-    if not (math.isfinite(cfg.drift_threshold) and cfg.drift_threshold > 0):
-        raise ConfigError(
-            f"--drift-threshold {cfg.drift_threshold} is not accepted; it must be above 0."
-        )
-    for flag, conf in {
-        "--gan-confidence": cfg.gan_confidence,
-        "--flag-threshold": cfg.flag_threshold,
-    }.items():
-        if not 0.5 <= conf <= 1.0:
-            raise ConfigError(f"{flag} {conf} is not accepted; it must lie in [0.5, 1].")
-    for flag, weight in {
-        "--gan-loss-weight": cfg.gan_loss_weight,
-        "--flagged-weight": cfg.flagged_weight,
-        "--preference-weight": cfg.preference_weight,
-    }.items():
-        if not (math.isfinite(weight) and weight >= 0):
+    choices = {
+        "--teacher": (fb.teacher, TEACHER_NAMES),
+        "--actor-objective": (cfg.sac.actor_objective, ACTOR_OBJECTIVES),
+        "--discriminator-label": (cfg.discriminator.label_form, LABEL_FORMS),
+        "--query-selection": (fb.query_selection, tuple(SELECTORS)),
+    }
+    for flag, (chosen, accepted) in choices.items():
+        if chosen is not None and chosen not in accepted:
+            raise ConfigError(f"{flag} {chosen!r} is unknown; accepted: {names_of(accepted)}.")
+
+
+def _check_numbers(cfg: TrainConfig) -> None:
+    """Every number against its range: one sentence naming the first out of range."""
+    fb, router, reward, disc, sac = cfg.feedback, cfg.router, cfg.reward, cfg.discriminator, cfg.sac
+    within = {  # flag: (value, low, high, low included, high included)
+        "--trust-accuracy": (router.trust_accuracy, 0.0, 1.0, True, True),
+        "--audit-reserve": (router.audit_reserve, 0.0, 1.0, True, True),
+        "--person-mistake-rate": (router.person_mistake_rate, 0.0, 0.5, True, False),
+        "--gan-confidence": (router.confidence, 0.5, 1.0, True, True),
+        "--flag-threshold": (fb.flag_threshold, 0.5, 1.0, True, True),
+        "--gamma": (sac.gamma, 0.0, 1.0, False, True),
+        "--tau": (sac.tau, 0.0, 1.0, False, True),
+        "--adam-b1": (sac.adam_b1, 0.0, 1.0, True, False),
+        "--temporal-crop": (reward.crop_min, 0.0, 1.0, False, True),
+        "--reward-val-fraction": (reward.val_fraction, 0.0, 1.0, True, False),
+        "--discriminator-dropout": (disc.dropout, 0.0, 1.0, True, False),
+        "--discriminator-heldout": (disc.heldout_fraction, 0.0, 1.0, False, False),
+        "--teacher-eps-mistake": (cfg.knobs.eps_mistake, 0.0, 1.0, True, True),
+        "--teacher-eps-skip": (cfg.knobs.eps_skip, 0.0, 1.0, True, True),
+        "--teacher-eps-equal": (cfg.knobs.eps_equal, 0.0, 1.0, True, True),
+        "--teacher-gamma": (cfg.knobs.gamma, 0.0, 1.0, False, True),
+        "--pseudo-label-threshold": (reward.pseudo_threshold, 0.5, 1.0, True, True),
+    }
+    for flag, (value, low, high, low_in, high_in) in within.items():
+        if value is None:
+            continue
+        above = value >= low if low_in else value > low
+        below = value <= high if high_in else value < high
+        if not (above and below):
+            lo, hi = "[" if low_in else "(", "]" if high_in else ")"
+            hint = " (at 0.5 a person's answers say nothing)" if "mistake" in flag else ""
+            raise ConfigError(
+                f"{flag} {value} is not accepted; it must lie in {lo}{low:g}, {high:g}{hi}{hint}."
+            )
+    positive_numbers = {
+        "--drift-threshold": router.drift_threshold,
+        "--lr": sac.lr,
+        "--critic-lr": sac.critic_lr,
+        "--reward-lr": reward.lr,
+        "--discriminator-lr": disc.lr,
+        "--init-alpha": sac.init_alpha,
+        "--teacher-beta": cfg.knobs.beta,
+    }
+    for flag, rate in positive_numbers.items():
+        if rate is None:
+            continue
+        finite = math.isfinite(rate) or flag == "--teacher-beta"  # beta inf: deterministic
+        if not (rate > 0 and finite):
+            raise ConfigError(f"{flag} {rate} is not accepted; it must be a positive number.")
+    at_least_zero = {
+        "--gan-loss-weight": fb.gan_loss_weight,
+        "--flagged-weight": fb.flagged_weight,
+        "--preference-weight": sac.preference_weight,
+        "--pseudo-label-weight": reward.pseudo_weight,
+        "--discriminator-weight-decay": disc.weight_decay,
+        "--seconds-per-label": cfg.knobs.seconds_per_label,
+    }
+    for flag, weight in at_least_zero.items():
+        if weight is not None and not (math.isfinite(weight) and weight >= 0):
             raise ConfigError(f"{flag} {weight} is not accepted; it must be 0 or more.")
-    for flag, count in {
-        "--unsure-to-human": cfg.unsure_to_human,
-        "--audits-per-round": cfg.audits_per_round,
-    }.items():
+    if not math.isfinite(sac.log_prob_floor_per_dim):
+        raise ConfigError(
+            f"--log-prob-floor-per-dim {sac.log_prob_floor_per_dim} is not accepted; give a "
+            f"finite number."
+        )
+    counts = {
+        "--unsure-to-human": router.unsure_to_human,
+        "--audits-per-round": router.audits_per_round,
+        "--seed": cfg.seed,
+        "--learning-starts": cfg.learning_starts,
+        "--pretrain-steps": fb.pretrain_steps,
+    }
+    for flag, count in counts.items():
         if count < 0:
             raise ConfigError(f"{flag} {count} is not accepted; it must be 0 or more.")
-    if cfg.query_selection is not None and cfg.query_selection not in QUERY_SELECTIONS:
-        raise ConfigError(
-            f"--query-selection {cfg.query_selection!r} is unknown; "
-            f"accepted: {_names(QUERY_SELECTIONS)}."
-        )
     positive = {
         "--steps": cfg.steps,
-        "--segment-length": cfg.segment_length,
+        "--segment-length": fb.segment_length,
         "--num-envs": cfg.num_envs,
-        "--batch-size": cfg.batch_size,
+        "--batch-size": sac.batch_size,
+        "--policy-delay": sac.policy_delay,
+        "--renorm-warmup": sac.renorm_warmup,
         "--eval-every": cfg.eval_every,
         "--eval-episodes": cfg.eval_episodes,
         "--log-every": cfg.log_every,
-        "--reward-epochs": cfg.reward_epochs,
-        "--reward-batch": cfg.reward_batch,
+        "--reward-epochs": reward.max_epochs,
+        "--reward-batch": reward.batch_size,
+        "--reward-patience": reward.patience,
+        "--reward-ensemble": reward.ensemble_size,
+        "--unlabeled-ratio": reward.unlabeled_ratio,
+        "--discriminator-epochs": disc.max_epochs,
+        "--discriminator-batch": disc.batch_size,
+        "--discriminator-patience": disc.patience,
         "--buffer-size": cfg.buffer_size,
-        "--candidates-per-query": cfg.candidates_per_query,
-        "--query-window": cfg.query_window,
+        "--candidates-per-query": fb.candidates_per_query,
+        "--query-window": fb.query_window,
         "--threads": cfg.threads,
-        "--labels-initial": cfg.labels_initial,
-        "--labels-per-round": cfg.labels_per_round,
-        "--feedback-every": cfg.feedback_every,
-        "--label-budget": cfg.label_budget,
-        "--reward-ensemble": cfg.reward_ensemble,
-        "--human-budget": cfg.human_budget,
-        "--finetune-size": cfg.finetune_size,
+        "--feedback-every": fb.feedback_every,
+        "--finetune-size": router.finetune_size,
+        "--audit-window": router.audit_window,
         "--checkpoint-every": cfg.checkpoint_every,
     }
+    if fb.uses_preferences:
+        positive |= {
+            "--labels-initial": fb.labels_initial,
+            "--labels-per-round": fb.labels_per_round,
+            "--label-budget": fb.label_budget,
+        }
+    if fb.discriminator:
+        positive["--human-budget"] = fb.human_budget
     for flag, value in positive.items():
-        if value is not None and value <= 0:
+        if value <= 0:
             raise ConfigError(f"{flag} {value} is not accepted; it must be a positive integer.")
-    if cfg.seed < 0:
-        raise ConfigError(f"--seed {cfg.seed} is not accepted; it must be 0 or more.")
-    if cfg.learning_starts < 0:
-        raise ConfigError(f"--learning-starts {cfg.learning_starts} must be 0 or more.")
-    for flag, rate in {
-        "--lr": cfg.lr,
-        "--critic-lr": cfg.critic_lr,
-        "--reward-lr": cfg.reward_lr,
-        "--init-alpha": cfg.init_alpha,
-    }.items():
-        if rate is not None and not (math.isfinite(rate) and rate > 0):
-            raise ConfigError(f"{flag} {rate} is not accepted; it must be a positive number.")
-    if not 0.0 < cfg.gamma <= 1.0:
-        raise ConfigError(f"--gamma {cfg.gamma} is not accepted; it must lie in (0, 1].")
-    if not 0.0 < cfg.tau <= 1.0:
-        raise ConfigError(f"--tau {cfg.tau} is not accepted; it must lie in (0, 1].")
-    if cfg.learner is not None and cfg.learner not in LEARNERS:
-        raise ConfigError(f"--learner {cfg.learner!r} is unknown; accepted: {_names(LEARNERS)}.")
-    if cfg.nets not in NETS:
-        raise ConfigError(f"--nets {cfg.nets!r} is unknown; accepted: {_names(NETS)}.")
     for flag, sizes in {
-        "--actor-hidden": cfg.actor_hidden,
-        "--critic-hidden": cfg.critic_hidden,
-        "--reward-hidden": cfg.reward_hidden,
-        "--discriminator-hidden": cfg.discriminator_hidden,
+        "--actor-hidden": sac.actor_hidden,
+        "--critic-hidden": sac.critic_hidden,
+        "--reward-hidden": reward.hidden,
+        "--discriminator-hidden": disc.hidden,
     }.items():
-        if sizes is not None and (not sizes or any(s <= 0 for s in sizes)):
+        if not sizes or any(s <= 0 for s in sizes):
             raise ConfigError(f"{flag} {list(sizes)} is not accepted; give positive layer sizes.")
+
+
+def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
+    """Raise ConfigError (one sentence) for the first value of ``cfg`` that is not accepted."""
+    spec = check_env_id(cfg.env)
+    _check_names(cfg)
+    _check_numbers(cfg)
+    fb = cfg.feedback
     if cfg.steps <= cfg.learning_starts:
         raise ConfigError(
             f"--steps {cfg.steps} is not above --learning-starts {cfg.learning_starts}: the run "
             "would take random actions only and ask no label; pass more --steps or a lower "
             "--learning-starts."
         )
-    if cfg.pretrain_steps is not None and cfg.pretrain_steps < 0:
-        raise ConfigError(f"--pretrain-steps {cfg.pretrain_steps} must be 0 or more.")
-    if cfg.temporal_crop is not None and not 0.0 < cfg.temporal_crop <= 1.0:
-        raise ConfigError(
-            f"--temporal-crop {cfg.temporal_crop} is not accepted; it must lie in (0, 1] "
-            f"(the shortest crop's share of the segment; 1: no cropping)."
-        )
-    if cfg.pseudo_label_threshold is not None and not 0.5 <= cfg.pseudo_label_threshold <= 1.0:
-        raise ConfigError(
-            f"--pseudo-label-threshold {cfg.pseudo_label_threshold} is not accepted; it must "
-            f"lie in [0.5, 1]."
-        )
-    if not (math.isfinite(cfg.pseudo_label_weight) and cfg.pseudo_label_weight >= 0):
-        raise ConfigError(
-            f"--pseudo-label-weight {cfg.pseudo_label_weight} is not accepted; it must be 0 "
-            f"or more."
-        )
-    if cfg.unlabeled_ratio < 1:
-        raise ConfigError(f"--unlabeled-ratio {cfg.unlabeled_ratio} must be 1 or more.")
-    schedule = resolve_schedule(cfg)
-    first_label = cfg.learning_starts + schedule.pretrain_steps
-    if schedule.uses_preferences and cfg.steps <= first_label:
+    first_label = cfg.learning_starts + fb.pretrain_steps
+    if fb.uses_preferences and cfg.steps <= first_label:
         raise ConfigError(
             f"--steps {cfg.steps} is not above --learning-starts plus --pretrain-steps "
-            f"({cfg.learning_starts} + {schedule.pretrain_steps}): no label would ever be "
+            f"({cfg.learning_starts} + {fb.pretrain_steps}): no label would ever be "
             f"asked; pass more --steps or fewer --pretrain-steps."
         )
-    for flag, eps in {
-        "--teacher-eps-mistake": cfg.teacher_eps_mistake,
-        "--teacher-eps-skip": cfg.teacher_eps_skip,
-        "--teacher-eps-equal": cfg.teacher_eps_equal,
-    }.items():
-        if eps is not None and not 0.0 <= eps <= 1.0:
-            raise ConfigError(f"{flag} {eps} is not accepted; it must lie in [0, 1].")
-    if cfg.teacher_beta is not None and not cfg.teacher_beta > 0:
-        raise ConfigError(
-            f"--teacher-beta {cfg.teacher_beta} must be positive (inf: deterministic)."
-        )
-    if cfg.teacher_gamma is not None and not 0.0 < cfg.teacher_gamma <= 1.0:
-        raise ConfigError(f"--teacher-gamma {cfg.teacher_gamma} must lie in (0, 1].")
-    if cfg.seconds_per_label is not None and not (
-        math.isfinite(cfg.seconds_per_label) and cfg.seconds_per_label >= 0
-    ):
-        raise ConfigError(f"--seconds-per-label {cfg.seconds_per_label} must be 0 or more seconds.")
-    check_host(cfg.host, cfg.port, cfg.allow_remote)
+    check_host(cfg.page.host, cfg.page.port, cfg.page.allow_remote)
     max_len = spec.max_episode_steps
-    if max_len is not None and cfg.segment_length > max_len:
+    if max_len is not None and fb.segment_length > max_len:
         raise ConfigError(
-            f"--segment-length {cfg.segment_length} is longer than an episode of {cfg.env} can "
+            f"--segment-length {fb.segment_length} is longer than an episode of {cfg.env} can "
             f"be ({max_len} steps); use at most {max_len}."
         )
     out = run_dir(cfg)

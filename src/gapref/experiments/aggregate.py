@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from gapref.config import METHODS
-from gapref.experiments.plots import new_figure, save_figure, series
+from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import label_counts, markdown_table
-from gapref.metrics import DONE, EVAL_MEAN, GAN_HUMAN_ASKED, GAN_ORACLE_ACCURACY, HUMAN_SECONDS
+from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS
+from gapref.presets import METHODS
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
 
@@ -194,122 +194,6 @@ def aggregate(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, An
 
 
 # --------------------------------------------------------------------------------------
-# Curves over seeds
-# --------------------------------------------------------------------------------------
-
-
-def on_common_grid(
-    curves: Sequence[tuple[np.ndarray, np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray]:
-    """Seeds' curves on one step grid, by linear interpolation over the steps all reached.
-
-    Seeds evaluate at slightly different steps (and a running seed is behind the others), so
-    the grid is the union of their steps between the latest first step and the earliest last
-    one; no seed is extrapolated.
-
-    Args:
-        curves: per seed, ``([N_i]`` steps, ``[N_i]`` values``)``; seeds without points are
-            skipped.
-
-    Returns:
-        ``(steps, values)``: ``[G]`` int64 steps and ``[K, G]`` float64 values of the K seeds
-        with points (``G`` is 0 when their step ranges do not overlap).
-    """
-    kept = []
-    for steps, values in curves:
-        if len(steps):
-            order = np.argsort(steps, kind="stable")
-            kept.append((np.asarray(steps)[order], np.asarray(values, dtype=np.float64)[order]))
-    if not kept:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
-    lo = max(int(s[0]) for s, _ in kept)
-    hi = min(int(s[-1]) for s, _ in kept)
-    union = np.unique(np.concatenate([s for s, _ in kept]))
-    grid = union[(union >= lo) & (union <= hi)].astype(np.int64)
-    values = np.stack([np.interp(grid, s, v) for s, v in kept]) if len(grid) else np.zeros((0, 0))
-    return grid, values
-
-
-def _method_curves(
-    seeds: Mapping[int, Path], key: str
-) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[dict[str, Any]]]]:
-    rows = [RunDir(path).read_metrics() for path in seeds.values()]
-    return [series(r, key) for r in rows], rows
-
-
-def plot_curves(env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Path) -> Path:
-    """Fig. 2 for one env: each method's mean eval return vs env steps, ±std over seeds."""
-    fig = new_figure()
-    ax = fig.add_subplot()
-    drawn = 0
-    for index, (method, seeds) in enumerate(methods.items()):
-        curves, _ = _method_curves(seeds, EVAL_MEAN)
-        steps, values = on_common_grid(curves)
-        if not len(steps):
-            continue
-        mean, std = values.mean(axis=0), values.std(axis=0)
-        color = f"C{index % 10}"
-        label = f"{method} ({len(values)} seed{'s' if len(values) != 1 else ''})"
-        ax.plot(steps, mean, color=color, marker="o", markersize=2, label=label)
-        ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
-        drawn += 1
-    if drawn:
-        ax.legend(loc="upper left", fontsize="small")
-    else:
-        ax.text(0.5, 0.5, "no evaluation recorded", transform=ax.transAxes, ha="center",
-                va="center", color="0.4")  # fmt: skip
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("true-reward return (eval)")
-    ax.set_title(f"{env}: mean over seeds, band ± std")
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    return save_figure(fig, out_png)
-
-
-def plot_gan_tests(
-    env: str, methods: Mapping[str, Mapping[int, Path]], out_png: Path
-) -> Path | None:
-    """Fig. 3 for one env: each GAN method's mean GAN-test vs steps, red dots where asked.
-
-    A red dot marks each step where the person was asked (``gan/human_asked`` > 0) in any
-    seed, on that method's mean line (at 0.02 outside the steps every seed reached).
-
-    Returns:
-        ``out_png``, or None (nothing written, a stale file removed) when no method of the
-        env logged ``gan/oracle_accuracy``.
-    """
-    fig = new_figure()
-    ax = fig.add_subplot()
-    drawn = 0
-    for index, (method, seeds) in enumerate(methods.items()):
-        curves, rows = _method_curves(seeds, GAN_ORACLE_ACCURACY)
-        steps, values = on_common_grid(curves)
-        if not len(steps):
-            continue
-        mean = values.mean(axis=0)
-        color = f"C{index % 10}"
-        ax.plot(steps, mean, color=color, marker="o", markersize=2, label=f"{method} GAN-test")
-        asked = np.unique(
-            np.concatenate([s[v > 0] for s, v in (series(r, GAN_HUMAN_ASKED) for r in rows)])
-        )
-        if len(asked):
-            inside = (asked >= steps[0]) & (asked <= steps[-1])
-            heights = np.where(inside, np.interp(asked, steps, mean), 0.02)
-            ax.scatter(asked, heights, color="red", s=24, zorder=3,
-                       label="person asked" if drawn == 0 else "_nolegend_")  # fmt: skip
-        drawn += 1
-    if not drawn:
-        Path(out_png).unlink(missing_ok=True)
-        return None
-    ax.axhline(0.5, color="0.5", linestyle=":", linewidth=1, label="chance")
-    ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("discriminator accuracy vs oracle")
-    ax.set_title(f"{env}: GAN-test, mean over seeds")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize="small")
-    fig.tight_layout()
-    return save_figure(fig, out_png)
 
 
 # --------------------------------------------------------------------------------------

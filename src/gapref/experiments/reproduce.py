@@ -8,18 +8,13 @@ same command can be run again until the grid is complete.
 
 from __future__ import annotations
 
-import concurrent.futures
-import multiprocessing
-import os
-import signal
-import threading
 import time
 import types
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Protocol, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import tyro
 from rich.console import Console, Group
@@ -31,13 +26,14 @@ from rich.text import Text
 from gapref.config import (
     ConfigError,
     TrainConfig,
-    resume_config,
     run_dir,
+    settings,
     to_json,
+    train_config,
+    unknown_setting,
 )
 from gapref.experiments.aggregate import find_cells, write_outputs
-from gapref.learn import configure_jax
-from gapref.metrics import DONE
+from gapref.experiments.backends import BACKENDS, cell_state
 from gapref.rundir import RunDir, read_config
 from gapref.validate import validate_train
 
@@ -123,7 +119,7 @@ def _convert(item: str, name: str, text: str, hint: Any) -> object:
 
 def parse_extra(extra: Sequence[str]) -> dict[str, object]:
     """``flag=value`` overrides as TrainConfig field values; ConfigError (one sentence) if bad."""
-    hints = get_type_hints(TrainConfig)
+    table = settings()
     values: dict[str, object] = {}
     for item in extra:
         flag, sep, text = item.partition("=")
@@ -132,17 +128,14 @@ def parse_extra(extra: Sequence[str]) -> dict[str, object]:
             raise ConfigError(
                 f"--extra {item!r} is not accepted; write flag=value, e.g. eval_every=5000."
             )
-        if name not in hints:
-            raise ConfigError(
-                f"--extra {item!r} is not accepted; {name!r} is not a setting of gapref train "
-                f"(see gapref train --help, e.g. eval_every)."
-            )
+        if name not in table:
+            raise ConfigError(f"--extra {item!r} is not accepted; {unknown_setting(name)}.")
         if name in _GRID_FIELDS:
             raise ConfigError(
                 f"--extra {item!r} is not accepted; the grid sets {name} itself "
                 f"(use {_GRID_FIELDS[name]})."
             )
-        values[name] = _convert(item, name, text.strip(), hints[name])
+        values[name] = _convert(item, name, text.strip(), table[name].hint)
     return values
 
 
@@ -188,7 +181,7 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
         for method in _split("--methods", cfg.methods):
             for seed in range(cfg.seeds):
                 out = cfg.out / env / method / f"s{seed}"
-                cell = TrainConfig(env=env, method=method, seed=seed, out=out, **overrides)  # type: ignore[arg-type]
+                cell = train_config(env=env, method=method, seed=seed, out=out, **overrides)
                 # A restart finds cells that hold runs: those are continued, not rejected.
                 validate_train(cell, resuming=True)
                 _check_saved(cell, compared)
@@ -198,187 +191,6 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
 
 def cell_name(cell: TrainConfig) -> str:
     return f"{cell.env}/{cell.method}/s{cell.seed}"
-
-
-CellState = Literal["done", "partial", "new"]
-
-
-def cell_state(cell: TrainConfig) -> CellState:
-    """done: the run logged its final row; partial: it started and did not; new: not started."""
-    out = RunDir(run_dir(cell))
-    row = out.last_metrics_row()
-    if row is not None and row.get(DONE) is True:
-        return "done"
-    # train.run writes config.json before anything can be logged or checkpointed.
-    return "partial" if out.config.is_file() else "new"
-
-
-def run_cell(cell: TrainConfig) -> str:
-    """Bring one cell to done: skip it, continue it or train it; says which.
-
-    A top-level function, so that worker processes and Ray can pickle it. The run's console
-    output goes to its ``console.log``, not into the grid's display.
-    """
-    configure_jax(cell.threads)  # before JAX is imported in this worker
-    from gapref.train import run  # JAX and MuJoCo only in the workers
-
-    state = cell_state(cell)
-    if state == "done":
-        return "skipped (done)"
-    out = run_dir(cell)
-    out.mkdir(parents=True, exist_ok=True)
-    with RunDir(out).console_log.open("a", encoding="utf-8") as log:
-        console = Console(file=log, width=100)
-        try:
-            if state == "partial":
-                run(resume_config(out), console=console, resume=True)
-                return "resumed and finished"
-            run(cell, console=console)
-            return "trained"
-        except KeyboardInterrupt:
-            if _GRID_PARENT is not None and os.getppid() != _GRID_PARENT:
-                log.flush()
-                os._exit(130)  # the checkpoint is written; there is no grid left to tell
-            raise
-
-
-# --------------------------------------------------------------------------------------
-# Where cells run
-# --------------------------------------------------------------------------------------
-
-
-class Backend(Protocol):
-    """Runs :func:`run_cell` on cells, ``slots`` at a time."""
-
-    slots: int
-
-    def submit(self, cell: TrainConfig) -> Any: ...
-
-    def wait(self, handles: Sequence[Any], timeout: float) -> list[Any]:
-        """The handles among ``handles`` that finished, waiting at most ``timeout`` s."""
-        ...
-
-    def result(self, handle: Any) -> str: ...
-
-    def close(self) -> None: ...
-
-
-#: The grid's process, in a local worker (None elsewhere), and how long a worker whose grid
-#: died may take to write its checkpoint before it exits regardless.
-_GRID_PARENT: int | None = None
-_ORPHAN_GRACE_SECONDS = 300.0
-
-
-def _init_worker(parent: int, slot: Any, slots: int) -> None:
-    """A local worker's initializer: pin it to a core of its own, and stop with the grid."""
-    _pin_to_a_core(slot, slots)
-    _stop_with_parent(parent)
-
-
-def _pin_to_a_core(slot: Any, slots: int) -> None:
-    """With no more workers than cores, give each worker one core of its own.
-
-    XLA's CPU runtime keeps helper threads busy beside the main one even on one "thread", so
-    unpinned workers crowd each other: two pinned Hopper workers ran 64 env steps/s each
-    against 57 unpinned (2x256 nets, 2 cores).
-    """
-    cores = sorted(os.sched_getaffinity(0))
-    if slots > len(cores):
-        return
-    with slot.get_lock():
-        index = slot.value
-        slot.value += 1
-    os.sched_setaffinity(0, {cores[index % len(cores)]})
-
-
-def _stop_with_parent(parent: int) -> None:
-    """When the grid's process dies, stop as Ctrl-C would.
-
-    Without it, a grid killed with ``kill`` or ``kill -9`` leaves its workers training, and a
-    restarted grid would find them still writing in the cells it resumes. The worker gets
-    SIGINT instead, so its run writes a checkpoint and exits.
-    """
-
-    global _GRID_PARENT
-    _GRID_PARENT = parent
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(_ORPHAN_GRACE_SECONDS)  # a checkpoint is written in seconds
-        os._exit(130)
-
-    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
-
-
-class LocalBackend:
-    """Worker processes on this machine (spawned: no forked JAX or MuJoCo state)."""
-
-    def __init__(self, cfg: ReproduceConfig) -> None:
-        self.slots = cfg.workers or os.cpu_count() or 1
-        context = multiprocessing.get_context("spawn")
-        self._pool = concurrent.futures.ProcessPoolExecutor(
-            max_workers=self.slots,
-            mp_context=context,
-            initializer=_init_worker,
-            initargs=(os.getpid(), context.Value("i", 0), self.slots),
-        )
-
-    def submit(self, cell: TrainConfig) -> concurrent.futures.Future[str]:
-        return self._pool.submit(run_cell, cell)
-
-    def wait(self, handles: Sequence[Any], timeout: float) -> list[Any]:
-        done, _ = concurrent.futures.wait(
-            handles, timeout=timeout, return_when=concurrent.futures.FIRST_COMPLETED
-        )
-        return list(done)
-
-    def result(self, handle: Any) -> str:
-        return handle.result()
-
-    def close(self) -> None:
-        # On Ctrl-C the workers got the signal too: wait while they write their checkpoints.
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-class RayBackend:
-    """Ray tasks, on a cluster (``--address``) or on a Ray started here."""
-
-    def __init__(self, cfg: ReproduceConfig) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("the Ray backend needs Ray: pip install 'gapref[ray]'") from None
-        self._ray = ray
-        self._started = not ray.is_initialized()
-        if self._started:
-            if cfg.address is not None:
-                ray.init(address=cfg.address)
-            else:
-                ray.init()
-        self.slots = cfg.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self._run_cell = ray.remote(run_cell)
-
-    def submit(self, cell: TrainConfig) -> Any:
-        return self._run_cell.remote(cell)
-
-    def wait(self, handles: Sequence[Any], timeout: float) -> list[Any]:
-        ready, _ = self._ray.wait(list(handles), num_returns=1, timeout=timeout)
-        return list(ready)
-
-    def result(self, handle: Any) -> str:
-        return self._ray.get(handle)
-
-    def close(self) -> None:
-        if self._started:
-            self._ray.shutdown()
-
-
-BACKENDS: dict[str, type[LocalBackend] | type[RayBackend]] = {
-    "local": LocalBackend,
-    "ray": RayBackend,
-}
 
 
 class CellsFailed(RuntimeError):
@@ -428,7 +240,7 @@ def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path
     """
     console = console or Console(stderr=True)
     grid = cells(cfg)
-    backend = BACKENDS[cfg.backend](cfg)
+    backend = BACKENDS[cfg.backend](cfg.workers, cfg.address)
     console.print(f"grid {cfg.out}: {len(grid)} cells, {backend.slots} at a time ({cfg.backend})")
     done = 0
     todo: deque[TrainConfig] = deque()

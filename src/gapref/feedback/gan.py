@@ -44,7 +44,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
 
     # The discriminator answers in the person's place (C2); audits watch it.
     if router.trusted:
-        wanted = min(loop.schedule.per_round, loop.schedule.budget - loop.labels_used)
+        wanted = min(loop.config.labels_per_round, loop.config.label_budget - loop.labels_used)
         pairs = loop.select_pairs(wanted)
         q = disc.label_probability(pairs)
         routing = router.route(q, loop.rng)
@@ -93,7 +93,7 @@ def fit_discriminator(loop: FeedbackLoop, recent: int | None = None) -> float:
         return float("nan")
     fit = disc.fit(train, loop.rng)
     router.record_fit(fit.heldout_accuracy)
-    contradicted = disc.confident_contradictions(human, loop.cfg.flag_threshold)
+    contradicted = disc.confident_contradictions(human, loop.config.flag_threshold)
     loop.flagged = tuple(query_id for query_id, _, _ in contradicted)
     if loop.run_dir is not None:
         sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))

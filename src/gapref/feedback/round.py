@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gapref.config import Schedule, TrainConfig
+from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.gan import fit_discriminator, gan_round
 from gapref.feedback.router import LabelerRouter
 from gapref.learn.discriminator import Discriminator
@@ -37,8 +37,8 @@ class FeedbackLoop:
     ``discriminator`` and ``router`` are None for methods without GAN assistance.
     """
 
-    schedule: Schedule
-    cfg: TrainConfig
+    config: FeedbackConfig
+    learning_starts: int
     buffer: ReplayBuffer
     store: PreferenceStore
     teacher: Teacher
@@ -107,11 +107,11 @@ class FeedbackLoop:
 
     def due(self, step: int) -> bool:
         # Labels start after the random warm-up and PEBBLE's pre-training, if any.
-        start = self.cfg.learning_starts + self.schedule.pretrain_steps
+        start = self.learning_starts + self.config.pretrain_steps
         if self.refit_pending:
             return step >= start
-        next_step = start + self.round_index * self.schedule.every
-        return step >= next_step and self.labels_used < self.schedule.budget
+        next_step = start + self.round_index * self.config.feedback_every
+        return step >= next_step and self.labels_used < self.config.label_budget
 
     # --- asking --------------------------------------------------------------------------
     def select_pairs(self, n: int) -> list[Pair]:
@@ -121,11 +121,11 @@ class FeedbackLoop:
             self.selector,
             self.buffer,
             n,
-            self.cfg.segment_length,
+            self.config.segment_length,
             self.rng,
-            self.cfg.query_window // self.buffer.n_envs,
+            self.config.query_window // self.buffer.n_envs,
             scorer,
-            self.cfg.candidates_per_query,
+            self.config.candidates_per_query,
         )
 
     def _store_queries(self, pairs: list[Pair], target: str) -> list[int]:
@@ -163,8 +163,9 @@ class FeedbackLoop:
             return self.fit_reward_model() | {LABELS_TOTAL: self.labels_used}
         fresh: list[Pair] | None = None
         if self.discriminator is None:
-            wanted = self.schedule.initial if self.round_index == 0 else self.schedule.per_round
-            wanted = min(wanted, self.schedule.budget - self.labels_used)
+            first = self.round_index == 0
+            wanted = self.config.labels_initial if first else self.config.labels_per_round
+            wanted = min(wanted, self.config.label_budget - self.labels_used)
             self.ask_teacher(self.select_pairs(wanted))
         else:
             # The GAN-test's fresh pairs serve the reward model's oracle accuracy too.
@@ -180,9 +181,9 @@ class FeedbackLoop:
         return sample_pairs(
             self.buffer,
             200,
-            self.cfg.segment_length,
+            self.config.segment_length,
             self.rng,
-            self.cfg.query_window // self.buffer.n_envs,
+            self.config.query_window // self.buffer.n_envs,
         )
 
     def label_metrics(self) -> dict[str, float | int]:
@@ -198,15 +199,15 @@ class FeedbackLoop:
         """SURF's unlabeled pairs from the recent buffer: ``unlabeled_ratio`` per labeled pair
         (256 to 4096), each segment's observations and actions side by side; None without
         pseudo-labels."""
-        if self.schedule.pseudo_threshold is None:
+        if self.reward_model.config.pseudo_threshold is None:
             return None
-        n = int(np.clip(self.cfg.unlabeled_ratio * labeled, 256, 4096))
+        n = int(np.clip(self.reward_model.config.unlabeled_ratio * labeled, 256, 4096))
         pairs = sample_pairs(
             self.buffer,
             n,
-            self.cfg.segment_length,
+            self.config.segment_length,
             self.rng,
-            self.cfg.query_window // self.buffer.n_envs,
+            self.config.query_window // self.buffer.n_envs,
         )
 
         def side(k: int) -> np.ndarray:
@@ -222,16 +223,11 @@ class FeedbackLoop:
         weights = np.ones(len(data), np.float32)
         machine = data.sources == "discriminator"
         # The literal eq. 6 is two cross-entropies: twice the soft-label one (docs/method.md).
-        literal = self.cfg.discriminator_label == "literal"
-        weights[machine] = self.cfg.gan_loss_weight * (2.0 if literal else 1.0)
-        weights[np.isin(data.query_ids, self.flagged)] = self.cfg.flagged_weight
+        literal = self.discriminator is not None and self.discriminator.label_form == "literal"
+        weights[machine] = self.config.gan_loss_weight * (2.0 if literal else 1.0)
+        weights[np.isin(data.query_ids, self.flagged)] = self.config.flagged_weight
         fit = self.reward_model.fit(
-            data,
-            self.rng,
-            self.cfg.reward_epochs,
-            self.cfg.reward_batch,
-            weights=weights,
-            unlabeled=self.unlabeled_pool(len(data)),
+            data, self.rng, weights=weights, unlabeled=self.unlabeled_pool(len(data))
         )
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
@@ -245,7 +241,7 @@ class FeedbackLoop:
             )
         # Relabel the whole replay buffer with the normalised r̂.
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
-        held = self.reward_model.absorbing_reward() if self.cfg.absorbing_states else None
+        held = self.reward_model.absorbing_reward() if self.config.absorbing_states else None
         self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
         return fit.metrics() | {
             ORACLE_ACCURACY: oracle_accuracy,

@@ -24,36 +24,40 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+import tyro
 
 
 @dataclass(frozen=True)
 class RouterConfig:
-    """The trust-and-audit policy of the GAN-assisted methods."""
+    """The trust-and-audit policy of the GAN-assisted methods (gan-50, gan-175)."""
 
-    human_initial: int
-    """Labels the person gives before the discriminator may answer (gan-50: 50)."""
-    human_budget: int
-    """Most labels asked of the person over the run (initial, audits, unsure pairs, fine-tunes)."""
     trust_accuracy: float = 0.7
-    """Held-out accuracy on human pairs the discriminator needs before it answers."""
-    confidence: float = 0.7
-    """The discriminator answers a pair only when q ≥ this or q ≤ 1 − this."""
+    """Held-out accuracy on human pairs the discriminator needs before it answers for the
+    person, in [0, 1]."""
+    confidence: Annotated[float, tyro.conf.arg(name="gan_confidence")] = 0.7
+    """The discriminator answers a pair only when its q >= this or q <= 1 - this, in [0.5, 1]."""
     unsure_to_human: int = 2
-    """Most unsure pairs a round sent to the person instead of being dropped."""
+    """Most pairs a round the discriminator is unsure of that go to the person instead."""
     audits_per_round: int = 4
-    """The discriminator's pairs also asked of the person each round."""
+    """Pairs a round answered by both the discriminator and the person, to audit it (half
+    where it is least sure, half at random)."""
     audit_window: int = 10
-    """Audits over which agreement is reported (``gan/audit_agreement``)."""
+    """Audits over which the person's agreement with the discriminator is reported
+    (gan/audit_agreement)."""
     drift_threshold: float = 3.0
-    """The drift test fires when its CUSUM of log-likelihood ratios exceeds this."""
+    """The audits' drift test (a CUSUM of log-likelihood ratios, docs/method.md) fires a
+    fine-tune when it exceeds this: lower catches drift sooner and raises more false alarms."""
     person_mistake_rate: float = 0.1
-    """How often the drift test assumes the person contradicts their own preference."""
-    audit_reserve: int = 0
-    """Labels of ``human_budget`` kept for audits and fine-tunes after trust."""
+    """How often the drift test assumes the person contradicts their own preference, in
+    [0, 0.5)."""
+    audit_reserve: float = 0.4
+    """Share of --human-budget kept for audits and fine-tunes after trust, in [0, 1]: the
+    batches that train the discriminator towards trust never spend it."""
     finetune_size: int = 25
-    """Fresh human labels asked for a fine-tune (and for each retry before trust)."""
+    """Human labels asked for a fine-tune (or a retry before trust)."""
 
 
 class DriftDetector:
@@ -108,8 +112,16 @@ class Routing:
 class LabelerRouter:
     """Trust, routing and audits for one run (see the module docstring)."""
 
-    def __init__(self, config: RouterConfig) -> None:
+    def __init__(self, config: RouterConfig, human_initial: int, human_budget: int) -> None:
+        """``human_initial``: labels the person gives before the discriminator may answer
+        (gan-50: 50); ``human_budget``: most labels asked of the person over the run
+        (initial, audits, unsure pairs, fine-tunes)."""
         self.config = config
+        self.human_initial, self.human_budget = human_initial, human_budget
+        # The audit reserve, in labels: never more than what the first batch leaves.
+        self.reserve = min(
+            int(round(config.audit_reserve * human_budget)), max(0, human_budget - human_initial)
+        )
         self.trusted = False
         self.human_used = 0
         self.finetunes = 0
@@ -118,16 +130,16 @@ class LabelerRouter:
 
     @property
     def human_left(self) -> int:
-        return max(0, self.config.human_budget - self.human_used)
+        return max(0, self.human_budget - self.human_used)
 
     def human_batch_size(self, first: bool) -> int:
         """Size of a human batch to (re)train the discriminator: initial or fine-tune.
 
         Before trust (the first batch and its retries) the reserve is off limits."""
-        wanted = self.config.human_initial if first else self.config.finetune_size
+        wanted = self.human_initial if first else self.config.finetune_size
         left = self.human_left
         if not self.trusted and self.finetunes == 0:
-            left = max(0, left - self.config.audit_reserve)
+            left = max(0, left - self.reserve)
         return min(wanted, left)
 
     def charge(self, n: int) -> None:

@@ -19,29 +19,28 @@ The port of gapref 0.1's torch discriminator: same maths, same fit (the shared
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, replace
-from functools import partial
-from typing import Any, cast
+from typing import Annotated, Any
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
+import tyro
 
+from gapref.learn.discriminator_fns import (
+    DiscriminatorSpec,
+    eval_logits,
+    init_params,
+)
 from gapref.learn.fit import (
     PairData,
-    Params,
     bucket,
     fit_early_stopped,
-    init_torch_uniform,
     pad_rows,
     restore,
     sigmoid,
     to_numpy,
 )
-from gapref.learn.nets import Dense
 from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 LABEL_FORMS = ("pairwise", "literal")
@@ -54,31 +53,32 @@ SEGMENT_CHUNK = 256
 
 @dataclass(frozen=True)
 class DiscriminatorConfig:
-    """The discriminator's sizes, regularisation, label form and fit schedule (defaults: the
-    torch discriminator's)."""
+    """The discriminator (gan-50, gan-175): its sizes, regularisation, label form and fit
+    schedule (defaults: the torch discriminator's)."""
 
-    hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of the per-step MLP (the paper's: 64 64)."""
-    lr: float = 3e-4
-    """AdamW learning rate."""
-    weight_decay: float = 1e-3
-    """AdamW's decoupled weight decay (it sees few labels)."""
-    dropout: float = 0.1
-    """Dropout rate after each hidden layer while training (it sees few labels)."""
-    label_form: str = "pairwise"
-    """Its label for a pair: ``pairwise``, the calibrated q = σ((ℓ1 − ℓ2)/T); or ``literal``,
-    (1 + Y(τ1) − Y(τ2)) / 2, what the paper's eq. 6 amounts to."""
-    max_epochs: int = 400
-    """Most epochs of one fit."""
-    batch_size: int = 32
-    """Labeled pairs per minibatch."""
-    heldout_fraction: float = 0.2
-    """Share of the decided human pairs held out to early-stop, calibrate T and judge trust
-    (at least one; none below 5 pairs)."""
-    patience: int = 40
-    """A fit stops after this many epochs without a lower held-out loss."""
+    hidden: Annotated[tuple[int, ...], tyro.conf.arg(name="discriminator_hidden")] = (64, 64)
+    """Hidden layer sizes of its per-step MLP (the paper's: 64 64)."""
+    lr: Annotated[float, tyro.conf.arg(name="discriminator_lr")] = 3e-4
+    """AdamW learning rate of the discriminator."""
+    weight_decay: Annotated[float, tyro.conf.arg(name="discriminator_weight_decay")] = 1e-3
+    """AdamW's decoupled weight decay of the discriminator (it sees few labels)."""
+    dropout: Annotated[float, tyro.conf.arg(name="discriminator_dropout")] = 0.1
+    """Dropout rate after each hidden layer while it trains, in [0, 1) (it sees few labels)."""
+    label_form: Annotated[str, tyro.conf.arg(name="discriminator_label")] = "pairwise"
+    """Its label for a pair: pairwise, the calibrated q = sigmoid((l1 - l2)/T); or literal,
+    (1 + Y(t1) - Y(t2)) / 2, what the paper's eq. 6 amounts to."""
+    max_epochs: Annotated[int, tyro.conf.arg(name="discriminator_epochs")] = 400
+    """Most epochs of one discriminator fit."""
+    batch_size: Annotated[int, tyro.conf.arg(name="discriminator_batch")] = 32
+    """Labeled pairs per discriminator minibatch."""
+    heldout_fraction: Annotated[float, tyro.conf.arg(name="discriminator_heldout")] = 0.2
+    """Share of the decided human pairs held out to early-stop, calibrate T and judge trust,
+    in (0, 1) (at least one pair; none below 5 pairs)."""
+    patience: Annotated[int, tyro.conf.arg(name="discriminator_patience")] = 40
+    """A discriminator fit stops after this many epochs without a lower held-out loss."""
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
+        """ValueError (one sentence) for a value the discriminator cannot use."""
         if self.label_form not in LABEL_FORMS:
             raise ValueError(f"label_form {self.label_form!r} is unknown; accepted: {LABEL_FORMS}")
         if not 0.0 <= self.dropout < 1.0:
@@ -95,133 +95,6 @@ class DiscriminatorFit:
     num_labels: int
     num_heldout: int
     epochs: int
-
-
-def discriminator_loss(
-    logits: tuple[jax.Array, jax.Array], p: jax.Array, mask: jax.Array | None = None
-) -> jax.Array:
-    """Eq. 1 as a loss: −E_{D_p} log Y(τ) − E_{D_np} log(1 − Y(τ)).
-
-    For each decided pair, the preferred segment (first if p = 1, second if p = 0) is a
-    positive and the other a negative; both terms are means over the batch's segments.
-    ``logits`` are (ℓ(τ1), ℓ(τ2)), each ``[N]``, ``p`` ``[N]``; ``mask`` ``[N]`` (1.0 real,
-    0.0 padding) drops padded pairs from the means.
-    """
-    l1, l2 = logits
-    first_preferred = (p > 0.5).astype(l1.dtype)
-    ce = optax.sigmoid_binary_cross_entropy(l1, first_preferred) + (
-        optax.sigmoid_binary_cross_entropy(l2, 1.0 - first_preferred)
-    )
-    if mask is None:
-        return ce.mean() / 2.0
-    return (ce * mask).sum() / (2.0 * jnp.maximum(mask.sum(), 1.0))
-
-
-def _lowbias32(x: jax.Array) -> jax.Array:
-    """C. Wellons' "lowbias32" integer hash: a bijection of uint32 with near-ideal avalanche."""
-    x = (x ^ (x >> 16)) * jnp.uint32(0x7FEB352D)
-    x = (x ^ (x >> 15)) * jnp.uint32(0x846CA68B)
-    return x ^ (x >> 16)
-
-
-def dropout_noise(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
-    """Uniform-looking uint32 bits ``shape`` for dropout masks, drawn from ``key``.
-
-    One threefry draw makes a 32-bit seed; each element's bits are then
-    ``lowbias32(lowbias32(index) ^ seed)``. Why not ``jax.random.bits`` for all of them:
-    threefry costs about 20 ns a number on one CPU core, and a minibatch of 32 pairs of
-    50-step segments needs 410k of them per step, 8 ms, more than the network's own forward
-    and backward pass (3.5 ms); the hash costs under 1 ns a number. Dropout needs
-    independent-looking bits, not a cryptographic generator.
-    """
-    seed = jax.random.bits(key, (), jnp.uint32)
-    index = jax.lax.iota(jnp.uint32, math.prod(shape)).reshape(shape)
-    return _lowbias32(_lowbias32(index) ^ seed)
-
-
-class DropoutMLP(nn.Module):
-    """ReLU MLP with dropout after each hidden layer: ``[..., in]`` -> ``[..., 1]``.
-
-    :class:`gapref.learn.nets.MLP` has no dropout. The dropout noise is an input, ``noise``
-    ``[..., sum(hidden)]`` uint32 from :func:`dropout_noise` (``None``: no dropout), rather
-    than ``nn.Dropout``'s threefry draw per layer (see :func:`dropout_noise` for why). A unit
-    is dropped with probability ``dropout`` and the rest scaled by 1 / (1 − dropout), as
-    torch's ``Dropout`` does.
-    """
-
-    hidden: tuple[int, ...]
-    """Hidden layer sizes."""
-    dropout: float
-    """Dropout rate while training."""
-
-    @nn.compact
-    def __call__(self, x: jax.Array, noise: jax.Array | None = None) -> jax.Array:
-        threshold = jnp.uint32(min(round(self.dropout * 2.0**32), 2**32 - 1))
-        start = 0
-        for size in self.hidden:
-            x = nn.relu(Dense(size)(x))
-            if noise is not None and self.dropout > 0.0:
-                keep = noise[..., start : start + size] >= threshold
-                x = jnp.where(keep, x / (1.0 - self.dropout), 0.0)
-            start += size
-        return Dense(1)(x)
-
-
-@dataclass(frozen=True)
-class DiscriminatorSpec:
-    """What jit treats as a constant (hashable); also the fit's
-    :class:`gapref.learn.fit.Objective`."""
-
-    in_dim: int
-    hidden: tuple[int, ...]
-    dropout: float
-    lr: float
-    weight_decay: float
-
-    @property
-    def net(self) -> DropoutMLP:
-        return DropoutMLP(self.hidden, self.dropout)
-
-    def optimizer(self) -> optax.GradientTransformation:
-        # Decoupled weight decay scaled by lr, as torch's AdamW.
-        return optax.adamw(self.lr, weight_decay=self.weight_decay)
-
-    def logits(self, params: Params, x: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        """ℓ(τ) ``[N]`` for segments ``x`` ``[N, H, O + A]``: the mean per-step logit.
-        With ``key`` dropout is on (training), without it off."""
-        noise = None if key is None else dropout_noise(key, (*x.shape[:-1], sum(self.hidden)))
-        out = cast(jax.Array, self.net.apply(params, x, noise))
-        return out[..., 0].mean(-1)
-
-    def loss(
-        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array, key: jax.Array
-    ) -> jax.Array:
-        """Eq. 1 on the minibatch of pairs ``idx`` ``[B]``, dropout on."""
-        both = jnp.concatenate([data.x1[idx], data.x2[idx]])  # one pass: [2B, H, D]
-        l1, l2 = jnp.split(self.logits(params, both, key), 2)
-        return discriminator_loss((l1, l2), data.p[idx], mask)
-
-    def watch_loss(
-        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array
-    ) -> jax.Array:
-        """The pairwise NLL of σ(ℓ1 − ℓ2) (T = 1) on the held-out pairs ``idx`` ``[W]``."""
-        l1 = self.logits(params, data.x1[idx])
-        l2 = self.logits(params, data.x2[idx])
-        ce = optax.sigmoid_binary_cross_entropy(l1 - l2, data.p[idx])
-        return (ce * mask).sum() / jnp.maximum(mask.sum(), 1.0)
-
-
-@partial(jax.jit, static_argnums=(0,))
-def _init(spec: DiscriminatorSpec, key: jax.Array) -> tuple[Params, optax.OptState]:
-    """A fresh network (torch's init, as :class:`Dense`'s) and zero AdamW moments."""
-    params = init_torch_uniform(spec.net, key, jnp.zeros((1, 1, spec.in_dim), jnp.float32))
-    return params, spec.optimizer().init(params)
-
-
-@partial(jax.jit, static_argnums=(0,))
-def _eval_logits(spec: DiscriminatorSpec, params: Params, x: jax.Array) -> jax.Array:
-    """ℓ(τ) ``[N]`` of segments ``[N, H, D]``, dropout off."""
-    return spec.logits(params, x)
 
 
 class Discriminator:
@@ -256,6 +129,7 @@ class Discriminator:
             config or DiscriminatorConfig(), **{k: v for k, v in given.items() if v is not None}
         )
         self.config = replace(config, hidden=tuple(config.hidden))
+        self.config.check()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self._spec = DiscriminatorSpec(
             self.obs_dim + self.act_dim,
@@ -265,7 +139,7 @@ class Discriminator:
             self.config.weight_decay,
         )
         init_key, self._key = jax.random.split(jax.random.key(seed))
-        self.params, self.opt_state = _init(self._spec, init_key)
+        self.params, self.opt_state = init_params(self._spec, init_key)
         self.temperature = 1.0
         self.fitted = False
 
@@ -283,7 +157,7 @@ class Discriminator:
             chunk = x[start : start + SEGMENT_CHUNK]
             rows = min(bucket(len(chunk)), SEGMENT_CHUNK)
             padded = jnp.asarray(pad_rows(chunk, rows))
-            out.append(np.asarray(_eval_logits(self._spec, self.params, padded))[: len(chunk)])
+            out.append(np.asarray(eval_logits(self._spec, self.params, padded))[: len(chunk)])
         return np.concatenate(out)
 
     def pair_logits(self, pairs: list[tuple[Segment, Segment]]) -> tuple[np.ndarray, np.ndarray]:

@@ -8,119 +8,82 @@ are the ensemble mean, normalised to zero mean and unit standard deviation over 
 buffer (the paper's reward normalisation).
 
 The port of gapref 0.1's torch reward model: same maths, same fit (the shared
-:mod:`gapref.learn.fit` loop), numpy at the boundary. :func:`reward_fn` is the learner's reward
-as a pure function of (params, mean, std), so the trainer can relabel a device-held replay
+:mod:`gapref.learn.fit` loop), numpy at the boundary. The maths are pure functions in
+:mod:`gapref.learn.reward_fns`; :func:`~gapref.learn.reward_fns.reward_fn` is the learner's
+reward as a function of (params, mean, std), so the trainer can relabel a device-held replay
 buffer without leaving JAX (:meth:`RewardModel.relabel`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from functools import partial
-from typing import Any, cast
+from typing import Annotated, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
-from flax import struct
+import tyro
 
 from gapref.learn.fit import (
-    LEAST_PAIRS,
     PairData,
     Params,
     bucket,
     fit_early_stopped,
-    init_torch_uniform,
     pad_rows,
     restore,
     sigmoid,
     to_numpy,
 )
-from gapref.learn.nets import EnsembleMLP
+from gapref.learn.reward_fns import (
+    RELABEL_CHUNK,
+    RewardSpec,
+    SemiSupervisedPairs,
+    init_params,
+    member_rewards_chunk,
+    relabel_fn,
+    reward_chunk,
+    segment_returns_chunk,
+    semi_supervised,
+)
 from gapref.metrics import VAL_ACCURACY
 from gapref.types import LabeledPairs, Segment, oracle_agreement
 
-RELABEL_CHUNK = 16_384
-"""Transitions per chunk of :meth:`RewardModel.relabel`: bounds the hidden activations of a
-1e6-row buffer to ``[n, RELABEL_CHUNK, hidden]`` at a time."""
 SEGMENT_CHUNK = 256
 """Segments per chunk when predicting segment returns (padding below it goes by buckets)."""
 
 
 @dataclass(frozen=True)
 class RewardModelConfig:
-    """The reward model's sizes, optimiser and fit schedule (defaults: the torch model's)."""
+    """The reward model r̂ (an ensemble): its sizes, optimiser and fit schedule, and SURF's
+    semi-supervised knobs."""
 
-    ensemble_size: int = 3
+    ensemble_size: Annotated[int, tyro.conf.arg(name="reward_ensemble")] = 3
     """Members of the ensemble, each an MLP r̂_i(s, a) fitted on its own shuffle of the labels."""
-    hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of each member."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    max_epochs: int = 100
-    """Most epochs of one fit."""
-    batch_size: int = 64
-    """Labeled pairs per minibatch (per member)."""
-    val_fraction: float = 0.1
-    """Share of the labels held out to early-stop on (none below 10 labels: all are trained on
-    and the training loss is watched)."""
-    patience: int = 10
-    """A fit stops after this many epochs without a lower held-out loss."""
-    crop_min: float = 1.0
-    """SURF's temporal cropping: each minibatch pair is compared on windows of one random
-    length in [crop_min x H, H], each segment's window at a random start (1.0: whole
-    segments)."""
-    pseudo_threshold: float | None = None
-    """SURF's pseudo-labels: a member labels an unlabeled pair itself when its P̂ is at least
-    this sure either way (None: off)."""
-    pseudo_weight: float = 1.0
-    """Weight of the pseudo-labeled cross-entropy beside the labeled one (SURF's λ)."""
+    hidden: Annotated[tuple[int, ...], tyro.conf.arg(name="reward_hidden")] = (256, 256)
+    """Hidden layer sizes of each member (PEBBLE's and SURF's size; --nets paper: 64 64)."""
+    lr: Annotated[float, tyro.conf.arg(name="reward_lr")] = 3e-4
+    """Adam learning rate of the reward model."""
+    max_epochs: Annotated[int, tyro.conf.arg(name="reward_epochs")] = 100
+    """Most epochs per reward fit (early stopping on held-out labels usually ends sooner)."""
+    batch_size: Annotated[int, tyro.conf.arg(name="reward_batch")] = 64
+    """Labeled pairs per reward-model minibatch (per member)."""
+    val_fraction: Annotated[float, tyro.conf.arg(name="reward_val_fraction")] = 0.1
+    """Share of the labels held out to early-stop the reward fit on (none below 10 labels: all
+    are trained on and the training loss is watched)."""
+    patience: Annotated[int, tyro.conf.arg(name="reward_patience")] = 10
+    """A reward fit stops after this many epochs without a lower held-out loss."""
+    crop_min: Annotated[float, tyro.conf.arg(name="temporal_crop")] = 1.0
+    """SURF's temporal cropping: labeled pairs are compared on windows of one random length in
+    [this x H, H], each segment's window at a random start, in (0, 1] (1: whole segments;
+    surf 0.9)."""
+    pseudo_threshold: Annotated[float | None, tyro.conf.arg(name="pseudo_label_threshold")] = None
+    """SURF's pseudo-labels: a member fits unlabeled pairs it is at least this sure of either
+    way, in [0.5, 1] (None: off; surf 0.99)."""
+    pseudo_weight: Annotated[float, tyro.conf.arg(name="pseudo_label_weight")] = 1.0
+    """Weight of the pseudo-labeled cross-entropy beside the labeled one (SURF's lambda)."""
     unlabeled_ratio: int = 4
-    """Unlabeled pairs per labeled pair in a minibatch (SURF's μ)."""
-
-
-def bradley_terry_loss(
-    returns1: jax.Array,
-    returns2: jax.Array,
-    p: jax.Array,
-    weight: jax.Array | None = None,
-    mask: jax.Array | None = None,
-) -> jax.Array:
-    """Eq. 5: −[p log P̂(τ1 ≻ τ2) + (1 − p) log P̂(τ2 ≻ τ1)], averaged over all entries.
-
-    ``returns*`` are ``[..., N]`` predicted segment returns, ``p`` ``[N]`` labels (soft labels
-    from the discriminator make this eq. 6's L_g), ``weight`` ``[N]`` optional per-pair weights
-    (they scale each term; the mean still divides by the number of terms, as torch's weighted
-    BCE does). ``p``, ``weight`` and ``mask`` broadcast against ``returns1``; ``mask`` (1.0
-    real, 0.0 padding) drops padded entries from the mean.
-    """
-    logits = returns1 - returns2
-    # -[p log σ(x) + (1-p) log σ(-x)], the stable form.
-    ce = optax.sigmoid_binary_cross_entropy(logits, jnp.broadcast_to(p, logits.shape))
-    if weight is not None:
-        ce = ce * weight
-    if mask is None:
-        return ce.mean()
-    mask = jnp.broadcast_to(mask, logits.shape)
-    return (ce * mask).sum() / jnp.maximum(mask.sum(), 1.0)
-
-
-def gan_loss_literal(
-    returns1: jax.Array, returns2: jax.Array, y1: jax.Array, y2: jax.Array
-) -> jax.Array:
-    """Eq. 6 exactly as printed, with the discriminator's independent Y(τ1), Y(τ2), per pair.
-
-    −[Y1 log P̂(τ1≻τ2) + (1−Y1) log P̂(τ2≻τ1)] − [Y2 log P̂(τ2≻τ1) + (1−Y2) log P̂(τ1≻τ2)].
-    Collecting terms, this is exactly 2·CE(P̂, (1 + Y1 − Y2)/2): the trainer stores that soft
-    label and doubles its weight (docs/method.md); this function is kept to test that reading.
-    All arguments ``[N]``; returns ``[N]``.
-    """
-    log_p12 = jax.nn.log_sigmoid(returns1 - returns2)
-    log_p21 = jax.nn.log_sigmoid(returns2 - returns1)
-    return -(y1 * log_p12 + (1 - y1) * log_p21) - (y2 * log_p21 + (1 - y2) * log_p12)
+    """Unlabeled pairs per labeled pair in a reward-model minibatch (SURF's mu)."""
 
 
 @dataclass(frozen=True)
@@ -144,245 +107,6 @@ class FitResult:
 
 
 # --- The pure functions -------------------------------------------------------------------
-
-
-def ensemble_of(params: Params) -> EnsembleMLP:
-    """The :class:`EnsembleMLP` whose parameters ``params`` are (sizes read off their shapes).
-
-    Lets :func:`reward_fn` take the parameters alone: under jit the shapes are static, so this
-    costs nothing at run time.
-    """
-    layers = params["params"]["members"]
-    kernels = [layers[f"Dense_{i}"]["kernel"] for i in range(len(layers))]
-    return EnsembleMLP(
-        n=kernels[0].shape[0],
-        hidden=tuple(int(k.shape[-1]) for k in kernels[:-1]),
-        out_dim=int(kernels[-1].shape[-1]),
-    )
-
-
-def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
-    """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
-    for all members) or ``[n, B, O + A]`` (a batch per member)."""
-    out = cast(jax.Array, ensemble_of(params).apply({"params": params["params"]}, x))
-    return out[..., 0]
-
-
-def absorbing_steps(x: jax.Array, act_dim: int) -> jax.Array:
-    """Which steps of segments ``x`` ``[..., H, O + A]`` are the padding of a fall: ``[..., H]``
-    bool.
-
-    A segment that reaches a termination is padded by holding the fallen state with the zero
-    action (:meth:`gapref.replay.ReplayBuffer._segment`); those steps are the suffix whose
-    action is exactly zero and whose whole row equals the last one. A continuous policy never
-    takes an exactly-zero action, so a segment that did not fall has none."""
-    same = jnp.all(x == x[..., -1:, :], -1) & jnp.all(x[..., x.shape[-1] - act_dim :] == 0.0, -1)
-    return jnp.flip(jnp.cumprod(jnp.flip(same, -1), -1), -1).astype(bool)
-
-
-def segment_step_rewards_fn(params: Params, x: jax.Array, act_dim: int = 0) -> jax.Array:
-    """Per-member, per-step rewards: segments ``x`` ``[N, H, O + A]`` (one batch for all
-    members) or ``[n, N, H, O + A]`` (a batch per member) -> ``[n, N, H]``.
-
-    With ``act_dim`` (the trailing action columns of ``x``), the padding steps of a fall
-    (:func:`absorbing_steps`) get the absorbing state's own reward, one learned scalar per
-    member (``params["absorbing"]``), rather than the network's reading of the fallen
-    state's features: a hopper falling forward moves fast, and speed is what r̂ learns to
-    like (DESIGN.md: termination is an absorbing state)."""
-    *lead, h, d = x.shape
-    r = member_rewards_fn(params, x.reshape(*lead[:-1], lead[-1] * h, d))  # [n, N * H]
-    r = r.reshape(r.shape[0], lead[-1], h)
-    if act_dim and "absorbing" in params:
-        r = jnp.where(absorbing_steps(x, act_dim), params["absorbing"][:, None, None], r)
-    return r
-
-
-def segment_returns_fn(params: Params, x: jax.Array, act_dim: int = 0) -> jax.Array:
-    """Per-member predicted returns: segments ``x`` ``[N, H, O + A]`` or ``[n, N, H, O + A]``
-    -> ``[n, N]`` (``act_dim``: see :func:`segment_step_rewards_fn`)."""
-    return segment_step_rewards_fn(params, x, act_dim).sum(-1)
-
-
-def crop_masks(key: jax.Array, shape: tuple[int, int], h: int, crop_min: float) -> jax.Array:
-    """SURF's temporal cropping as 0/1 masks ``[2, n, B, H]``: for each of ``[n, B]`` pairs one
-    window length L in [ceil(crop_min H), H], and for each of its two segments its own start
-    in [0, H − L]."""
-    shortest = min(h, max(1, math.ceil(crop_min * h)))
-    length_key, start_key = jax.random.split(key)
-    length = jax.random.randint(length_key, shape, shortest, h + 1)  # [n, B]
-    start = jax.random.randint(start_key, (2, *shape), 0, h - length + 1)  # [2, n, B]
-    t = jnp.arange(h)
-    return ((t >= start[..., None]) & (t < (start + length)[..., None])).astype(jnp.float32)
-
-
-def _normalised_reward(
-    params: Params, mean: jax.Array | float, std: jax.Array | float, x: jax.Array
-) -> jax.Array:
-    return (member_rewards_fn(params, x).mean(0) - mean) / std
-
-
-@jax.jit
-def reward_fn(
-    params: Params, mean: jax.Array | float, std: jax.Array | float, obs: jax.Array, act: jax.Array
-) -> jax.Array:
-    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std, for obs
-    ``[B, O]`` and act ``[B, A]``; ``(params, mean, std)`` from :meth:`RewardModel.reward_params`.
-    """
-    return _normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1))
-
-
-@partial(jax.jit, static_argnames=("chunk",))
-def relabel_fn(
-    params: Params,
-    mean: jax.Array | float,
-    std: jax.Array | float,
-    obs: jax.Array,
-    act: jax.Array,
-    chunk: int = RELABEL_CHUNK,
-) -> jax.Array:
-    """:func:`reward_fn` over ``[C, O]``, ``[C, A]`` rows, ``chunk`` rows at a time (lax.map
-    over whole chunks, then the remainder), so that a 1e6-row buffer never holds all its hidden
-    activations at once. Returns ``[C]``."""
-    whole, rest = divmod(obs.shape[0], chunk)
-    parts = []
-    if whole:
-        # Each step of the map is one [chunk, ·] batch: lax.map's own batch_size would vmap a
-        # per-row function instead, measured 2x slower (2x64) and 1.7x (2x256) on 1e6 rows.
-        chunks = (
-            obs[: whole * chunk].reshape(whole, chunk, -1),
-            act[: whole * chunk].reshape(whole, chunk, -1),
-        )
-        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa), chunks)
-        parts.append(mapped.reshape(-1))
-    if rest:
-        parts.append(reward_fn(params, mean, std, obs[whole * chunk :], act[whole * chunk :]))
-    return jnp.concatenate(parts) if parts else jnp.zeros((0,), jnp.float32)
-
-
-@partial(jax.jit, static_argnames=("act_dim",))
-def _segment_returns_chunk(params: Params, x: jax.Array, act_dim: int) -> jax.Array:
-    return segment_returns_fn(params, x, act_dim)
-
-
-@jax.jit
-def _member_rewards_chunk(params: Params, x: jax.Array) -> jax.Array:
-    return member_rewards_fn(params, x)
-
-
-_reward_chunk = jax.jit(_normalised_reward)
-
-
-@dataclass(frozen=True)
-class RewardSpec:
-    """What jit treats as a constant: sizes, the learning rate and SURF's settings (hashable).
-    It is also the :class:`gapref.learn.fit.Objective` of the fit."""
-
-    in_dim: int
-    ensemble_size: int
-    hidden: tuple[int, ...]
-    lr: float
-    act_dim: int = 0
-    """Trailing action columns of a step (0: no absorbing-state reward)."""
-    crop_min: float = 1.0
-    pseudo_threshold: float | None = None
-    pseudo_weight: float = 1.0
-    unlabeled_ratio: int = 4
-
-    @property
-    def net(self) -> EnsembleMLP:
-        return EnsembleMLP(self.ensemble_size, self.hidden, 1)
-
-    def optimizer(self) -> optax.GradientTransformation:
-        return optax.adam(self.lr)
-
-    def loss(
-        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array, key: jax.Array
-    ) -> jax.Array:
-        """Eq. 5 for each member on its own minibatch ``idx`` ``[n, B]``, summed over members.
-
-        ``data.w`` carries the weight of L_g (eq. 6) on the discriminator's labels. With
-        SURF's settings, ``key`` draws the temporal crops and the unlabeled minibatch
-        (``data`` is then :class:`SemiSupervisedPairs`).
-        """
-        labeled = data.labeled if isinstance(data, SemiSupervisedPairs) else data
-        crop_key, unlabeled_key = jax.random.split(key)
-        x1, x2 = labeled.x1[idx], labeled.x2[idx]  # [n, B, H, D]
-        if self.crop_min >= 1.0:
-            both = jnp.concatenate([x1, x2], axis=1)  # one pass: [n, 2B, H, D]
-            r1, r2 = jnp.split(segment_returns_fn(params, both, self.act_dim), 2, axis=1)
-        else:
-            r1, r2 = self._cropped_returns(params, x1, x2, crop_key)
-        # A sum of per-member means: each member's gradient is its own eq. 5.
-        loss = bradley_terry_loss(r1, r2, labeled.p[idx], labeled.w[idx], mask)
-        if isinstance(data, SemiSupervisedPairs):
-            loss = loss + self.pseudo_weight * self._pseudo_label_loss(
-                params, data, idx.shape[-1] * self.unlabeled_ratio, unlabeled_key
-            )
-        return self.ensemble_size * loss
-
-    def _cropped_returns(
-        self, params: Params, x1: jax.Array, x2: jax.Array, key: jax.Array
-    ) -> tuple[jax.Array, jax.Array]:
-        n, b, h, _ = x1.shape
-        steps = segment_step_rewards_fn(params, jnp.concatenate([x1, x2], axis=1), self.act_dim)
-        masks = crop_masks(key, (n, b), h, self.crop_min)  # [2, n, B, H]
-        s1, s2 = jnp.split(steps, 2, axis=1)
-        return (s1 * masks[0]).sum(-1), (s2 * masks[1]).sum(-1)
-
-    def _pseudo_label_loss(
-        self, params: Params, data: SemiSupervisedPairs, size: int, key: jax.Array
-    ) -> jax.Array:
-        """SURF: each member labels ``size`` unlabeled pairs of its own with its own confident
-        predictions (no gradient through the label), then fits them (cropped, if cropping is
-        on). The mean runs over all ``size`` pairs, confident or not (FixMatch's)."""
-        draw_key, crop_key = jax.random.split(key)
-        n = self.ensemble_size
-        uidx = jax.random.randint(draw_key, (n, size), 0, jnp.maximum(data.count, 1))
-        u1, u2 = data.x1[uidx], data.x2[uidx]  # [n, U, H, D]
-        both = jnp.concatenate([u1, u2], axis=1)
-        whole = jnp.split(segment_returns_fn(params, both, self.act_dim), 2, 1)
-        p_hat = jax.lax.stop_gradient(jax.nn.sigmoid(whole[0] - whole[1]))  # [n, U]
-        assert self.pseudo_threshold is not None
-        confident = (jnp.maximum(p_hat, 1.0 - p_hat) >= self.pseudo_threshold).astype(jnp.float32)
-        pseudo = (p_hat > 0.5).astype(jnp.float32)
-        if self.crop_min >= 1.0:
-            r1, r2 = whole
-        else:
-            r1, r2 = self._cropped_returns(params, u1, u2, crop_key)
-        ce = optax.sigmoid_binary_cross_entropy(r1 - r2, pseudo)
-        return (ce * confident).mean() * (data.count > 0)
-
-    def watch_loss(
-        self, params: Params, data: PairData, idx: jax.Array, mask: jax.Array
-    ) -> jax.Array:
-        """Eq. 5 over every member and the watched pairs ``idx`` ``[W]`` (whole segments,
-        labeled pairs only)."""
-        if isinstance(data, SemiSupervisedPairs):
-            data = data.labeled
-        r1 = segment_returns_fn(params, data.x1[idx], self.act_dim)  # [n, W]
-        r2 = segment_returns_fn(params, data.x2[idx], self.act_dim)
-        return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
-
-
-@struct.dataclass
-class SemiSupervisedPairs:
-    """SURF's fit data: the labeled pairs and a pool of unlabeled pairs from the buffer.
-
-    x1, x2 ``[U, H, O + A]`` (padded to a bucket; ``count`` 0-d int32 real rows)."""
-
-    labeled: PairData
-    x1: jax.Array
-    x2: jax.Array
-    count: jax.Array
-
-
-@partial(jax.jit, static_argnums=(0,))
-def _init(spec: RewardSpec, key: jax.Array) -> tuple[Params, optax.OptState]:
-    """Fresh members (torch's init, as :class:`EnsembleMLP`'s), each member's absorbing-state
-    reward 0, and zero Adam moments."""
-    params = init_torch_uniform(spec.net, key, jnp.zeros((1, spec.in_dim), jnp.float32))
-    params = {**params, "absorbing": jnp.zeros((spec.ensemble_size,), jnp.float32)}
-    return params, spec.optimizer().init(params)
 
 
 # --- The model ------------------------------------------------------------------------------
@@ -425,7 +149,7 @@ class RewardModel:
             pseudo_weight=config.pseudo_weight,
             unlabeled_ratio=config.unlabeled_ratio,
         )
-        self.params, self.opt_state = _init(self._spec, jax.random.key(seed))
+        self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
         self.fitted = False
 
@@ -437,13 +161,13 @@ class RewardModel:
     def member_rewards(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """Raw per-member rewards ``[n, B]`` for ``obs`` ``[B, O]``, ``act`` ``[B, A]``."""
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
-        return _chunked(lambda c: _member_rewards_chunk(self.params, c), x, RELABEL_CHUNK)
+        return _chunked(lambda c: member_rewards_chunk(self.params, c), x, RELABEL_CHUNK)
 
     def segment_returns(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """Per-member predicted returns ``[n, N]`` of segments ``[N, H, O]``, ``[N, H, A]``."""
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         return _chunked(
-            lambda c: _segment_returns_chunk(self.params, c, self.act_dim), x, SEGMENT_CHUNK
+            lambda c: segment_returns_chunk(self.params, c, self.act_dim), x, SEGMENT_CHUNK
         )
 
     def reward(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
@@ -453,7 +177,7 @@ class RewardModel:
             return np.zeros(np.shape(obs)[0], np.float32)
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         params, mean, std = self.reward_params()
-        return _chunked(lambda c: _reward_chunk(params, mean, std, c)[None], x, RELABEL_CHUNK)[0]
+        return _chunked(lambda c: reward_chunk(params, mean, std, c)[None], x, RELABEL_CHUNK)[0]
 
     def absorbing_reward(self) -> float:
         """The learner's reward of the absorbing state a fall leads into: the ensemble mean of
@@ -521,7 +245,7 @@ class RewardModel:
         if surf:
             key = jax.random.key(int(rng.integers(2**31)))  # crops and unlabeled draws
         if cfg.pseudo_threshold is not None:
-            pairs = _semi_supervised(labeled, unlabeled, self._spec.in_dim, data.obs1.shape[1])
+            pairs = semi_supervised(labeled, unlabeled, self._spec.in_dim, data.obs1.shape[1])
         outcome = fit_early_stopped(
             self._spec,
             self.params,
@@ -598,31 +322,6 @@ class RewardModel:
 
 
 # --- Helpers ------------------------------------------------------------------------------
-
-
-def _semi_supervised(
-    labeled: PairData,
-    unlabeled: tuple[np.ndarray, np.ndarray] | None,
-    in_dim: int,
-    length: int,
-) -> SemiSupervisedPairs:
-    """The labeled pairs beside the unlabeled pool, padded to a bucket (empty: no pool)."""
-    if unlabeled is None:
-        x1 = x2 = np.zeros((0, length, in_dim), np.float32)
-    else:
-        x1, x2 = (np.asarray(x, np.float32) for x in unlabeled)
-    if x1.shape != x2.shape or x1.shape[1:] != (length, in_dim):
-        raise ValueError(
-            f"unlabeled pairs need two [U, {length}, {in_dim}] arrays (got {x1.shape} and "
-            f"{x2.shape})"
-        )
-    rows = bucket(len(x1), LEAST_PAIRS)
-    return SemiSupervisedPairs(
-        labeled=labeled,
-        x1=jnp.asarray(pad_rows(x1, rows)),
-        x2=jnp.asarray(pad_rows(x2, rows)),
-        count=jnp.asarray(len(x1), jnp.int32),
-    )
 
 
 def _stack(pairs: list[tuple[Segment, Segment]], which: int, key: str) -> np.ndarray:

@@ -23,12 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Annotated, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import tyro
 from flax import struct
 
 from gapref.learn.buffers import Batch, PreferenceBatch
@@ -55,42 +56,51 @@ N_CRITICS = 2
 
 @dataclass(frozen=True)
 class SACConfig:
-    """SAC's hyperparameters (defaults: CleanRL's, SB3's and Tianshou's network sizes)."""
+    """The actor-critic (SAC, or CrossQ's critics with --learner crossq): its networks,
+    optimiser and objective."""
 
     actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of the actor (the paper's: 64 64, see ``paper_config``)."""
+    """Hidden layer sizes of the actor (CleanRL's, SB3's and Tianshou's; --nets paper: 64 64)."""
     critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of each of the two critics (the paper's: 64)."""
+    """Hidden layer sizes of each of the two critics (--nets paper: 64)."""
     gamma: float = 0.99
-    """Discount factor."""
+    """Discount factor (the paper's)."""
     tau: float = 0.005
-    """Polyak step of the target critics."""
+    """Polyak step of the target critics (SAC; CrossQ has none)."""
     lr: float = 3e-4
-    """Adam learning rate of the actor and the temperature (and of the critics, unless
-    ``critic_lr`` is given)."""
+    """Adam learning rate of the actor and the temperature, and of the critics unless
+    --critic-lr is given (--learner sets it: sac 3e-4, the paper's; crossq 1e-3)."""
     critic_lr: float | None = None
-    """Adam learning rate of the critics (None: ``lr``)."""
+    """Adam learning rate of the critics (None: --lr)."""
     batch_size: int = 256
     """Transitions per gradient step."""
     init_alpha: float = 1.0
-    """Initial entropy temperature."""
+    """Entropy temperature at the start."""
     autotune_alpha: bool = True
-    """Tune the temperature toward the target entropy -|A|; False keeps ``init_alpha`` fixed."""
-    crossq: bool = False
-    """CrossQ's critics (Bhatt et al. 2024): batch renormalisation in every critic layer, no
-    target networks, and (s, a) and (s', a') rows in one joint batch so that both share its
-    statistics; the target is that forward pass's (s', a') half, held constant."""
+    """Tune the temperature toward the target entropy -|A| (--no-autotune-alpha holds it at
+    --init-alpha)."""
+    crossq: Annotated[bool, tyro.conf.Suppress] = False
+    """CrossQ's critics (Bhatt et al. 2024; set by --learner crossq): batch renormalisation in
+    every critic layer, no target networks, and (s, a) and (s', a') rows in one joint batch so
+    that both share its statistics; the target is that forward pass's (s', a') half, held
+    constant."""
     renorm_warmup: int = 100_000
     """CrossQ: training calls of a batch-renorm layer before it corrects toward its running
     statistics (plain batch normalisation until then, as SBX's)."""
     policy_delay: int = 1
-    """Gradient steps of the critics per step of the actor and the temperature (CrossQ: 3)."""
+    """Gradient steps of the critics per step of the actor and the temperature (--learner
+    sets it: sac 1, crossq 3)."""
     adam_b1: float = 0.9
-    """Adam's first-moment decay for the actor and the critics (CrossQ: 0.5)."""
+    """Adam's first-moment decay for the actor and the critics (--learner sets it: sac 0.9,
+    crossq 0.5)."""
+    actor_objective: str = "sac"
+    """sac, or preference: the actor also follows the paper's eq. 8 term on labeled pairs
+    (the GAN-assisted methods' default)."""
     preference_weight: float = 0.5
-    """Weight of the preference-shaped actor term (eq. 8) when it is switched on."""
+    """Weight of the eq. 8 actor term when --actor-objective preference."""
     log_prob_floor_per_dim: float = -3.0
-    """Eq. 8's push away from non-preferred actions stops below this log-density per dim."""
+    """Eq. 8's push away from non-preferred actions stops below this log-density per action
+    dimension."""
 
 
 def paper_config(**overrides: Any) -> SACConfig:

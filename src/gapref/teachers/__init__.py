@@ -1,6 +1,6 @@
 """Who answers preference queries. A teacher is picked by name from :data:`TEACHERS`."""
 
-from gapref.teachers.base import Teacher, TeacherContext, TeacherFactory
+from gapref.teachers.base import Teacher, TeacherContext, TeacherFactory, TeacherKnobs
 from gapref.teachers.oracle import (
     SCRIPTS,
     OracleTeacher,
@@ -9,7 +9,7 @@ from gapref.teachers.oracle import (
     make_script,
     scripted,
 )
-from gapref.teachers.web import WebTeacher
+from gapref.teachers.web import PageConfig, WebTeacher
 
 #: Every teacher by the name ``--teacher`` and the method presets give it.
 TEACHERS: dict[str, TeacherFactory] = {
@@ -28,10 +28,12 @@ __all__ = [
     "SCRIPTS",
     "TEACHERS",
     "OracleTeacher",
+    "PageConfig",
     "ScriptedTeacher",
     "SimulatedHuman",
     "Teacher",
     "TeacherContext",
+    "TeacherKnobs",
     "WebTeacher",
     "make_script",
     "make_teacher",

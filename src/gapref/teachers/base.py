@@ -9,12 +9,13 @@ adding one is a file and a line there.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Annotated, Protocol
 
 import numpy as np
+import tyro
 from rich.console import Console
 
 from gapref.store import PreferenceStore
@@ -36,9 +37,28 @@ class Teacher(Protocol):
 
 
 @dataclass(frozen=True)
+class TeacherKnobs:
+    """The scripted teachers' B-Pref knobs (gapref.teachers.oracle); None: the teacher's own
+    default (oracle: a perfect rational teacher; simulated_human: B-Pref's human-like one)."""
+
+    beta: Annotated[float | None, tyro.conf.arg(name="teacher_beta")] = None
+    """Rationality: P(first preferred) = sigmoid(beta * (R1 - R2)); inf is deterministic."""
+    gamma: Annotated[float | None, tyro.conf.arg(name="teacher_gamma")] = None
+    """Myopia: step t of H is weighted gamma^(H-1-t) (1.0: not myopic)."""
+    eps_mistake: Annotated[float | None, tyro.conf.arg(name="teacher_eps_mistake")] = None
+    """Probability of flipping an answer."""
+    eps_skip: Annotated[float | None, tyro.conf.arg(name="teacher_eps_skip")] = None
+    """Skip a query when both segments' returns are below eps_skip x the mean segment return."""
+    eps_equal: Annotated[float | None, tyro.conf.arg(name="teacher_eps_equal")] = None
+    """Answer 'equal' when the returns differ by less than eps_equal x the mean segment return."""
+    seconds_per_label: float | None = None
+    """Human time billed for each simulated-human label (paper: 5 s)."""
+
+
+@dataclass(frozen=True)
 class TeacherContext:
     """What a teacher may need to be built: the run's store and RNG, the env, the run folder,
-    the console, a stop request, and the B-Pref knobs a script reads (None: its default)."""
+    the console, a stop request, and the B-Pref knobs a script reads."""
 
     store: PreferenceStore
     rng: np.random.Generator
@@ -46,7 +66,7 @@ class TeacherContext:
     run_dir: Path | None = None
     console: Console | None = None
     should_stop: Callable[[], bool] = lambda: False
-    knobs: Mapping[str, float | None] = field(default_factory=dict)
+    knobs: TeacherKnobs = field(default_factory=TeacherKnobs)
 
 
 TeacherFactory = Callable[[TeacherContext], Teacher]

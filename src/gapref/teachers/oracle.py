@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Protocol
 
 import numpy as np
@@ -145,6 +145,6 @@ def scripted(name: str) -> TeacherFactory:
     """The factory of a scripted teacher of :data:`SCRIPTS`, for the teacher registry."""
 
     def build(ctx: TeacherContext) -> ScriptedTeacher:
-        return ScriptedTeacher(make_script(name, **ctx.knobs), ctx.store, ctx.rng)
+        return ScriptedTeacher(make_script(name, **asdict(ctx.knobs)), ctx.store, ctx.rng)
 
     return build

@@ -12,6 +12,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from rich.console import Console
@@ -21,6 +22,20 @@ from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
 from gapref.teachers.base import TeacherContext
 from gapref.types import Label, Segment
+
+
+@dataclass(frozen=True)
+class PageConfig:
+    """The labeling page (--teacher web, and gapref label)."""
+
+    task: str | None = None
+    """The behaviour in words, shown on the labeling page (default: the env preset's)."""
+    host: str = "127.0.0.1"
+    """Address the labeling page binds (another than loopback needs --allow-remote)."""
+    port: int = 8765
+    """Port of the labeling page."""
+    allow_remote: bool = False
+    """Allow binding a non-loopback --host (every call still needs the run's token)."""
 
 
 class WebTeacher:

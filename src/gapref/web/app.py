@@ -35,8 +35,8 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
 from gapref.rundir import RunDir
-from gapref.store import MAX_LABELER_CHARS, PreferenceStore, UndoRefused
-from gapref.types import Label
+from gapref.store import PreferenceStore, UndoRefused
+from gapref.types import MAX_LABELER_CHARS, Label
 from gapref.validate import check_host
 
 STATIC_DIR = Path(__file__).parent / "static"

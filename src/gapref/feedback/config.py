@@ -1,0 +1,61 @@
+"""The feedback loop's settings: who answers, how many labels and when, how queries are cut
+and chosen, and how the answers weigh in the reward fit. A method preset
+(:data:`gapref.presets.METHODS`) sets most of them; the defaults are synthetic-175's, the
+default method."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated
+
+import tyro
+
+
+@dataclass(frozen=True)
+class FeedbackConfig:
+    """Feedback: who answers, how many labels and when, which queries (--method sets these)."""
+
+    teacher: str | None = "oracle"
+    """Who answers: oracle, simulated_human or web (a person on the page); None trains on the
+    true reward (real-reward)."""
+    labels_initial: int = 175
+    """Labels asked in the first round (gan-*: the person's batch that trains the
+    discriminator)."""
+    labels_per_round: int = 175
+    """Labels asked in every later round."""
+    feedback_every: int = 20_000
+    """Env steps between feedback rounds."""
+    label_budget: int = 1750
+    """Most labels asked over the whole run (the discriminator's included)."""
+    query_selection: str = "uniform"
+    """How queries are picked: uniform, disagreement, entropy."""
+    candidates_per_query: int = 10
+    """Candidate pairs drawn per query for disagreement/entropy selection."""
+    segment_length: int = 50
+    """Steps per segment (H); 50 Hopper steps are 0.4 s of simulated time."""
+    query_window: int = 50_000
+    """Candidate segments come from the most recent this many env steps."""
+    human_budget: int = 0
+    """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
+    discriminator: Annotated[bool, tyro.conf.Suppress] = False
+    """GAN-assisted (set by gan-50 and gan-175): the first labels train the discriminator,
+    which then answers in the person's place."""
+    pretrain_steps: int = 0
+    """PEBBLE's unsupervised pre-training: env steps after --learning-starts that maximise the
+    k-NN state entropy before the first label is asked, then the critics are reset (pebble and
+    surf 5000)."""
+    absorbing_states: bool = True
+    """A fall (termination) leads to an absorbing state whose own r̂, learned from the padding
+    of segments that fell, is earned for ever (DAC); --no-absorbing-states bootstraps 0 there,
+    as gapref 0.1 did, which makes falling free under a zero-mean r̂. No effect on real-reward."""
+    gan_loss_weight: float = 1.0
+    """Weight of L_g (the discriminator's labels, eq. 6) beside L_a (the person's, eq. 5)."""
+    flag_threshold: float = 0.9
+    """A person's label is flagged as a likely mistake when the discriminator's q contradicts it
+    with at least this confidence, in [0.5, 1]."""
+    flagged_weight: float = 1.0
+    """Weight in the reward fit of flagged human labels (1: not down-weighted)."""
+
+    @property
+    def uses_preferences(self) -> bool:
+        return self.teacher is not None
