@@ -169,32 +169,17 @@ class RunDir:
     def truncate_metrics(self, step: int) -> int:
         """Keep the rows logged at or before ``step`` (a resumed run logs the rest again).
 
-        A torn last line (a crash mid-write) is dropped with a warning. Returns the rows kept.
+        Read as :func:`read_metrics` reads (a torn last line, a crash mid-write, is dropped
+        with a warning). Returns the rows kept.
         """
-        path = self.metrics
-        if not path.exists():
+        if not self.metrics.exists():
             return 0
-        lines = path.read_text(encoding="utf-8").splitlines()
-        kept: list[str] = []
-        for number, line in enumerate(lines, start=1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                if number == len(lines):
-                    warnings.warn(
-                        f"{path}:{number} is a torn line from a crash; dropped",
-                        RuntimeWarning,
-                        stacklevel=2,
-                    )
-                    continue
-                raise ValueError(
-                    f"{path}:{number} is not valid JSON; the file is damaged"
-                ) from None
-            if row.get("step", 0) <= step and not row.get(DONE):
-                kept.append(line)
-        _write_atomic(path, "".join(k + "\n" for k in kept))
+        kept = [
+            line
+            for line, row in metric_lines(self.metrics)
+            if row["step"] <= step and not row.get(DONE)
+        ]
+        _write_atomic(self.metrics, "".join(k + "\n" for k in kept))
         return len(kept)
 
     # --- status.json ---
@@ -244,7 +229,7 @@ class RunDir:
         return flagged
 
 
-def read_metrics(path: Path) -> list[dict[str, Any]]:
+def metric_lines(path: Path) -> list[tuple[str, dict[str, Any]]]:
     """Read a ``metrics.jsonl``: one JSON object per line, in the order they were logged.
 
     Blank lines are skipped. A last line that is not valid JSON is what a crash in the
@@ -253,7 +238,7 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
     raises.
 
     Returns:
-        The rows, each a dict with at least an integer ``step``.
+        Each row as its line and as a dict with at least an integer ``step``.
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
@@ -269,7 +254,7 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
         for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1)
         if line.strip()
     ]
-    rows: list[dict[str, Any]] = []
+    rows: list[tuple[str, dict[str, Any]]] = []
     for index, (lineno, line) in enumerate(numbered):
         try:
             row = json.loads(line)
@@ -281,15 +266,22 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
                     stacklevel=2,
                 )
                 break
-            raise ValueError(f"{path}:{lineno}: line is not valid JSON ({err}).") from err
+            raise ValueError(
+                f"{path}:{lineno}: line is not valid JSON ({err}); the file is damaged."
+            ) from err
         if not isinstance(row, dict):
             raise ValueError(f"{path}:{lineno}: expected a JSON object, got {type(row).__name__}.")
         # bool is an int subclass; a step of ``true`` is a bug in the writer, not a step.
         step = row.get("step")
         if not isinstance(step, int) or isinstance(step, bool):
             raise ValueError(f"{path}:{lineno}: row has no integer 'step' (got {step!r}).")
-        rows.append(row)
+        rows.append((line, row))
     return rows
+
+
+def read_metrics(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``metrics.jsonl``, in the order they were logged (:func:`metric_lines`)."""
+    return [row for _, row in metric_lines(path)]
 
 
 def read_config(path: Path) -> dict[str, Any]:

@@ -294,7 +294,8 @@ def train_loop(
                 intrinsic=(step < pretrain_end) if pretrain_end else None,
             )
             # The last call that moved the actor (with a policy delay, some calls move only
-            # the critics).
+            # the critics). Reading the count costs no extra wait: the actions this call
+            # returned are read back to step the envs anyway.
             if updates and float(metrics["actor_updates"]) > 0:
                 sac_metrics = metrics
             episode_return += true_reward
