@@ -1,10 +1,12 @@
-"""Clip rendering: seconds until both clips of a query are ready, by shadow-map size.
+"""Clip rendering: seconds until both clips of a query are ready, by renderer setting.
 
 Renders the two 50-step Hopper-v5 segments of one query to 320x240 H.264 MP4s (render plus
-encoding, what the labeling page waits for) with MuJoCo's default shadow map (the model's
-``vis.quality.shadowsize``, 4096) and with ``ClipRenderer``'s reduced one (256), same command,
-then once more with the reduced map and no multisampling. The target is ≤ 1 s per pair.
-The last line is ``speedup=<default / reduced>``.
+encoding, what the labeling page waits for), same command, with: MuJoCo's default shadow map
+(the model's ``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map
+(256); the reduced map without multisampling; and what the labeling page renders, the reduced
+map without multisampling at a display rate (every 5th of Hopper's 125 steps a second,
+played at 25 fps). The target is ≤ 1 s per pair. The last lines are ``speedup=<default /
+reduced>`` and ``seconds_per_pair=<the labeling page's setting>``.
 
     python benchmarks/clip_render.py [--steps 50] [--repeats 3]
 """
@@ -53,11 +55,17 @@ def rollout_segment(steps: int, seed: int) -> Segment:
 
 
 def time_pair(
-    shadow_size: int, multisamples: int | None, pair: tuple[Segment, Segment], repeats: int
+    shadow_size: int,
+    multisamples: int | None,
+    pair: tuple[Segment, Segment],
+    repeats: int,
+    max_fps: float | None = None,
 ) -> dict[str, float]:
     """Median seconds to render and encode both clips of ``pair``, and the two parts."""
     started = time.perf_counter()
-    renderer = ClipRenderer(ENV, shadow_size=shadow_size, multisamples=multisamples)
+    renderer = ClipRenderer(
+        ENV, shadow_size=shadow_size, multisamples=multisamples, max_fps=max_fps
+    )
     setup = time.perf_counter() - started
     render_s, encode_s = [], []
     with renderer, tempfile.TemporaryDirectory() as tmp:
@@ -101,6 +109,8 @@ def main() -> None:
         "default": time_pair(default_shadow, None, pair, args.repeats),
         "reduced": time_pair(256, None, pair, args.repeats),
         "reduced_no_msaa": time_pair(256, 0, pair, args.repeats),
+        # What the labeling page renders (teachers/web.py): ClipRenderer's default rate.
+        "labeling_page": time_pair(256, 0, pair, args.repeats, max_fps=30.0),
     }
     speedup = results["default"]["seconds_per_pair"] / results["reduced"]["seconds_per_pair"]
     for name, r in results.items():
@@ -115,6 +125,7 @@ def main() -> None:
     )
     print(json.dumps({"saved": str(path)}))
     print(f"speedup={speedup:.2f}")
+    print(f"seconds_per_pair={results['labeling_page']['seconds_per_pair']:.3f}")
 
 
 if __name__ == "__main__":

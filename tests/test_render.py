@@ -57,7 +57,8 @@ def top_level_boxes(path: Path) -> list[tuple[str, int]]:
 
 @pytest.fixture(scope="module")
 def renderer() -> Iterator[ClipRenderer]:
-    with ClipRenderer("Hopper-v5") as r:
+    """One frame per env step (no display-rate stride), to check the drawing itself."""
+    with ClipRenderer("Hopper-v5", max_fps=None) as r:
         yield r
 
 
@@ -140,3 +141,22 @@ def test_render_pair_writes_both_clips(
 def test_odd_clip_size_is_refused() -> None:
     with pytest.raises(ValueError, match="321x240"):
         ClipRenderer("Hopper-v5", width=321)
+
+
+def test_a_clip_is_drawn_at_a_display_rate_in_real_time(
+    segment: Segment, frames: np.ndarray, tmp_path: Path
+) -> None:
+    """By default every 5th of Hopper's 125 steps a second is drawn, played at 25 frames a
+    second: the same frames as one per step would give at those steps, the same duration."""
+    with ClipRenderer("Hopper-v5") as display:
+        assert display.stride == 5 and display.fps == pytest.approx(25.0)
+        np.testing.assert_array_equal(display.render_frames(segment), frames[::5])
+        path = display.write_mp4(segment, tmp_path / "clip.mp4")
+    played = iio.imread(path, plugin="FFMPEG", index=None)
+    assert played.shape == (-(-H // 5), 240, 320, 3)
+    fps = iio.immeta(path, plugin="FFMPEG")["fps"]
+    assert fps == pytest.approx(25.0) and len(played) / fps == pytest.approx(H * 0.008, abs=0.04)
+    with ClipRenderer("HalfCheetah-v5") as slow:  # 20 steps a second: every step is drawn
+        assert slow.stride == 1 and slow.fps == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="max_fps 0 is not accepted"):
+        ClipRenderer("Hopper-v5", max_fps=0)

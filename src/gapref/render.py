@@ -29,7 +29,10 @@ hide the height of a hop). Envs whose camera config tracks the world (``trackbod
 Speed. Software rendering (Mesa llvmpipe behind EGL) spends most of a frame on the shadow
 map, 4096² texels by default, which 320x240 clips do not need, and on 4x multisampling.
 MuJoCo reads ``vis.quality.shadowsize`` and ``offsamples`` when the ``MjrContext`` is
-created, so both are set on the model before the ``mujoco.Renderer`` is made.
+created, so both are set on the model before the ``mujoco.Renderer`` is made. And a clip is
+drawn at a display rate, not at the simulation's: Hopper steps at 125 Hz, so every 4th saved
+state is drawn and the clip plays them at 31.25 frames a second, still in real time (a
+quarter of the frames to render and to encode).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import os
 # Before mujoco picks an OpenGL backend: EGL works headless with Mesa; OSMesa may be missing.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import math  # noqa: E402
 import tempfile  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -71,6 +75,8 @@ class ClipRenderer:
         multisamples: MSAA samples per pixel; ``None`` keeps the model's value (4 for the
             Gymnasium envs). 0 halves the time of a software-rendered frame again, at the
             cost of jagged edges.
+        max_fps: the most frames a second a clip shows: every ``stride``-th step is drawn,
+            the least stride that keeps to this rate (``None``: every step).
     """
 
     def __init__(
@@ -80,12 +86,15 @@ class ClipRenderer:
         height: int = 240,
         shadow_size: int = 256,
         multisamples: int | None = None,
+        max_fps: float | None = 30.0,
     ) -> None:
         if width <= 0 or height <= 0 or width % 2 or height % 2:
             raise ValueError(
                 f"clip size {width}x{height} is not accepted; width and height must be "
                 "positive and even (H.264 with yuv420p), e.g. 320x240"
             )
+        if max_fps is not None and not max_fps > 0:
+            raise ValueError(f"max_fps {max_fps!r} is not accepted; pass a positive rate or None")
         self.env_id = env_id
         self.width = width
         self.height = height
@@ -94,8 +103,10 @@ class ClipRenderer:
         unwrapped = self.env.unwrapped
         self.model: mujoco.MjModel = unwrapped.model  # type: ignore[attr-defined]
         self.data: mujoco.MjData = unwrapped.data  # type: ignore[attr-defined]
-        #: Frames per second of real time: one frame per env step.
-        self.fps = round(1.0 / unwrapped.dt)  # type: ignore[attr-defined]
+        steps_per_second = 1.0 / unwrapped.dt  # type: ignore[attr-defined]
+        #: Env steps between drawn frames, and the frames per second that play them in real time.
+        self.stride = 1 if max_fps is None else max(1, math.ceil(steps_per_second / max_fps - 1e-9))
+        self.fps = steps_per_second / self.stride
 
         # Read when the MjrContext is created, i.e. by mujoco.Renderer below.
         self.model.vis.quality.shadowsize = shadow_size
@@ -129,11 +140,13 @@ class ClipRenderer:
     # ------------------------------------------------------------------------------- frames
 
     def render_frames(self, clip: Segment | np.ndarray) -> np.ndarray:
-        """``[H, height, width, 3]`` uint8: the frame before each step of a segment, or of
-        each of ``[H, S]`` saved simulator states (a whole episode, say)."""
+        """``[ceil(H / stride), height, width, 3]`` uint8: the frame before every
+        ``stride``-th step of a segment, or of every ``stride``-th of ``[H, S]`` saved
+        simulator states (a whole episode, say)."""
         if self._renderer is None:
             raise RuntimeError(f"this {self.env_id} ClipRenderer is closed; make a new one")
         states = clip.sim_state if isinstance(clip, Segment) else np.asarray(clip)
+        states = states[:: self.stride]
         frames = np.empty((len(states), self.height, self.width, 3), dtype=np.uint8)
         for t, state in enumerate(states):
             set_sim_state(self.env, state)  # runs mj_forward, so subtree_com is current
@@ -156,7 +169,8 @@ class ClipRenderer:
         return self.encode_mp4(self.render_frames(clip), path)
 
     def encode_mp4(self, frames: np.ndarray, path: Path) -> Path:
-        """Write ``[H, height, width, 3]`` uint8 frames as H.264 MP4 at real time; return ``path``.
+        """Write ``[N, height, width, 3]`` uint8 frames as H.264 MP4 at real time (``fps``: one
+        frame every ``stride`` env steps); return ``path``.
 
         The clip is written beside ``path`` under a temporary name and renamed into place, so
         a half-written file is never served. ``+faststart`` puts the index (``moov``) before
