@@ -64,3 +64,27 @@ def test_an_unknown_preset_or_setting_is_one_sentence() -> None:
         train_config(method="gan-5")
     with pytest.raises(ConfigError, match=r"'reward_rate' is not a setting of gapref train"):
         train_config(reward_rate=1e-3)
+
+
+def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None:
+    """--teacher web's segments default to ~1.5 s of simulated time from the env's dt; a
+    scripted teacher's to 50 steps; --segment-length wins over both. The run saves it."""
+    from rich.console import Console
+
+    from gapref.build import build
+    from gapref.feedback.config import segment_length_of
+
+    web = train_config(method="human-175", teacher="web").feedback
+    assert segment_length_of(web, 0.008) == 188  # Hopper, Walker2d
+    assert segment_length_of(web, 0.05) == 30  # HalfCheetah, Ant
+    assert segment_length_of(train_config(method="human-175").feedback, 0.008) == 50
+    given = train_config(method="human-175", teacher="web", segment_length=60).feedback
+    assert segment_length_of(given, 0.008) == 60
+    cfg = train_config(method="human-175", out=tmp_path / "run", steps=6000, num_envs=1)
+    parts = build(cfg, Console(quiet=True), resume=False)
+    try:
+        saved = json.loads((tmp_path / "run" / "config.json").read_text())
+        assert saved["segment_length"] == 50 and parts.cfg.feedback.segment_length == 50
+    finally:
+        parts.store.close()
+        parts.envs.close()

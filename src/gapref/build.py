@@ -16,9 +16,10 @@ import numpy as np
 from rich.console import Console
 
 from gapref import checkpoint
-from gapref.config import TrainConfig, run_dir, task_of, to_json
+from gapref.config import TrainConfig, override, run_dir, task_of, to_json
 from gapref.envs import make_env, make_vec_env, sim_state
 from gapref.feedback import FeedbackLoop, LabelerRouter
+from gapref.feedback.config import segment_length_of
 from gapref.learn.agent import SAC
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -69,13 +70,14 @@ def build(
     out = run_dir(cfg)
     rundir = RunDir(out)
     rundir.checkpoints.mkdir(parents=True, exist_ok=True)
+    envs = make_vec_env(cfg.env, cfg.num_envs)
+    eval_env = make_env(cfg.env)
+    dt = float(eval_env.unwrapped.dt)  # type: ignore[attr-defined]
+    cfg = override(cfg, segment_length=segment_length_of(cfg.feedback, dt))
     if not resume:
         # Every setting, presets resolved: a resumed run keeps them whatever a later default says.
         rundir.write_config(to_json(cfg))
     rng = np.random.default_rng(cfg.seed)
-
-    envs = make_vec_env(cfg.env, cfg.num_envs)
-    eval_env = make_env(cfg.env)
     obs_dim = int(np.prod(envs.single_observation_space.shape or ()))
     act_space = envs.single_action_space
     assert isinstance(act_space, gym.spaces.Box), "gapref needs a continuous action space"

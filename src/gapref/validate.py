@@ -142,7 +142,6 @@ def _check_numbers(cfg: TrainConfig) -> None:
             raise ConfigError(f"{flag} {count} is not accepted; it must be 0 or more.")
     positive = {
         "--steps": cfg.steps,
-        "--segment-length": fb.segment_length,
         "--num-envs": cfg.num_envs,
         "--batch-size": sac.batch_size,
         "--policy-delay": sac.policy_delay,
@@ -208,8 +207,12 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"asked; pass more --steps or fewer --pretrain-steps."
         )
     check_host(cfg.page.host, cfg.page.port, cfg.page.allow_remote)
+    if fb.segment_length is not None and fb.segment_length <= 0:
+        raise ConfigError(
+            f"--segment-length {fb.segment_length} is not accepted; it must be a positive integer."
+        )
     max_len = spec.max_episode_steps
-    if max_len is not None and fb.segment_length > max_len:
+    if max_len is not None and fb.segment_length is not None and fb.segment_length > max_len:
         raise ConfigError(
             f"--segment-length {fb.segment_length} is longer than an episode of {cfg.env} can "
             f"be ({max_len} steps); use at most {max_len}."

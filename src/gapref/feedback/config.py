@@ -31,8 +31,9 @@ class FeedbackConfig:
     """How queries are picked: uniform, disagreement, entropy."""
     candidates_per_query: int = 10
     """Candidate pairs drawn per query for disagreement/entropy selection."""
-    segment_length: int = 50
-    """Steps per segment (H); 50 Hopper steps are 0.4 s of simulated time."""
+    segment_length: int | None = None
+    """Steps per segment (H). Default: 50, and for --teacher web about 1.5 s of simulated time,
+    from the env's dt (Hopper: 188 steps), long enough for a person to judge."""
     query_window: int = 50_000
     """Candidate segments come from the most recent this many env steps."""
     human_budget: int = 0
@@ -59,3 +60,19 @@ class FeedbackConfig:
     @property
     def uses_preferences(self) -> bool:
         return self.teacher is not None
+
+
+#: Simulated seconds a clip shows a person by default (--teacher web).
+WEB_SEGMENT_SECONDS = 1.5
+#: Steps per segment by default for scripted teachers.
+SCRIPTED_SEGMENT_STEPS = 50
+
+
+def segment_length_of(config: FeedbackConfig, dt: float) -> int:
+    """The segment length a run uses: ``segment_length``, else 50 steps, or ~1.5 s of
+    simulated time (``dt`` seconds a step) for a person on the labeling page."""
+    if config.segment_length is not None:
+        return config.segment_length
+    if config.teacher == "web":
+        return max(1, round(WEB_SEGMENT_SECONDS / dt))
+    return SCRIPTED_SEGMENT_STEPS

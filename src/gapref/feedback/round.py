@@ -53,6 +53,13 @@ class FeedbackLoop:
     flagged: tuple[int, ...] = ()
     refit_pending: bool = False
 
+    @property
+    def segment_length(self) -> int:
+        """H, as the run resolved it (:func:`gapref.feedback.config.segment_length_of`)."""
+        if self.config.segment_length is None:
+            raise ValueError("resolve the segment length first (feedback.config.segment_length_of)")
+        return self.config.segment_length
+
     def state_dict(self) -> dict[str, object]:
         return {
             "round_index": self.round_index,
@@ -121,7 +128,7 @@ class FeedbackLoop:
             self.selector,
             self.buffer,
             n,
-            self.config.segment_length,
+            self.segment_length,
             self.rng,
             self.config.query_window // self.buffer.n_envs,
             scorer,
@@ -181,7 +188,7 @@ class FeedbackLoop:
         return sample_pairs(
             self.buffer,
             200,
-            self.config.segment_length,
+            self.segment_length,
             self.rng,
             self.config.query_window // self.buffer.n_envs,
         )
@@ -205,7 +212,7 @@ class FeedbackLoop:
         pairs = sample_pairs(
             self.buffer,
             n,
-            self.config.segment_length,
+            self.segment_length,
             self.rng,
             self.config.query_window // self.buffer.n_envs,
         )
