@@ -362,3 +362,39 @@ def test_run_in_thread_serves_until_stopped(run_dir: Path) -> None:
     finally:
         stop(server, thread)
     assert not thread.is_alive()
+
+
+def test_two_people_are_served_different_queries(client: TestClient) -> None:
+    """Each person is served a query nobody else holds; asking again keeps it (the lease is
+    renewed), and another person's answer to it frees the next one for them (3 pending)."""
+
+    def next_for(name: str) -> int | None:
+        response = client.get("/api/next", params={"labeler": name}, headers=AUTH)
+        assert response.status_code == 200
+        return response.json()["query_id"]
+
+    ada, bob = next_for("Ada"), next_for("Bob")
+    assert (ada, bob) == (1, 2)
+    assert next_for("Ada") == 1 and next_for("Bob") == 2  # each keeps their own
+    assert next_for("Cy") == 3 and next_for("Dee") is None  # all three are held
+    body = {"query_id": 1, "choice": "left", "seconds": 2.0, "labeler": "Ada"}
+    assert client.post("/api/answer", json=body, headers=AUTH).status_code == 200
+    assert next_for("Dee") is None and next_for("Ada") is None  # nothing left unheld
+    too_long = client.get("/api/next", params={"labeler": "x" * 101}, headers=AUTH)
+    assert too_long.status_code == 422
+    assert "labeler" in too_long.json()["detail"] and "1 to 100" in too_long.json()["detail"]
+
+
+def test_a_lease_lapses_when_its_page_stops_asking(run_dir: Path) -> None:
+    from gapref.web.leases import Leases
+
+    now = [0.0]
+    leases = Leases(seconds=120.0, clock=lambda: now[0])
+    with PreferenceStore(run_dir / "prefs.sqlite") as store:
+        assert leases.next_for(store, "Ada").id == 1  # type: ignore[union-attr]
+        now[0] = 100.0
+        assert leases.next_for(store, "Bob").id == 2  # type: ignore[union-attr]
+        assert leases.holder(1) == "Ada"
+        now[0] = 121.0  # Ada's page closed: her lease lapsed, Bob's (renewed at 100) holds
+        assert leases.holder(1) is None and leases.holder(2) == "Bob"
+        assert leases.next_for(store, "Cy").id == 1  # type: ignore[union-attr]

@@ -28,6 +28,7 @@ from urllib.parse import quote
 import uvicorn
 from fastapi import FastAPI, HTTPException
 from fastapi import Path as PathParam
+from fastapi import Query as QueryParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -38,6 +39,7 @@ from gapref.rundir import RunDir
 from gapref.store import PreferenceStore, UndoRefused
 from gapref.types import MAX_LABELER_CHARS, Label
 from gapref.validate import check_host
+from gapref.web.leases import Leases
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Gapref-Token"
@@ -235,11 +237,14 @@ def create_app(
     def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
+    leases = Leases()
+
     @app.get("/api/next")
-    def next_query(labeler: str = "") -> dict[str, Any]:
-        """The oldest pending human query with its clip URLs, or ``query_id: None``."""
-        # labeler is accepted so that several people could later be given different queries.
-        query = store.next_pending(target="human")
+    def next_query(
+        labeler: Annotated[str, QueryParam(max_length=MAX_LABELER_CHARS)] = "",
+    ) -> dict[str, Any]:
+        """This person's query (:mod:`gapref.web.leases`) and clip URLs, or ``query_id: None``."""
+        query = leases.next_for(store, labeler)
         body = counts()
         if query is None:
             return {"query_id": None, "clip_a": None, "clip_b": None, "clips_ready": False} | body
