@@ -351,3 +351,29 @@ def test_read_flagged_labels_names_the_bad_entry(tmp_path: Path) -> None:
         run.read_flagged_labels()
     run.write_flagged_labels(FLAGGED)
     assert run.read_flagged_labels() == FLAGGED
+
+
+def test_the_report_has_a_row_per_person_who_labeled(tmp_path: Path) -> None:
+    """Answers kept and undone, median seconds and share per name; machine and simulated
+    labels are not people's."""
+    from gapref.store import PreferenceStore
+    from gapref.types import Label, Segment
+
+    run_dir = write_run(tmp_path / "run", make_rows())
+    zeros = np.zeros((4, 2), np.float32)
+    seg = Segment(zeros, zeros, np.zeros(4, np.float32), zeros)
+    with PreferenceStore(run_dir / "prefs.sqlite") as store:
+        ids = store.add_segments([seg, seg])
+        queries = store.add_queries([(ids[0], ids[1])] * 6, round=0)
+        answers = [("Ada", 2.0), ("Ada", 4.0), ("Ada", 9.0), ("Bob", 3.0)]
+        for query, (who, seconds) in zip(queries, answers, strict=False):
+            store.answer(query, Label(p=1.0, source="human", seconds=seconds, labeler=who))
+        store.undo(queries[2], sources=("human",), labeler="Ada")
+        store.answer(queries[4], Label(p=0.0, source="simulated_human", seconds=5.0))
+        store.answer(queries[5], Label(p=0.5, source="discriminator"))
+    text = write_report(run_dir).read_text()
+    assert "## Who labeled" in text
+    assert "| Ada | 2 | 1 | 3.0 | 66.7% |" in text  # median of 2 and 4; 9 s was undone
+    assert "| Bob | 1 | 0 | 3.0 | 33.3% |" in text
+    section = text.split("## Who labeled")[1].split("\n## ")[0]
+    assert section.count("| Ada |") == 1 and section.count("\n| ") == 3  # header, Ada, Bob

@@ -16,6 +16,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gapref.experiments.plots import (
     flag_set,
     plot_gan_test,
@@ -38,6 +40,7 @@ from gapref.metrics import (
     WALL_SECONDS,
 )
 from gapref.rundir import FLAGGED_LABELS, RunDir
+from gapref.store import PreferenceStore
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
 _FLAGGED_SHOWN = 10
@@ -283,6 +286,29 @@ def _gan_section(
     return lines + _flagged_lines(run_dir)
 
 
+def labeler_rows(run_dir: Path) -> list[tuple[str, int, int, str, str]]:
+    """Per person who answered on the labeling page: (name, answers kept, answers undone,
+    median seconds an answer, share of the people's answers), most answers first; [] if
+    nobody did (or the run has no store). Read through a read-only store, after training."""
+    prefs = RunDir(run_dir).prefs
+    if not prefs.is_file():
+        return []
+    with PreferenceStore(prefs, readonly=True) as store:
+        history = [row for row in store.label_history() if row["source"] == "human"]
+    people: dict[str, list[dict[str, Any]]] = {}
+    for row in history:
+        people.setdefault(str(row["labeler"]) or "(no name)", []).append(row)
+    kept_total = sum(1 for row in history if row["active"])
+    table = []
+    for name, answers in people.items():
+        kept = [row for row in answers if row["active"]]
+        seconds = float(np.median([float(row["seconds"]) for row in kept])) if kept else math.nan
+        share = _percent(len(kept), kept_total) if kept_total else "–"
+        shown = f"{seconds:.1f}" if kept else "–"
+        table.append((name, len(kept), len(answers) - len(kept), shown, share))
+    return sorted(table, key=lambda row: -row[1])
+
+
 def write_report(run_dir: Path) -> Path:
     """Write ``report.md`` and its plots into a run directory.
 
@@ -329,6 +355,10 @@ def write_report(run_dir: Path) -> Path:
         lines += ["## Reward-model accuracy", "", f"![reward-model accuracy]({accuracy.name})", ""]
     if has_gan_data(rows):
         lines += _gan_section(rows, run_dir, gan_test)
+    people = labeler_rows(run_dir)
+    if people:
+        header = ("labeler", "answers", "undone", "median seconds", "share")
+        lines += ["## Who labeled", "", *markdown_table(header, people), ""]
     flat = _flatten(config)
     lines += ["## Config", "", *markdown_table(("key", "value"), list(flat.items())), ""]
 
