@@ -376,4 +376,4 @@ def test_the_report_has_a_row_per_person_who_labeled(tmp_path: Path) -> None:
     assert "| Ada | 2 | 1 | 3.0 | 66.7% |" in text  # median of 2 and 4; 9 s was undone
     assert "| Bob | 1 | 0 | 3.0 | 33.3% |" in text
     section = text.split("## Who labeled")[1].split("\n## ")[0]
-    assert section.count("| Ada |") == 1 and section.count("\n| ") == 3  # header, Ada, Bob
+    assert section.count("| Ada |") == 1 and section.count("\n| ") == 4  # header, rule, 2 people
