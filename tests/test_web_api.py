@@ -398,3 +398,15 @@ def test_a_lease_lapses_when_its_page_stops_asking(run_dir: Path) -> None:
         now[0] = 121.0  # Ada's page closed: her lease lapsed, Bob's (renewed at 100) holds
         assert leases.holder(1) is None and leases.holder(2) == "Bob"
         assert leases.next_for(store, "Cy").id == 1  # type: ignore[union-attr]
+
+
+def test_each_person_is_shown_their_own_count_and_pace(client: TestClient) -> None:
+    def yours(name: str) -> dict:
+        return client.get("/api/next", params={"labeler": name}, headers=AUTH).json()["yours"]
+
+    assert yours("Ada") == {"answers": 0, "median_seconds": None}
+    for query_id, seconds in ((1, 2.0), (2, 6.0)):
+        body = {"query_id": query_id, "choice": "left", "seconds": seconds, "labeler": "Ada"}
+        assert client.post("/api/answer", json=body, headers=AUTH).status_code == 200
+    assert yours("Ada") == {"answers": 2, "median_seconds": 4.0}
+    assert yours("Bob") == {"answers": 0, "median_seconds": None}

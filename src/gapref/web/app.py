@@ -39,7 +39,7 @@ from gapref.rundir import RunDir
 from gapref.store import PreferenceStore, UndoRefused
 from gapref.types import MAX_LABELER_CHARS, Label
 from gapref.validate import check_host
-from gapref.web.leases import Leases
+from gapref.web.leases import Leases, labeler_summary
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Gapref-Token"
@@ -245,7 +245,7 @@ def create_app(
     ) -> dict[str, Any]:
         """This person's query (:mod:`gapref.web.leases`) and clip URLs, or ``query_id: None``."""
         query = leases.next_for(store, labeler)
-        body = counts()
+        body = counts() | {"yours": labeler_summary(store, labeler)}
         if query is None:
             return {"query_id": None, "clip_a": None, "clip_b": None, "clips_ready": False} | body
         quoted = quote(token, safe="")

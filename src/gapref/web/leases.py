@@ -1,4 +1,4 @@
-"""Several people on one run: each is served a query of their own.
+"""Several people on one run: each is served a query of their own, and sees their own count.
 
 When a person's page asks for the next query, the oldest pending human query that nobody else
 holds is leased to them for :data:`LEASE_SECONDS`; asking again renews the lease (the page
@@ -10,6 +10,7 @@ gives it first, and the store keeps it).
 
 from __future__ import annotations
 
+import statistics
 import threading
 import time
 from collections.abc import Callable
@@ -53,3 +54,15 @@ class Leases:
         with self._lock:
             held = self._held.get(query_id)
             return held[0] if held and held[1] > self.clock() else None
+
+
+def labeler_summary(store: PreferenceStore, labeler: str) -> dict[str, float | int | None]:
+    """What the page shows a person of their own work: answers kept and the median seconds
+    an answer took them (None before the first)."""
+    seconds = [
+        float(row["seconds"])  # type: ignore[arg-type]
+        for row in store.label_history()
+        if row["source"] == "human" and row["labeler"] == labeler and row["active"]
+    ]
+    median = statistics.median(seconds) if seconds else None
+    return {"answers": len(seconds), "median_seconds": median}

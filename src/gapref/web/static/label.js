@@ -88,6 +88,13 @@
     const needed = Number.isFinite(status.needed) ? status.needed : data.pending;
     $("needed").textContent = Number.isFinite(needed) ? String(needed) : "unknown";
     $("time-spent").textContent = formatSeconds(data.human_seconds || 0);
+    if (data.yours) {
+      // Only /api/next knows who asks; /api/status leaves the last figure in place.
+      const median = data.yours.median_seconds;
+      $("yours").textContent =
+        formatCount(data.yours.answers) +
+        (Number.isFinite(median) ? ` · ${median.toFixed(1)} s each (median)` : "");
+    }
     let training = typeof status.phase === "string" && status.phase ? status.phase : "unknown";
     if (Number.isFinite(status.env_step)) {
       training += ` · env step ${formatCount(status.env_step)}`;
