@@ -130,3 +130,54 @@ def wait_until_pending(run: Path, query_id: int, timeout: float = 10.0) -> bool:
                 return True
             time.sleep(0.05)
     return False
+
+
+def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
+    """Two browser contexts, two names, two pending queries: each person is served their
+    own (never both the same), and each labels from the keyboard alone (name, Enter, ←)."""
+    from playwright.sync_api import sync_playwright
+
+    from gapref.web.app import run_in_thread, stop
+
+    run = tmp_path / "run"
+    (run / "clips").mkdir(parents=True)
+    zeros = np.zeros((5, 3), np.float32)
+    seg = Segment(obs=zeros, act=zeros[:, :2], true_reward=zeros[:, 0], sim_state=zeros)
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        ids = store.add_segments([seg, seg])
+        queries = store.add_queries([(ids[0], ids[1])] * 2, round=0, target="human")
+    for query_id in queries:
+        fake_clip(run / "clips" / f"{query_id}_a.mp4", 40)
+        fake_clip(run / "clips" / f"{query_id}_b.mp4", 160)
+    port, token = free_port(), "t0ken-for-two-people"
+    server, thread = run_in_thread(run, "127.0.0.1", port, token, "hop forward fast")
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+            pages = []
+            for name in ("Ada", "Bob"):
+                page = browser.new_context(viewport={"width": 1100, "height": 700}).new_page()
+                page.goto(f"http://127.0.0.1:{port}/?token={token}")
+                page.wait_for_selector("#name-input:focus", timeout=10_000)  # first keystroke
+                page.keyboard.type(name)
+                page.keyboard.press("Enter")
+                page.wait_for_function(
+                    "() => { const v = document.getElementById('video-a');"
+                    " return v && !v.paused && v.currentTime > 0; }",
+                    timeout=20_000,
+                )
+                pages.append(page)
+            for page in pages:
+                page.keyboard.press("ArrowLeft")
+            deadline = time.monotonic() + 10.0
+            with PreferenceStore(run / "prefs.sqlite") as store:
+                while time.monotonic() < deadline:
+                    labels = store.active_labels(queries)
+                    if len(labels) == 2:
+                        break
+                    time.sleep(0.05)
+            assert sorted(label.labeler for label in labels.values()) == ["Ada", "Bob"]
+            assert all(label.p == 1.0 for label in labels.values())
+            browser.close()
+    finally:
+        stop(server, thread)
