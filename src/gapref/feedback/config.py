@@ -45,6 +45,11 @@ class FeedbackConfig:
     """PEBBLE's unsupervised pre-training: env steps after --learning-starts that maximise the
     k-NN state entropy before the first label is asked, then the critics are reset (pebble and
     surf 5000)."""
+    label_while_training: bool = True
+    """With a person on the page (--teacher web) and no discriminator, training goes on while
+    they label: answers are used at the next fit, and the trainer waits only when a round is
+    due and the person has not finished the one before (and for the first round, before which
+    there is nothing to learn from). --no-label-while-training waits for every round."""
     absorbing_states: bool = True
     """A fall (termination) leads to an absorbing state whose own r̂, learned from the padding
     of segments that fell, is earned for ever (DAC); --no-absorbing-states bootstraps 0 there,

@@ -25,7 +25,7 @@ from gapref.metrics import (
 from gapref.replay import ReplayBuffer
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.store import PreferenceStore
-from gapref.teachers.base import Teacher
+from gapref.teachers.base import DeferringTeacher, Teacher
 from gapref.types import HUMAN_SOURCES, Label
 
 
@@ -141,16 +141,38 @@ class FeedbackLoop:
             list(zip(seg_ids[::2], seg_ids[1::2], strict=True)), self.round_index, target=target
         )
 
+    @property
+    def deferred(self) -> bool:
+        """Whether the teacher's answers may come while training goes on (a person, no
+        discriminator, --label-while-training)."""
+        return (
+            self.config.label_while_training
+            and self.discriminator is None
+            and isinstance(self.teacher, DeferringTeacher)
+        )
+
     def ask_teacher(self, pairs: list[Pair]) -> list[Label]:
-        """The person (or its simulated stand-in) answers; each answer is committed at once."""
+        """The person (or its simulated stand-in) answers; each answer is committed at once.
+        A deferring teacher (:attr:`deferred`) is only asked: its answers come later."""
         if not pairs:
             return []
         target = "human" if self.teacher.source in HUMAN_SOURCES else "machine"
-        labels = self.teacher.answer(self._store_queries(pairs, target), pairs)
+        query_ids = self._store_queries(pairs, target)
+        if self.deferred:
+            self.teacher.ask(query_ids, pairs)  # type: ignore[attr-defined]
+            self.labels_used += len(pairs)
+            return []
+        labels = self.teacher.answer(query_ids, pairs)
         self.labels_used += len(labels)
         if self.router is not None:
             self.router.charge(len(labels))
         return labels
+
+    def wait_for_person(self) -> None:
+        """Block until the person has answered every pending query (a deferring teacher)."""
+        behind = [q.id for q in self.store.pending("human")]
+        if behind:
+            self.teacher.wait(behind, round=self.round_index)  # type: ignore[attr-defined]
 
     def ask_discriminator(self, pairs: list[Pair], q: np.ndarray) -> None:
         query_ids = self._store_queries(pairs, "machine")
@@ -169,11 +191,15 @@ class FeedbackLoop:
                 fit_discriminator(self)
             return self.fit_reward_model() | {LABELS_TOTAL: self.labels_used}
         fresh: list[Pair] | None = None
+        if self.deferred:
+            self.wait_for_person()  # behind by a whole round: the person catches up first
         if self.discriminator is None:
             first = self.round_index == 0
             wanted = self.config.labels_initial if first else self.config.labels_per_round
             wanted = min(wanted, self.config.label_budget - self.labels_used)
             self.ask_teacher(self.select_pairs(wanted))
+            if self.deferred and first:
+                self.wait_for_person()  # before the first answers there is nothing to fit
         else:
             # The GAN-test's fresh pairs serve the reward model's oracle accuracy too.
             gan_metrics, fresh = gan_round(self)

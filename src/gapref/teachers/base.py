@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Protocol
+from typing import Annotated, Protocol, runtime_checkable
 
 import numpy as np
 import tyro
@@ -33,6 +33,20 @@ class Teacher(Protocol):
     def answer(self, query_ids: Sequence[int], pairs: Sequence[Pair]) -> list[Label]:
         """Answer the stored queries ``query_ids`` (whose segments are ``pairs``), committing
         each label to the store as it is given; the labels, in order."""
+        ...
+
+
+@runtime_checkable
+class DeferringTeacher(Protocol):
+    """A teacher whose answers come later (a person on the page): the loop can ask now and
+    wait only when it must (``--label-while-training``)."""
+
+    def ask(self, query_ids: Sequence[int], pairs: Sequence[Pair]) -> None:
+        """Put the stored queries ``query_ids`` before the teacher; return at once."""
+        ...
+
+    def wait(self, query_ids: Sequence[int], **status: object) -> list[Label]:
+        """Block until every one of ``query_ids`` is answered; their labels, in order."""
         ...
 
 

@@ -77,6 +77,11 @@ class WebTeacher:
         self.render(query_ids, pairs)
         return self.wait(query_ids, round=self.store.num_rounds())
 
+    def ask(self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]) -> None:
+        """Show the queries on the page without waiting: their clips render in the background
+        and the person's answers are committed as they come (``--label-while-training``)."""
+        self.render(query_ids, pairs)
+
     def render(self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]) -> None:
         """Queue both clips of each query for rendering, in order, in a background thread.
 
