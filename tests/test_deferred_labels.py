@@ -54,6 +54,9 @@ class PagePerson:
         self.waited.append(list(query_ids))
         return self.give(query_ids)
 
+    def close(self) -> None:
+        pass
+
 
 def make_loop(tmp_path: Path, **flags: object) -> tuple[FeedbackLoop, PagePerson]:
     cfg = train_config(
@@ -111,3 +114,23 @@ def test_no_label_while_training_waits_for_every_round(tmp_path: Path) -> None:
     for _ in range(2):
         loop.run_round()
     assert person.asked == [] and loop.store.label_counts()["human"] == 15
+
+
+def test_a_renderer_that_fails_is_one_sentence_not_a_hang(tmp_path: Path) -> None:
+    """The clips render in a process of their own; if it fails, waiting for the person
+    raises its reason instead of waiting for ever."""
+    import pytest
+
+    from gapref.teachers import WebTeacher
+
+    rng = np.random.default_rng(0)
+    seg = Segment(*(rng.normal(size=(4, 3)).astype(np.float32) for _ in range(2)),
+                  np.zeros(4, np.float32), np.zeros((4, 3)))  # fmt: skip
+    with PreferenceStore(tmp_path / "prefs.sqlite") as store:
+        ids = store.add_segments([seg, seg])
+        query = store.add_query(ids[0], ids[1], round=0)
+        teacher = WebTeacher("NoSuchEnv-v0", tmp_path, store, poll_seconds=0.05)
+        teacher.ask([query], [(seg, seg)])
+        with pytest.raises(RuntimeError, match="could not be rendered: .*NoSuchEnv"):
+            teacher.wait([query])
+        teacher.close()

@@ -375,6 +375,8 @@ def finish(
     store = parts.store
     counts = store.label_counts()
     human_seconds = store.human_seconds()
+    if parts.feedback is not None:
+        parts.feedback.close()  # the last round's clips, for a person who labels on later
     if parts.page is not None:
         parts.rundir.write_status(phase="finished", env_step=step, steps=parts.cfg.steps, needed=0)
         from gapref.web.app import stop as stop_page

@@ -168,6 +168,11 @@ class FeedbackLoop:
             self.router.charge(len(labels))
         return labels
 
+    def close(self) -> None:
+        """At the end of a run: a deferring teacher finishes what it was asked (its clips)."""
+        if isinstance(self.teacher, DeferringTeacher):
+            self.teacher.close()
+
     def wait_for_person(self) -> None:
         """Block until the person has answered every pending query (a deferring teacher)."""
         behind = [q.id for q in self.store.pending("human")]

@@ -49,6 +49,10 @@ class DeferringTeacher(Protocol):
         """Block until every one of ``query_ids`` is answered; their labels, in order."""
         ...
 
+    def close(self) -> None:
+        """Finish the background work for the queries already asked (their clips)."""
+        ...
+
 
 @dataclass(frozen=True)
 class TeacherKnobs:

@@ -1,18 +1,22 @@
 """A person answers on the labeling page; the store is the queue between them and the trainer.
 
-The trainer writes each query for the person as a pending ``human`` query, renders its two
-clips when it is created (not before), and waits, with a progress bar, until the person has
-answered them on the page (:mod:`gapref.web.app`), which commits each answer to the store as it
-arrives. Answers arriving are used at once; Ctrl-C keeps every stored answer.
+The trainer writes each query for the person as a pending ``human`` query and has its two
+clips rendered when it is created (not before), in a process of its own; it then waits, with
+a progress bar, until the person has answered them on the page (:mod:`gapref.web.app`), which
+commits each answer to the store as it arrives, or, with ``--label-while-training``, trains
+on and uses the answers at the next fit. Ctrl-C keeps every stored answer.
 """
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing
+import os
 import queue
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 
 from rich.console import Console
@@ -58,9 +62,12 @@ class WebTeacher:
         self.console = console or Console(stderr=True)
         self.poll_seconds = poll_seconds
         self.should_stop = should_stop
-        self._jobs: queue.Queue[tuple[int, Segment, Segment]] = queue.Queue()
-        self._worker: threading.Thread | None = None
-        self.render_error: BaseException | None = None
+        context = multiprocessing.get_context("spawn")  # no forked JAX or OpenGL state
+        self._jobs: multiprocessing.Queue[RenderJob | None] = context.Queue()
+        self._errors: multiprocessing.Queue[str] = context.Queue()
+        self._context = context
+        self._worker: BaseProcess | None = None
+        self.render_error: str | None = None
 
     @classmethod
     def from_context(cls, ctx: TeacherContext) -> WebTeacher:
@@ -83,35 +90,42 @@ class WebTeacher:
         self.render(query_ids, pairs)
 
     def render(self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]) -> None:
-        """Queue both clips of each query for rendering, in order, in a background thread.
+        """Queue both clips of each query for rendering, in order, in a process of its own.
 
         The person can answer the first query while the next ones render (the page waits for
         a query's clips to exist). Clips go to ``RUN/clips/<id>_a.mp4`` and ``<id>_b.mp4``.
+        The renderer runs on a core of its own where there are two or more, so software
+        OpenGL does not take the learner's.
         """
         self.run_dir.clips.mkdir(parents=True, exist_ok=True)
         if self._worker is None:
-            self._worker = threading.Thread(
-                target=self._render_loop, daemon=True, name="gapref-clips"
+            self._worker = self._context.Process(
+                target=render_clips,
+                args=(self.env_id, self.run_dir.path, self._jobs, self._errors),
+                daemon=True,  # gone with the trainer
+                name="gapref-clips",
             )
             self._worker.start()
         for query_id, (first, second) in zip(query_ids, pairs, strict=True):
             if not self.run_dir.clip(query_id, "b").exists():
                 self._jobs.put((query_id, first, second))
 
-    def _render_loop(self) -> None:
-        # The GL context belongs to the thread that made it: make and use it here only.
-        from gapref.render import ClipRenderer
+    def close(self) -> None:
+        """Stop the renderer after the clips already queued (also done at the trainer's exit)."""
+        if self._worker is not None:
+            self._jobs.put(None)
+            self._worker.join(timeout=30)
+            self._worker = None
 
-        try:
-            # No anti-aliasing: 2.4x faster clips (benchmarks/clip_render.py), a person at
-            # 320x240 hardly sees the difference.
-            renderer = ClipRenderer(self.env_id, multisamples=0)
-            while True:
-                query_id, first, second = self._jobs.get()
-                clips = (self.run_dir.clip(query_id, "a"), self.run_dir.clip(query_id, "b"))
-                renderer.render_pair(first, second, clips)
-        except BaseException as err:  # surfaced by wait(), which would otherwise hang
-            self.render_error = err
+    def _check_renderer(self) -> None:
+        with contextlib.suppress(queue.Empty):
+            self.render_error = self._errors.get_nowait()
+        if self.render_error is None and self._worker is not None and not self._worker.is_alive():
+            self.render_error = f"the renderer process stopped (exit code {self._worker.exitcode})"
+        if self.render_error is not None:
+            raise RuntimeError(
+                f"clips for the labeling page could not be rendered: {self.render_error}"
+            )
 
     def wait(self, query_ids: Sequence[int], **status: object) -> list[Label]:
         """Block until the person has answered every query; their labels, in order."""
@@ -134,10 +148,41 @@ class WebTeacher:
                     break
                 if self.should_stop():
                     raise KeyboardInterrupt
-                if self.render_error is not None:
-                    raise RuntimeError(
-                        f"clips for the labeling page could not be rendered: {self.render_error}"
-                    ) from self.render_error
+                self._check_renderer()
                 time.sleep(self.poll_seconds)
         self.run_dir.write_status(phase="training", needed=0, **status)
         return [answered[q] for q in query_ids]
+
+
+RenderJob = tuple[int, Segment, Segment]
+"""A query's id and its two segments, for the renderer process."""
+
+
+def render_clips(
+    env_id: str,
+    run_dir: Path,
+    jobs: multiprocessing.Queue[RenderJob | None],
+    errors: multiprocessing.Queue[str],
+) -> None:
+    """The renderer process: both clips of each queued query, in order, until ``None``.
+
+    Pinned to the last core where there are two or more (the learner takes the first); an
+    error is sent back as one line, for :meth:`WebTeacher.wait` to raise.
+    """
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) > 1:
+        os.sched_setaffinity(0, {cores[-1]})
+    from gapref.render import ClipRenderer
+
+    clips = RunDir(run_dir)
+    try:
+        # No anti-aliasing: 2.4x faster clips (benchmarks/clip_render.py), a person at
+        # 320x240 hardly sees the difference.
+        with ClipRenderer(env_id, multisamples=0) as renderer:
+            while (job := jobs.get()) is not None:
+                query_id, first, second = job
+                renderer.render_pair(
+                    first, second, (clips.clip(query_id, "a"), clips.clip(query_id, "b"))
+                )
+    except BaseException as err:  # noqa: BLE001  # any failure ends the process: say why
+        errors.put(f"{type(err).__name__}: {err}")
