@@ -134,3 +134,49 @@ def test_a_renderer_that_fails_is_one_sentence_not_a_hang(tmp_path: Path) -> Non
         with pytest.raises(RuntimeError, match="could not be rendered: .*NoSuchEnv"):
             teacher.wait([query])
         teacher.close()
+
+
+def test_the_renderer_ends_when_the_trainer_is_killed(tmp_path: Path) -> None:
+    """kill -9 of the trainer leaves no renderer process behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = f"""
+import time, numpy as np
+from pathlib import Path
+from gapref.envs import make_env, sim_state
+from gapref.store import PreferenceStore
+from gapref.teachers import WebTeacher
+from gapref.types import Segment
+env = make_env("Hopper-v5"); env.reset(seed=0)
+state = np.stack([sim_state(env)] * 3)
+seg = Segment(np.zeros((3, 11), np.float32), np.zeros((3, 3), np.float32),
+              np.zeros(3, np.float32), state)
+store = PreferenceStore(Path({str(tmp_path)!r}) / "prefs.sqlite")
+ids = store.add_segments([seg, seg]); query = store.add_query(ids[0], ids[1], round=0)
+teacher = WebTeacher("Hopper-v5", Path({str(tmp_path)!r}), store)
+teacher.ask([query], [(seg, seg)])
+print(teacher._worker.pid, flush=True)
+time.sleep(600)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    renderer = int(proc.stdout.readline())
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(renderer, 0)
+        except ProcessLookupError:
+            return
+        # A zombie is gone too: its parent (now init) reaps it.
+        with open(f"/proc/{renderer}/stat") as stat:
+            if stat.read().split()[2] == "Z":
+                return
+        time.sleep(0.2)
+    os.kill(renderer, signal.SIGKILL)
+    raise AssertionError("the renderer outlived the killed trainer by 30 s")

@@ -101,7 +101,7 @@ class WebTeacher:
         if self._worker is None:
             self._worker = self._context.Process(
                 target=render_clips,
-                args=(self.env_id, self.run_dir.path, self._jobs, self._errors),
+                args=(self.env_id, self.run_dir.path, self._jobs, self._errors, os.getpid()),
                 daemon=True,  # gone with the trainer
                 name="gapref-clips",
             )
@@ -163,12 +163,15 @@ def render_clips(
     run_dir: Path,
     jobs: multiprocessing.Queue[RenderJob | None],
     errors: multiprocessing.Queue[str],
+    parent: int,
 ) -> None:
     """The renderer process: both clips of each queued query, in order, until ``None``.
 
     Pinned to the last core where there are two or more (the learner takes the first); an
-    error is sent back as one line, for :meth:`WebTeacher.wait` to raise.
+    error is sent back as one line, for :meth:`WebTeacher.wait` to raise. It ends with the
+    trainer, however the trainer ends (a daemon process is not reaped after ``kill -9``).
     """
+    # ``parent`` is the trainer's pid, passed in: read here, it could already be init's.
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) > 1:
         os.sched_setaffinity(0, {cores[-1]})
@@ -179,7 +182,15 @@ def render_clips(
         # No anti-aliasing: 2.4x faster clips (benchmarks/clip_render.py), a person at
         # 320x240 hardly sees the difference.
         with ClipRenderer(env_id, multisamples=0) as renderer:
-            while (job := jobs.get()) is not None:
+            while True:
+                try:
+                    job = jobs.get(timeout=1.0)
+                except queue.Empty:
+                    if os.getppid() != parent:
+                        return  # the trainer is gone (killed, even with -9): so is its page
+                    continue
+                if job is None:
+                    return
                 query_id, first, second = job
                 renderer.render_pair(
                     first, second, (clips.clip(query_id, "a"), clips.clip(query_id, "b"))
