@@ -182,6 +182,17 @@ def names_of(options: object) -> str:
     return ", ".join(sorted(options))  # type: ignore[call-overload]
 
 
+def check_preset_names(method: str, nets: str, learner: str) -> None:
+    """ConfigError (one sentence) for a method, nets or learner preset that is unknown."""
+    for flag, name, table in (
+        ("--method", method, METHODS),
+        ("--nets", nets, NETS),
+        ("--learner", learner, LEARNERS),
+    ):
+        if name not in table:
+            raise ConfigError(f"{flag} {name!r} is unknown; accepted: {names_of(table)}.")
+
+
 def presets_of(values: dict[str, Any]) -> dict[str, object]:
     """The preset settings that the ``nets``, ``learner`` and ``method`` in ``values`` name
     (the defaults where absent), merged in that order.
@@ -192,13 +203,7 @@ def presets_of(values: dict[str, Any]) -> dict[str, object]:
     method = values.get("method") or TrainConfig.method
     nets = values.get("nets") or TrainConfig.nets
     learner = values.get("learner") or ("sac" if nets == "paper" else DEFAULT_LEARNER)
-    for flag, name, table in (
-        ("--method", method, METHODS),
-        ("--nets", nets, NETS),
-        ("--learner", learner, LEARNERS),
-    ):
-        if name not in table:
-            raise ConfigError(f"{flag} {name!r} is unknown; accepted: {names_of(table)}.")
+    check_preset_names(method, nets, learner)
     merged = NETS[nets] | LEARNERS[learner] | METHODS[method]
     return merged | {"method": method, "nets": nets, "learner": learner}
 

@@ -12,6 +12,7 @@ from gapref.config import (
     TEACHER_NAMES,
     ConfigError,
     TrainConfig,
+    check_preset_names,
     names_of,
     run_dir,
 )
@@ -19,9 +20,7 @@ from gapref.learn.discriminator import LABEL_FORMS
 from gapref.presets import (
     ACTOR_OBJECTIVES,
     ENV_PRESETS,
-    LEARNERS,
     METHODS,
-    NETS,
 )
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
@@ -43,13 +42,7 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
 def _check_names(cfg: TrainConfig) -> None:
     """The named choices: method, teacher, learner objective, discriminator label, selector."""
     fb = cfg.feedback
-    for flag, name, table in (
-        ("--method", cfg.method, METHODS),
-        ("--nets", cfg.nets, NETS),
-        ("--learner", cfg.learner, LEARNERS),
-    ):
-        if name not in table:
-            raise ConfigError(f"{flag} {name!r} is unknown; accepted: {names_of(table)}.")
+    check_preset_names(cfg.method, cfg.nets, cfg.learner)
     if METHODS[cfg.method].get("teacher", True) is None and fb.teacher is not None:
         raise ConfigError(
             f"--teacher {fb.teacher} is not used by --method {cfg.method}, which trains on the "
