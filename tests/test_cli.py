@@ -41,6 +41,9 @@ from gapref.cli import main
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),
         (["--audit-reserve", "1.2"], "--audit-reserve 1.2"),
+        # The labeling page (issue H).
+        (["--second-opinions", "1.5"], "--second-opinions 1.5 is not accepted"),
+        (["--second-opinions", "0.2"], "--second-opinions 0.2 asks people on the labeling page"),
         # The learner (issue F).
         (["--learner", "td3"], "--learner 'td3' is unknown; accepted: crossq, sac"),
         (["--lr", "0"], "--lr 0.0 is not accepted"),
@@ -115,3 +118,18 @@ def test_a_torch_era_run_is_named_as_such(
     assert main(["train", "--resume", str(run), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "written by gapref 0.1 (the torch learner)" in err and "Traceback" not in err
+
+
+def test_label_refuses_a_second_opinion_share_out_of_range(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gapref.store import PreferenceStore
+
+    run = tmp_path / "run"
+    PreferenceStore(run / "prefs.sqlite").close()
+    before = (run / "prefs.sqlite").read_bytes()
+    assert main(["label", str(run), "--second-opinions", "-0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--second-opinions -0.1 is not accepted; it must lie in [0, 1]" in err
+    assert err.count("\n") == 0 and "Traceback" not in err
+    assert (run / "prefs.sqlite").read_bytes() == before

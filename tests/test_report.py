@@ -373,7 +373,31 @@ def test_the_report_has_a_row_per_person_who_labeled(tmp_path: Path) -> None:
         store.answer(queries[5], Label(p=0.5, source="discriminator"))
     text = write_report(run_dir).read_text()
     assert "## Who labeled" in text
-    assert "| Ada | 2 | 1 | 3.0 | 66.7% |" in text  # median of 2 and 4; 9 s was undone
-    assert "| Bob | 1 | 0 | 3.0 | 33.3% |" in text
+    assert "| Ada | 2 | 1 | 3.0 | 66.7% | 0 | – |" in text  # median of 2 and 4; 9 s undone
+    assert "| Bob | 1 | 0 | 3.0 | 33.3% | 0 | – |" in text
     section = text.split("## Who labeled")[1].split("\n## ")[0]
     assert section.count("| Ada |") == 1 and section.count("\n| ") == 4  # header, rule, 2 people
+
+
+def test_the_report_sets_each_second_look_against_the_first_answer(tmp_path: Path) -> None:
+    """Agreement per person over the pairs two people answered; undone second looks and
+    "can't compare" answers do not count."""
+    from gapref.store import PreferenceStore
+    from gapref.types import Label, Segment
+
+    run_dir = write_run(tmp_path / "run", make_rows())
+    zeros = np.zeros((4, 2), np.float32)
+    seg = Segment(zeros, zeros, np.zeros(4, np.float32), zeros)
+    with PreferenceStore(run_dir / "prefs.sqlite") as store:
+        ids = store.add_segments([seg, seg])
+        queries = store.add_queries([(ids[0], ids[1])] * 5, round=0)
+        for query in queries:
+            store.answer(query, Label(p=1.0, source="human", seconds=2.0, labeler="Ada"))
+        for query, p in zip(queries, (1.0, 1.0, 0.0, None, 1.0), strict=True):
+            store.second.add(query, Label(p=p, source="human", seconds=3.0, labeler="Bob"))
+        store.second.undo(queries[4], "Bob")
+    text = write_report(run_dir).read_text()
+    section = text.split("## Who labeled")[1].split("\n## ")[0]
+    assert "| second looks | agreement |" in section
+    assert "| Ada | 5 | 0 | 2.0 | 100.0% | 0 | 2/3 (66.7%) |" in section
+    assert "| Bob | 0 | 0 | – | 0.0% | 4 | 2/3 (66.7%) |" in section

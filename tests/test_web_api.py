@@ -80,7 +80,7 @@ def test_answer_is_stored_as_a_human_label(
 ) -> None:
     response = answer(client, 2, choice, seconds=7.25, labeler="  Ada Lovelace  ")
     assert response.status_code == 200
-    assert response.json() == {"stored": True, "query_id": 2}
+    assert response.json() == {"stored": True, "query_id": 2, "second_opinion": False}
     [row] = label_rows(run_dir)
     # labels(id, query_id, p, source, seconds, labeler, active, created)
     assert row[1:7] == (2, p, "human", 7.25, "Ada Lovelace", 1)
@@ -391,13 +391,13 @@ def test_a_lease_lapses_when_its_page_stops_asking(run_dir: Path) -> None:
     now = [0.0]
     leases = Leases(seconds=120.0, clock=lambda: now[0])
     with PreferenceStore(run_dir / "prefs.sqlite") as store:
-        assert leases.next_for(store, "Ada").id == 1  # type: ignore[union-attr]
+        assert leases.next_for(store, "Ada")[0].id == 1  # type: ignore[union-attr]
         now[0] = 100.0
-        assert leases.next_for(store, "Bob").id == 2  # type: ignore[union-attr]
+        assert leases.next_for(store, "Bob")[0].id == 2  # type: ignore[union-attr]
         assert leases.holder(1) == "Ada"
         now[0] = 121.0  # Ada's page closed: her lease lapsed, Bob's (renewed at 100) holds
         assert leases.holder(1) is None and leases.holder(2) == "Bob"
-        assert leases.next_for(store, "Cy").id == 1  # type: ignore[union-attr]
+        assert leases.next_for(store, "Cy")[0].id == 1  # type: ignore[union-attr]
 
 
 def test_each_person_is_shown_their_own_count_and_pace(client: TestClient) -> None:
@@ -410,3 +410,70 @@ def test_each_person_is_shown_their_own_count_and_pace(client: TestClient) -> No
         assert client.post("/api/answer", json=body, headers=AUTH).status_code == 200
     assert yours("Ada") == {"answers": 2, "median_seconds": 4.0}
     assert yours("Bob") == {"answers": 0, "median_seconds": None}
+
+
+def test_shown_twice_picks_about_its_share_of_ids_and_the_same_ones_each_time() -> None:
+    from gapref.second_opinions import shown_twice
+
+    ids = range(1, 2001)
+    picked = [q for q in ids if shown_twice(q, 0.2)]
+    assert 300 <= len(picked) <= 500  # 400 expected
+    assert picked == [q for q in ids if shown_twice(q, 0.2)]
+    assert not any(shown_twice(q, 0.0) for q in ids) and all(shown_twice(q, 1.0) for q in ids)
+    # A smaller share asks a subset of a larger one's queries.
+    assert set(q for q in ids if shown_twice(q, 0.1)) <= set(picked)
+
+
+def test_a_second_opinion_comes_from_someone_else_and_is_never_trained_on(run_dir: Path) -> None:
+    app = create_app(run_dir, TOKEN, TASK, second_opinions=1.0)  # every query, twice
+    with TestClient(app) as client:
+
+        def next_for(name: str) -> dict:
+            response = client.get("/api/next", params={"labeler": name}, headers=AUTH)
+            assert response.status_code == 200
+            return response.json()
+
+        def post(path: str, query_id: int, who: str, choice: str = "left", seconds: float = 2.0):
+            body = {"query_id": query_id, "labeler": who}
+            if path == "/api/answer":
+                body |= {"choice": choice, "seconds": seconds}
+            return client.post(path, json=body, headers=AUTH)
+
+        for query_id in (1, 2, 3):
+            assert next_for("Ada")["second_opinion"] is False
+            assert post("/api/answer", query_id, "Ada").json()["second_opinion"] is False
+        assert next_for("Ada")["query_id"] is None  # nobody can second their own answer
+        served = next_for("Bob")
+        assert (served["query_id"], served["second_opinion"]) == (1, True)
+        assert next_for("Cy")["query_id"] == 2  # Bob holds 1
+        stored = post("/api/answer", 1, "Bob", choice="right", seconds=4.0)
+        assert stored.status_code == 200 and stored.json()["second_opinion"] is True
+        store = store_of(app)
+        assert [float(p) for p in store.labeled_pairs().p] == [1.0, 1.0, 1.0]  # firsts only
+        assert store.human_seconds() == pytest.approx(3 * 2.0 + 4.0)  # billed all the same
+        assert next_for("Bob")["yours"] == {"answers": 1, "median_seconds": 4.0}
+        third = post("/api/answer", 1, "Cy")
+        assert third.status_code == 409 and "already answered by two people" in third.text
+        again = post("/api/answer", 2, "Ada")
+        assert again.status_code == 409 and "answered by 'Ada' already" in again.text
+        before = label_rows(run_dir)
+        assert post("/api/undo", 1, "Bob").status_code == 200  # his second look reopens
+        assert label_rows(run_dir) == before  # the first answer is untouched
+        assert next_for("Bob")["query_id"] == 3  # he holds 3 since asking after his answer
+        assert next_for("Dee")["query_id"] == 1  # 1 is open for a second look again
+        history = store.second.history()
+        assert [(h["labeler"], h["p"], h["active"]) for h in history] == [("Bob", 0.0, False)]
+
+
+def test_without_second_opinions_an_answered_query_is_not_served_again(run_dir: Path) -> None:
+    app = create_app(run_dir, TOKEN, TASK)
+    with TestClient(app) as client:
+        for query_id in (1, 2, 3):
+            body = {"query_id": query_id, "choice": "left", "seconds": 1.0, "labeler": "Ada"}
+            assert client.post("/api/answer", json=body, headers=AUTH).status_code == 200
+        nxt = client.get("/api/next", params={"labeler": "Bob"}, headers=AUTH).json()
+        assert nxt["query_id"] is None
+        body = {"query_id": 1, "choice": "right", "seconds": 1.0, "labeler": "Bob"}
+        refused = client.post("/api/answer", json=body, headers=AUTH)
+        assert refused.status_code == 409 and "already answered" in refused.text
+        assert store_of(app).second.history() == []

@@ -152,7 +152,14 @@ def start_labeling_page(
 
     token = secrets.token_urlsafe(16)
     server, thread = run_in_thread(
-        out, cfg.page.host, cfg.page.port, token, task_of(cfg), cfg.page.allow_remote, store=store
+        out,
+        cfg.page.host,
+        cfg.page.port,
+        token,
+        task_of(cfg),
+        cfg.page.allow_remote,
+        store=store,
+        second_opinions=cfg.page.second_opinions,
     )
     console.print(f"Label at {page_url(cfg.page.host, cfg.page.port, token)}")
     RunDir(out).write_status(phase="training", env_step=0, steps=cfg.steps)

@@ -29,7 +29,7 @@ from gapref.config import (
 from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
 from gapref.learn import configure_jax
 from gapref.rundir import PREFS, RunDir
-from gapref.validate import check_host, validate_train
+from gapref.validate import check_page, validate_train
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -129,11 +129,18 @@ def label(cfg: LabelConfig) -> int:
     if not RunDir(cfg.run).prefs.is_file():
         return _fail(f"{cfg.run} holds no {PREFS}; pass the directory of a gapref train run.")
     page = cfg.page
-    check_host(page.host, page.port, page.allow_remote)
+    check_page(page)
     from gapref.web.app import serve
 
     task = page.task or task_of(resume_config(cfg.run))
-    serve(cfg.run, host=page.host, port=page.port, task=task, allow_remote=page.allow_remote)
+    serve(
+        cfg.run,
+        host=page.host,
+        port=page.port,
+        task=task,
+        allow_remote=page.allow_remote,
+        second_opinions=page.second_opinions,
+    )
     return 0
 
 

@@ -36,6 +36,14 @@ _SCHEMA = (
     # At most one active label per query; undone labels stay behind as inactive history.
     "CREATE UNIQUE INDEX IF NOT EXISTS labels_one_active ON labels(query_id) WHERE active = 1",
     "CREATE INDEX IF NOT EXISTS queries_status ON queries(status, target)",
+    # A second person's answer to a query a first person answered (gapref.second_opinions):
+    # never trained on, kept for agreement; undone ones stay behind inactive, as labels do.
+    # Added within schema 1: a gapref that predates it ignores the table.
+    """CREATE TABLE IF NOT EXISTS second_opinions(
+        id INTEGER PRIMARY KEY, query_id INT REFERENCES queries, p REAL NULL,
+        seconds REAL, labeler TEXT, active INT, created REAL)""",
+    "CREATE UNIQUE INDEX IF NOT EXISTS second_one_active ON second_opinions(query_id)"
+    " WHERE active = 1",
 )
 
 

@@ -27,6 +27,7 @@ from types import TracebackType
 
 import numpy as np
 
+from gapref.second_opinions import SecondOpinions
 from gapref.sqlite_file import StoreError as StoreError  # raised by the file, the store's error
 from gapref.sqlite_file import StoreFile, from_blob, insert_row, to_blob
 from gapref.types import (
@@ -73,6 +74,8 @@ class PreferenceStore:
         self._conn = self._file.conn
         self._transaction = self._file.transaction
         self._lock = threading.Lock()
+        self.second = SecondOpinions(self._file, self._lock)
+        """A second person's answers to answered queries (:mod:`gapref.second_opinions`)."""
 
     def close(self) -> None:
         """Close the connection; every write was already committed."""
@@ -386,7 +389,8 @@ class PreferenceStore:
         return {source: 0 for source in LABEL_SOURCES} | {str(s): int(n) for s, n in rows}
 
     def human_seconds(self) -> float:
-        """Return the seconds spent on all human-source labels, undone ones included."""
+        """Return the seconds spent on all human-source labels and second opinions, undone
+        ones included."""
         sources = sorted(HUMAN_SOURCES)
         with self._lock:
             total = self._conn.execute(
@@ -394,4 +398,4 @@ class PreferenceStore:
                 f" WHERE source IN ({', '.join('?' * len(sources))})",
                 sources,
             ).fetchone()[0]
-        return float(total)
+        return float(total) + self.second.seconds()

@@ -24,6 +24,7 @@ from gapref.presets import (
 )
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
+from gapref.teachers.web import PageConfig
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -199,7 +200,12 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"({cfg.learning_starts} + {fb.pretrain_steps}): no label would ever be "
             f"asked; pass more --steps or fewer --pretrain-steps."
         )
-    check_host(cfg.page.host, cfg.page.port, cfg.page.allow_remote)
+    check_page(cfg.page)
+    if cfg.page.second_opinions > 0 and fb.teacher != "web":
+        raise ConfigError(
+            f"--second-opinions {cfg.page.second_opinions:g} asks people on the labeling page; "
+            "it needs --teacher web (or serve the page with gapref label --second-opinions)."
+        )
     if fb.segment_length is not None and fb.segment_length <= 0:
         raise ConfigError(
             f"--segment-length {fb.segment_length} is not accepted; it must be a positive integer."
@@ -228,6 +234,16 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False  # any other hostname may resolve to another machine
+
+
+def check_page(page: PageConfig) -> None:
+    """ConfigError (one sentence) for a labeling page setting out of range."""
+    check_host(page.host, page.port, page.allow_remote)
+    if not 0.0 <= page.second_opinions <= 1.0:
+        raise ConfigError(
+            f"--second-opinions {page.second_opinions} is not accepted; it must lie in [0, 1] "
+            "(the share of answered queries shown to a second person)."
+        )
 
 
 def check_host(host: str, port: int, allow_remote: bool) -> None:

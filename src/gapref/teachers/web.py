@@ -40,6 +40,9 @@ class PageConfig:
     """Port of the labeling page."""
     allow_remote: bool = False
     """Allow binding a non-loopback --host (every call still needs the run's token)."""
+    second_opinions: float = 0.0
+    """Share of the answered queries shown to a second person as well, in [0, 1], for the
+    report's agreement between people; the first answer is the one trained on."""
 
 
 class WebTeacher:

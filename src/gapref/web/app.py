@@ -20,7 +20,7 @@ import contextlib
 import secrets
 import threading
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Generator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Generator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 from urllib.parse import quote
@@ -32,108 +32,26 @@ from fastapi import Query as QueryParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from starlette.requests import Request
 
 from gapref.rundir import RunDir
+from gapref.second_opinions import SecondOpinionRefused, shown_twice
 from gapref.store import PreferenceStore, UndoRefused
 from gapref.types import MAX_LABELER_CHARS, Label
 from gapref.validate import check_host
+from gapref.web.bodies import SQLITE_MAX_INT, AnswerBody, UndoBody, validation_sentence
 from gapref.web.leases import Leases, labeler_summary
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Gapref-Token"
-MAX_SECONDS = 3600.0
 #: What the page's buttons mean as a label's p (probability that the left clip is better);
 #: "incomparable" is stored with p None: it cost the person time but is never trained on.
 CHOICE_P: dict[str, float | None] = {"left": 1.0, "right": 0.0, "equal": 0.5, "incomparable": None}
-_SQLITE_MAX_INT = 2**63 - 1
 
 _MISSING_TOKEN = "missing token: open the URL that gapref printed (it ends with ?token=...)"
 _WRONG_TOKEN = (
     "the token is wrong for this run: open the URL that gapref printed (it ends with ?token=...)."
 )
-
-QueryId = Annotated[int, Field(ge=0, le=_SQLITE_MAX_INT)]
-Labeler = Annotated[
-    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=MAX_LABELER_CHARS)
-]
-
-
-class AnswerBody(BaseModel):
-    """``POST /api/answer``: the person's answer to one query."""
-
-    # strict: "3" is not a number of seconds and true is not a query id.
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    query_id: QueryId
-    choice: Literal["left", "right", "equal", "incomparable"]
-    seconds: Annotated[float, Field(ge=0.0, le=MAX_SECONDS, allow_inf_nan=False)]
-    labeler: Labeler
-
-
-class UndoBody(BaseModel):
-    """``POST /api/undo``: reopen a query the person answered."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    query_id: QueryId
-    labeler: Labeler
-
-
-#: What each field accepts, for the one-sentence answer to a malformed request.
-_ACCEPTED = {
-    "query_id": "a query id (a whole number, 0 or more)",
-    "choice": "left, right, equal or incomparable",
-    "seconds": f"a number of seconds from 0 to {MAX_SECONDS:g}",
-    "labeler": f"a name of 1 to {MAX_LABELER_CHARS} characters",
-    "side": "a or b",
-}
-_BODY_FIELDS = {
-    "/api/answer": list(AnswerBody.model_fields),
-    "/api/undo": list(UndoBody.model_fields),
-}
-
-
-def _words(items: Sequence[str]) -> str:
-    """``["a", "b", "c"]`` as "a, b and c"."""
-    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
-
-
-def _shown(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def validation_sentence(errors: Sequence[Any], path: str) -> str:
-    """Pydantic's error list for a request as one sentence naming the field and what it takes.
-
-    Only the first error is named: one fix at a time reads better than a list of five.
-    """
-    fields = _BODY_FIELDS.get(path, [])
-    expected = f"send a JSON object with {_words(fields)}" if fields else "see the page's calls"
-    if not errors:
-        return f"the request is not accepted; {expected}."
-    error = errors[0]
-    kind = str(error.get("type", ""))
-    # loc starts with where the value came from ("body", "query", "path"); the rest is the field.
-    field = ".".join(str(part) for part in tuple(error.get("loc", ()))[1:])
-    if kind == "json_invalid":
-        return f"the request body is not valid JSON; {expected}."
-    if kind == "extra_forbidden":
-        return f"{field} is not an accepted field; {expected}."
-    if kind == "missing":
-        if not field:
-            return f"the request body is missing; {expected}."
-        accepted = _ACCEPTED.get(field)
-        return f"{field} is missing; use {accepted}." if accepted else f"{field} is missing."
-    if not field and isinstance(error.get("input"), bytes):
-        return f"the request body is not JSON (Content-Type application/json); {expected}."
-    if field not in _ACCEPTED:
-        # The body is not an object at all (a list, a string), or an unexpected field.
-        what = f"{field} " if field else "the request body "
-        return f"{what}{_shown(error.get('input'))} is not accepted; {expected}."
-    return f"{field}: {_shown(error.get('input'))} is not accepted; use {_ACCEPTED[field]}."
 
 
 def _token_matches(given: str, token: str) -> bool:
@@ -142,9 +60,16 @@ def _token_matches(given: str, token: str) -> bool:
 
 
 def create_app(
-    run_dir: Path, token: str, task: str, store: PreferenceStore | None = None
+    run_dir: Path,
+    token: str,
+    task: str,
+    store: PreferenceStore | None = None,
+    second_opinions: float = 0.0,
 ) -> FastAPI:
     """The labeling app for the run in ``run_dir``, answering only calls that carry ``token``.
+
+    ``second_opinions``: the share of answered queries served once more, to a second person,
+    for their agreement (:mod:`gapref.second_opinions`); 0 serves each query to one person.
 
     ``store``: the run's store when this process already holds it (the trainer serving the
     page from a thread): one store per process, see :mod:`gapref.store`. Otherwise the store
@@ -244,8 +169,8 @@ def create_app(
         labeler: Annotated[str, QueryParam(max_length=MAX_LABELER_CHARS)] = "",
     ) -> dict[str, Any]:
         """This person's query (:mod:`gapref.web.leases`) and clip URLs, or ``query_id: None``."""
-        query = leases.next_for(store, labeler)
-        body = counts() | {"yours": labeler_summary(store, labeler)}
+        query, second = leases.next_for(store, labeler, second_opinions)
+        body = counts() | {"yours": labeler_summary(store, labeler), "second_opinion": second}
         if query is None:
             return {"query_id": None, "clip_a": None, "clip_b": None, "clips_ready": False} | body
         quoted = quote(token, safe="")
@@ -266,7 +191,7 @@ def create_app(
 
     @app.get("/clips/{query_id}/{side}")
     def clip(
-        query_id: Annotated[int, PathParam(ge=0, le=_SQLITE_MAX_INT)],
+        query_id: Annotated[int, PathParam(ge=0, le=SQLITE_MAX_INT)],
         side: Literal["a", "b"],
     ) -> FileResponse:
         """The query's first (``a``, left) or second (``b``, right) clip."""
@@ -291,11 +216,17 @@ def create_app(
             stored = store.answer(body.query_id, label)
         except KeyError:
             raise unknown_query(body.query_id) from None
-        if not stored:
+        if stored:
+            return {"stored": True, "query_id": body.query_id, "second_opinion": False}
+        if not shown_twice(body.query_id, second_opinions):
             raise HTTPException(
                 409, f"query {body.query_id} was already answered; the first answer is kept"
             )
-        return {"stored": True, "query_id": body.query_id}
+        try:
+            store.second.add(body.query_id, label)
+        except SecondOpinionRefused as err:
+            raise HTTPException(409, str(err)) from None
+        return {"stored": True, "query_id": body.query_id, "second_opinion": True}
 
     @app.post("/api/undo")
     def undo(body: UndoBody) -> dict[str, Any]:
@@ -304,6 +235,8 @@ def create_app(
         A machine's or a simulated person's label, or another person's answer, is refused
         with 409: the page may take back only what this person gave on it.
         """
+        if store.second.undo(body.query_id, body.labeler):  # their second opinion, if any
+            return {"reopened": True, "query_id": body.query_id}
         try:
             reopened = store.undo(body.query_id, sources=("human",), labeler=body.labeler)
         except KeyError:
@@ -331,6 +264,7 @@ def serve(
     token: str | None = None,
     task: str = "",
     allow_remote: bool = False,
+    second_opinions: float = 0.0,
 ) -> None:
     """Serve the labeling page for ``run_dir`` until Ctrl-C; prints the URL to open.
 
@@ -340,7 +274,7 @@ def serve(
     """
     check_host(host, port, allow_remote)
     token = token or secrets.token_urlsafe(16)
-    app = create_app(Path(run_dir), token, task)
+    app = create_app(Path(run_dir), token, task, second_opinions=second_opinions)
     print(f"Label at {page_url(host, port, token)}", flush=True)
     uvicorn.run(app, host=host, port=port, log_level="warning")
 
@@ -365,6 +299,7 @@ def run_in_thread(
     allow_remote: bool = False,
     start_timeout: float = 10.0,
     store: PreferenceStore | None = None,
+    second_opinions: float = 0.0,
 ) -> tuple[uvicorn.Server, threading.Thread]:
     """Serve the labeling page from a daemon thread; returns once it accepts connections.
 
@@ -378,7 +313,7 @@ def run_in_thread(
     """
     check_host(host, port, allow_remote)
     token = token or secrets.token_urlsafe(16)
-    app = create_app(Path(run_dir), token, task, store)
+    app = create_app(Path(run_dir), token, task, store, second_opinions)
     server = _ThreadServer(uvicorn.Config(app, host=host, port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, name="gapref-labeling-page", daemon=True)
     thread.start()

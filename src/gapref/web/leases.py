@@ -5,7 +5,9 @@ holds is leased to them for :data:`LEASE_SECONDS`; asking again renews the lease
 asks while the clips play and after each answer), so a query stays with the person looking at
 it and goes back to the pool when they close the page. Leases live in the page's process
 only: they order who sees what, they are not data (an answer is still taken from whoever
-gives it first, and the store keeps it).
+gives it first, and the store keeps it). With ``--second-opinions`` a share of the answered
+queries is served once more, to someone other than its first answerer, when no pending query
+is free (:mod:`gapref.second_opinions`).
 """
 
 from __future__ import annotations
@@ -32,21 +34,33 @@ class Leases:
         self._held: dict[int, tuple[str, float]] = {}  # query id -> (labeler, expiry)
         self._lock = threading.Lock()
 
-    def next_for(self, store: PreferenceStore, labeler: str) -> Query | None:
-        """The query ``labeler`` should see: the one they hold, else the oldest pending human
-        query nobody holds (now leased to them); None when every pending one is held."""
+    def next_for(
+        self, store: PreferenceStore, labeler: str, second_opinions: float = 0.0
+    ) -> tuple[Query | None, bool]:
+        """The query ``labeler`` should see, and whether they are its second person.
+
+        The one they hold, else the oldest pending human query nobody holds; when none is
+        free, the oldest of the ``second_opinions`` share
+        (:func:`gapref.second_opinions.shown_twice`) that someone else answered and nobody
+        holds. It is leased to them; (None, False) when nothing is
+        free. A query waiting for its first answer always goes first: the trainer may be
+        waiting for it, and nobody waits for a second opinion.
+        """
         now = self.clock()
         with self._lock:
             pending = store.pending(target="human")
-            open_ids = {q.id for q in pending}
+            second = [q for q, first in store.second.awaiting(second_opinions) if first != labeler]
+            open_ids = {q.id for q in pending} | {q.id for q in second}
             self._held = {
                 q: held for q, held in self._held.items() if q in open_ids and held[1] > now
             }
-            mine = [q for q in pending if self._held.get(q.id, ("", 0.0))[0] == labeler]
-            free = [q for q in pending if q.id not in self._held]
+            candidates = [(q, False) for q in pending] + [(q, True) for q in second]
+            mine = [c for c in candidates if self._held.get(c[0].id, ("", 0.0))[0] == labeler]
+            free = [c for c in candidates if c[0].id not in self._held]
             chosen = mine[0] if mine else free[0] if free else None
-            if chosen is not None:
-                self._held[chosen.id] = (labeler, now + self.seconds)
+            if chosen is None:
+                return None, False
+            self._held[chosen[0].id] = (labeler, now + self.seconds)
             return chosen
 
     def holder(self, query_id: int) -> str | None:
@@ -57,12 +71,16 @@ class Leases:
 
 
 def labeler_summary(store: PreferenceStore, labeler: str) -> dict[str, float | int | None]:
-    """What the page shows a person of their own work: answers kept and the median seconds
-    an answer took them (None before the first)."""
+    """What the page shows a person of their own work: answers kept (second opinions
+    included) and the median seconds an answer took them (None before the first)."""
     seconds = [
         float(row["seconds"])  # type: ignore[arg-type]
         for row in store.label_history()
         if row["source"] == "human" and row["labeler"] == labeler and row["active"]
+    ] + [
+        float(row["seconds"])  # type: ignore[arg-type]
+        for row in store.second.history()
+        if row["labeler"] == labeler and row["active"]
     ]
     median = statistics.median(seconds) if seconds else None
     return {"answers": len(seconds), "median_seconds": median}

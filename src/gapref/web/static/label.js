@@ -178,6 +178,7 @@
   function showWaiting(text) {
     if (current !== null) clearClips();
     $("clips").hidden = true;
+    $("second-look").hidden = true;
     $("waiting").hidden = false;
     $("waiting").textContent = text;
     updateButtons();
@@ -188,6 +189,7 @@
     current = data;
     $("waiting").hidden = true;
     $("clips").hidden = false;
+    $("second-look").hidden = !data.second_opinion;
     videos[0].src = data.clip_a;
     videos[1].src = data.clip_b;
     updateButtons();
