@@ -1,14 +1,15 @@
 """Clip rendering: seconds until both clips of a query are ready, by renderer setting.
 
-Renders the two 50-step Hopper-v5 segments of one query to 320x240 H.264 MP4s (render plus
-encoding, what the labeling page waits for), same command, with: MuJoCo's default shadow map
-(the model's ``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map
-(256); the reduced map without multisampling; and what the labeling page renders, the reduced
-map without multisampling at a display rate (every 5th of Hopper's 125 steps a second,
-played at 25 fps). The target is ≤ 1 s per pair. The last lines are ``speedup=<default /
-reduced>`` and ``seconds_per_pair=<the labeling page's setting>``.
+Renders the two Hopper-v5 segments of one query, by default of the labeling page's length
+(~1.5 s, 188 steps), to 320x240 H.264 MP4s (render plus encoding, what the labeling page
+waits for), same command, with: MuJoCo's default shadow map (the model's
+``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map (256); the
+reduced map without multisampling; that at a display rate (every 5th of Hopper's 125 steps a
+second, played at 25 fps); and what the labeling page renders, that without shadows. The
+target is ≤ 1 s per pair. The last lines are ``speedup=<default / reduced>`` and
+``seconds_per_pair=<the labeling page's setting>``.
 
-    python benchmarks/clip_render.py [--steps 50] [--repeats 3]
+    python benchmarks/clip_render.py [--steps 188] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.envs import make_env, sim_state
+from gapref.feedback.config import FeedbackConfig, segment_length_of
 from gapref.render import ClipRenderer
 from gapref.types import Segment
 
@@ -60,11 +62,12 @@ def time_pair(
     pair: tuple[Segment, Segment],
     repeats: int,
     max_fps: float | None = None,
+    shadows: bool = True,
 ) -> dict[str, float]:
     """Median seconds to render and encode both clips of ``pair``, and the two parts."""
     started = time.perf_counter()
     renderer = ClipRenderer(
-        ENV, shadow_size=shadow_size, multisamples=multisamples, max_fps=max_fps
+        ENV, shadow_size=shadow_size, multisamples=multisamples, max_fps=max_fps, shadows=shadows
     )
     setup = time.perf_counter() - started
     render_s, encode_s = [], []
@@ -90,18 +93,24 @@ def time_pair(
         "render_seconds_per_pair": statistics.median(render_s),
         "encode_seconds_per_pair": statistics.median(encode_s),
         "setup_seconds": setup,
+        "shadows": shadows,
+        "max_fps": max_fps if max_fps is not None else -1,
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=50, help="steps per segment")
+    parser.add_argument(
+        "--steps", type=int, default=None, help="steps per segment (default: the web default)"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="timed pairs per setting")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-
-    pair = (rollout_segment(args.steps, args.seed), rollout_segment(args.steps, args.seed + 1))
     probe = make_env(ENV)
+    if args.steps is None:
+        dt = probe.unwrapped.dt  # type: ignore[attr-defined]
+        args.steps = segment_length_of(FeedbackConfig(teacher="web"), dt)
+    pair = (rollout_segment(args.steps, args.seed), rollout_segment(args.steps, args.seed + 1))
     default_shadow = int(probe.unwrapped.model.vis.quality.shadowsize)  # type: ignore[attr-defined]
     probe.close()
 
@@ -109,13 +118,15 @@ def main() -> None:
         "default": time_pair(default_shadow, None, pair, args.repeats),
         "reduced": time_pair(256, None, pair, args.repeats),
         "reduced_no_msaa": time_pair(256, 0, pair, args.repeats),
-        # What the labeling page renders (teachers/web.py): ClipRenderer's default rate.
-        "labeling_page": time_pair(256, 0, pair, args.repeats, max_fps=30.0),
+        "display_rate": time_pair(256, 0, pair, args.repeats, max_fps=30.0),
+        # What the labeling page renders (teachers/web.py): ClipRenderer's defaults.
+        "labeling_page": time_pair(256, 0, pair, args.repeats, max_fps=30.0, shadows=False),
     }
     speedup = results["default"]["seconds_per_pair"] / results["reduced"]["seconds_per_pair"]
     for name, r in results.items():
         print(
-            f"{name:16s} shadow={r['shadow_size']:5d} msaa={r['multisamples']:2d}  "
+            f"{name:16s} shadow={r['shadow_size']:5d} msaa={r['multisamples']:2d} "
+            f"fps<={r['max_fps']:g} shadows={r['shadows']!s:5s}  "
             f"{r['seconds_per_pair']:.3f} s/pair  (render {r['render_seconds_per_pair']:.3f}, "
             f"encode {r['encode_seconds_per_pair']:.3f}; renderer setup {r['setup_seconds']:.2f} s)"
         )

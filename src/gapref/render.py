@@ -77,6 +77,9 @@ class ClipRenderer:
             cost of jagged edges.
         max_fps: the most frames a second a clip shows: every ``stride``-th step is drawn,
             the least stride that keeps to this rate (``None``: every step).
+        shadows: cast the lights' shadows. Off, a software-rendered frame takes 0.4x the
+            time (benchmarks/clip_render.py) and the robot stays as easy to follow; the
+            floor's reflection, which is cheap, stays.
     """
 
     def __init__(
@@ -87,6 +90,7 @@ class ClipRenderer:
         shadow_size: int = 256,
         multisamples: int | None = None,
         max_fps: float | None = 30.0,
+        shadows: bool = False,
     ) -> None:
         if width <= 0 or height <= 0 or width % 2 or height % 2:
             raise ValueError(
@@ -121,6 +125,8 @@ class ClipRenderer:
                 "run with MUJOCO_GL=egl set, or import gapref.render before anything "
                 f"imports mujoco (MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r} now)"
             ) from error
+        # Scene flags persist across update_scene calls: set once.
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
 
         cam_config = unwrapped.mujoco_renderer.default_cam_config or {}  # type: ignore[attr-defined]
         self.camera = mujoco.MjvCamera()

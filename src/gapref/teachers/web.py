@@ -77,7 +77,9 @@ class WebTeacher:
         """The registry's factory: needs the context's env and run folder."""
         if ctx.run_dir is None or not ctx.env_id:
             raise ValueError("the web teacher needs the run's folder and env to render clips")
-        return cls(ctx.env_id, ctx.run_dir, ctx.store, ctx.console, should_stop=ctx.should_stop)
+        teacher = cls(ctx.env_id, ctx.run_dir, ctx.store, ctx.console, should_stop=ctx.should_stop)
+        teacher.start_renderer()  # warm (MuJoCo and OpenGL set up) by the first round
+        return teacher
 
     def answer(
         self, query_ids: Sequence[int], pairs: Sequence[tuple[Segment, Segment]]
@@ -100,6 +102,14 @@ class WebTeacher:
         The renderer runs on a core of its own where there are two or more, so software
         OpenGL does not take the learner's.
         """
+        self.start_renderer()
+        for query_id, (first, second) in zip(query_ids, pairs, strict=True):
+            if not self.run_dir.clip(query_id, "b").exists():
+                self._jobs.put((query_id, first, second))
+
+    def start_renderer(self) -> None:
+        """Start the renderer process now (if it is not running), so that it has set up
+        MuJoCo and OpenGL before the first query: the first pair of a round plays sooner."""
         self.run_dir.clips.mkdir(parents=True, exist_ok=True)
         if self._worker is None:
             self._worker = self._context.Process(
@@ -109,9 +119,6 @@ class WebTeacher:
                 name="gapref-clips",
             )
             self._worker.start()
-        for query_id, (first, second) in zip(query_ids, pairs, strict=True):
-            if not self.run_dir.clip(query_id, "b").exists():
-                self._jobs.put((query_id, first, second))
 
     def close(self) -> None:
         """Stop the renderer after the clips already queued (also done at the trainer's exit)."""

@@ -5,7 +5,10 @@
 (() => {
   const TOKEN = new URLSearchParams(window.location.search).get("token") || "";
   const NAME_KEY = "gapref.labeler";
-  const POLL_MS = 2000; // how often to ask again while nothing is pending
+  // How often to ask again while nothing is pending or its clips are rendering: often
+  // enough that a pair plays within a quarter second of its clips existing (a local call).
+  const POLL_MS = 250;
+  const RETRY_MS = 2000; // how often to try again after a failed call or a clip that failed
   const STATUS_MS = 5000; // how often to refresh the progress line while a query is shown
   const MAX_SECONDS = 3600; // the API's limit; a page left open longer is not labeling time
   const KEY_CHOICES = {
@@ -165,7 +168,7 @@
       showMessage(`clip ${side} of query ${current.query_id} could not be loaded; retrying.`);
       clearClips();
       updateButtons();
-      pollTimer = window.setTimeout(loadNext, POLL_MS);
+      pollTimer = window.setTimeout(loadNext, RETRY_MS);
     });
   });
 
@@ -203,7 +206,7 @@
     } catch (err) {
       loadFailed = true;
       showMessage(err.message);
-      pollTimer = window.setTimeout(loadNext, POLL_MS);
+      pollTimer = window.setTimeout(loadNext, RETRY_MS);
       return;
     }
     if (loadFailed) showMessage("");
