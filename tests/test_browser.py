@@ -134,7 +134,9 @@ def wait_until_pending(run: Path, query_id: int, timeout: float = 10.0) -> bool:
 
 def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
     """Two browser contexts, two names, two pending queries: each person is served their
-    own (never both the same), and each labels from the keyboard alone (name, Enter, ←)."""
+    own (never both the same), and each labels from the keyboard alone (name, Enter, ←).
+    Asked for second opinions on every query, each is then shown the other's pair, marked
+    as a second look, and that answer is kept apart from the labels."""
     from playwright.sync_api import sync_playwright
 
     from gapref.web.app import run_in_thread, stop
@@ -150,7 +152,13 @@ def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
         fake_clip(run / "clips" / f"{query_id}_a.mp4", 40)
         fake_clip(run / "clips" / f"{query_id}_b.mp4", 160)
     port, token = free_port(), "t0ken-for-two-people"
-    server, thread = run_in_thread(run, "127.0.0.1", port, token, "hop forward fast")
+    server, thread = run_in_thread(
+        run, "127.0.0.1", port, token, "hop forward fast", second_opinions=1.0
+    )
+    playing = (
+        "() => { const v = document.getElementById('video-a');"
+        " return v && !v.paused && v.currentTime > 0; }"
+    )
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
@@ -178,6 +186,19 @@ def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
                     time.sleep(0.05)
             assert sorted(label.labeler for label in labels.values()) == ["Ada", "Bob"]
             assert all(label.p == 1.0 for label in labels.values())
+            for page in pages:  # now each is shown the other's pair, as a second look
+                page.wait_for_selector("#second-look:not([hidden])", timeout=10_000)
+                page.wait_for_function(playing, timeout=20_000)
+                page.keyboard.press("ArrowRight")
+            deadline = time.monotonic() + 10.0
+            with PreferenceStore(run / "prefs.sqlite") as store:
+                while time.monotonic() < deadline and len(store.second.history()) < 2:
+                    time.sleep(0.05)
+                second = store.second.history()
+                assert store.active_labels(queries) == labels  # the labels are untouched
+            firsts = {q: label.labeler for q, label in labels.items()}
+            assert len(second) == 2 and all(row["p"] == 0.0 for row in second)
+            assert all(row["labeler"] != firsts[row["query_id"]] for row in second)
             browser.close()
     finally:
         stop(server, thread)
