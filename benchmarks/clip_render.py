@@ -32,6 +32,18 @@ from gapref.types import Segment
 ENV = "Hopper-v5"
 
 
+#: Each setting's anti-aliasing (None: the model's 4x), frame-rate cap (None: every step) and
+#: shadows; the shadow map is the model's own (4096) for "default", 256 for the rest.
+SETTINGS: dict[str, tuple[int | None, float | None, bool]] = {
+    "default": (None, None, True),
+    "reduced": (None, None, True),
+    "reduced_no_msaa": (0, None, True),
+    "display_rate": (0, 30.0, True),
+    # What the labeling page renders (teachers/web.py): ClipRenderer's defaults.
+    "labeling_page": (0, 30.0, False),
+}
+
+
 def rollout_segment(steps: int, seed: int) -> Segment:
     """``steps`` states under random actions. A fall starts a new episode inside the segment,
     which a real segment never does but which costs the renderer the same."""
@@ -105,7 +117,18 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3, help="timed pairs per setting")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--settings",
+        default=",".join(SETTINGS),
+        help=f"comma-separated settings to time (default: all of {', '.join(SETTINGS)})",
+    )
     args = parser.parse_args()
+    chosen = [name.strip() for name in args.settings.split(",") if name.strip()]
+    unknown = sorted(set(chosen) - set(SETTINGS))
+    if unknown or not chosen:
+        parser.error(
+            f"--settings {args.settings!r} is not accepted; use some of {', '.join(SETTINGS)}"
+        )
     probe = make_env(ENV)
     if args.steps is None:
         dt = probe.unwrapped.dt  # type: ignore[attr-defined]
@@ -114,15 +137,19 @@ def main() -> None:
     default_shadow = int(probe.unwrapped.model.vis.quality.shadowsize)  # type: ignore[attr-defined]
     probe.close()
 
+    shadow = {"default": default_shadow}
     results = {
-        "default": time_pair(default_shadow, None, pair, args.repeats),
-        "reduced": time_pair(256, None, pair, args.repeats),
-        "reduced_no_msaa": time_pair(256, 0, pair, args.repeats),
-        "display_rate": time_pair(256, 0, pair, args.repeats, max_fps=30.0),
-        # What the labeling page renders (teachers/web.py): ClipRenderer's defaults.
-        "labeling_page": time_pair(256, 0, pair, args.repeats, max_fps=30.0, shadows=False),
+        name: time_pair(
+            shadow.get(name, 256), multisamples, pair, args.repeats, max_fps=fps, shadows=shadows
+        )
+        for name, (multisamples, fps, shadows) in SETTINGS.items()
+        if name in chosen
     }
-    speedup = results["default"]["seconds_per_pair"] / results["reduced"]["seconds_per_pair"]
+    speedup = (
+        results["default"]["seconds_per_pair"] / results["reduced"]["seconds_per_pair"]
+        if {"default", "reduced"} <= set(results)
+        else float("nan")
+    )
     for name, r in results.items():
         print(
             f"{name:16s} shadow={r['shadow_size']:5d} msaa={r['multisamples']:2d} "
@@ -130,13 +157,15 @@ def main() -> None:
             f"{r['seconds_per_pair']:.3f} s/pair  (render {r['render_seconds_per_pair']:.3f}, "
             f"encode {r['encode_seconds_per_pair']:.3f}; renderer setup {r['setup_seconds']:.2f} s)"
         )
+    name = "clip_render" if set(chosen) == set(SETTINGS) else "clip_render_" + "+".join(chosen)
     path = save(
-        "clip_render",
+        name,
         {"args": vars(args), "env": ENV, "results": results, "speedup": speedup},
     )
     print(json.dumps({"saved": str(path)}))
     print(f"speedup={speedup:.2f}")
-    print(f"seconds_per_pair={results['labeling_page']['seconds_per_pair']:.3f}")
+    last = results["labeling_page"] if "labeling_page" in results else list(results.values())[-1]
+    print(f"seconds_per_pair={last['seconds_per_pair']:.3f}")
 
 
 if __name__ == "__main__":
