@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from gapref.cli import main
+from gapref.export import EXPORT_COLUMNS
 from gapref.store import PreferenceStore
-from gapref.types import HISTORY_COLUMNS, Label, Segment
+from gapref.types import Label, Segment
 
 
 def make_run(tmp_path: Path, queries: int) -> tuple[Path, list[int]]:
@@ -48,7 +49,8 @@ def test_jsonl_and_csv_hold_every_label_with_its_history(
     assert main(["export", str(run), str(tmp_path / "labels.jsonl")]) == 0
     assert "wrote 4 labels (3 active" in capsys.readouterr().out
     rows = [json.loads(x) for x in (tmp_path / "labels.jsonl").read_text().splitlines()]
-    assert [tuple(r) for r in rows] == [HISTORY_COLUMNS] * 4
+    assert [tuple(r) for r in rows] == [EXPORT_COLUMNS] * 4
+    assert not any(r["second_opinion"] for r in rows)
     assert [(r["query_id"], r["p"], r["source"], r["labeler"], r["active"]) for r in rows] == [
         (q1, 1.0, "human", "ann", False),
         (q2, None, "human", "bob", True),
@@ -145,3 +147,25 @@ def test_a_foreign_database_is_refused_unchanged(
     assert "not a gapref preference store" in err and "Traceback" not in err
     assert (run / "prefs.sqlite").read_bytes() == before
     assert not (tmp_path / "out.csv").exists()
+
+
+def test_second_opinions_are_exported_beside_the_labels(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run, (q1, q2) = make_run(tmp_path, 2)
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        store.answer(q1, Label(p=1.0, source="human", seconds=3.0, labeler="ann"))
+        store.second.add(q1, Label(p=0.0, source="human", seconds=4.0, labeler="bob"))
+        store.answer(q2, Label(p=0.5, source="human", seconds=2.0, labeler="bob"))
+    assert main(["export", str(run), str(tmp_path / "labels.csv")]) == 0
+    assert "wrote 2 labels (2 active, the rest undone) and 1 second opinions" in (
+        capsys.readouterr().out
+    )
+    with (tmp_path / "labels.csv").open(newline="") as file:
+        table = list(csv.DictReader(file))
+    assert [(r["query_id"], r["p"], r["labeler"], r["second_opinion"]) for r in table] == [
+        (str(q1), "1.0", "ann", "False"),
+        (str(q1), "0.0", "bob", "True"),
+        (str(q2), "0.5", "bob", "False"),
+    ]
+    assert table[1]["label_id"] == "" and table[1]["seconds"] == "4.0"

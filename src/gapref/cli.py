@@ -155,8 +155,9 @@ def export(cfg: ExportConfig) -> int:
         return _fail(str(err))
     except OSError as err:
         return _fail(f"cannot write {err.filename or cfg.out} ({err.strerror or err}).")
+    second = f" and {summary.second_opinions} second opinions" if summary.second_opinions else ""
     print(
-        f"wrote {summary.labels} labels ({summary.active} active, the rest undone) of "
+        f"wrote {summary.labels} labels ({summary.active} active, the rest undone){second} of "
         f"{cfg.run} to {summary.path} ({fmt})"
     )
     return 0

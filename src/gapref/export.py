@@ -1,8 +1,10 @@
 """``gapref export RUN OUT``: a run's labels as JSON Lines or CSV, safe while the run trains.
 
-The store is opened read-only and read in one statement (:meth:`PreferenceStore.label_history`),
-so the copy is one consistent snapshot and the trainer, the page and their WAL are untouched.
-OUT is written to a temporary file beside it and renamed over: a reader never sees half a file.
+Every label, undone ones too, and every second opinion (a second person's answer to a query,
+``--second-opinions``; column ``second_opinion`` true, never trained on). The store is
+opened read-only and read in one statement (``store.second.with_labels()``), so the copy is
+one consistent snapshot and the trainer, the page and their WAL are untouched. OUT is written
+to a temporary file beside it and renamed over: a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -19,16 +21,20 @@ from gapref.store import PreferenceStore
 from gapref.types import HISTORY_COLUMNS
 
 FORMATS = ("jsonl", "csv")
+#: The columns of an export: a label's history columns, and whether it is a second opinion.
+EXPORT_COLUMNS = (*HISTORY_COLUMNS, "second_opinion")
 _SUFFIXES = {".jsonl": "jsonl", ".csv": "csv"}
 
 
 @dataclass(frozen=True)
 class ExportSummary:
-    """What an export wrote: ``labels`` rows, ``active`` of them not undone, to ``path``."""
+    """What an export wrote to ``path``: ``labels`` label rows, ``active`` of them not
+    undone, and ``second_opinions`` rows."""
 
     path: Path
     labels: int
     active: int
+    second_opinions: int = 0
 
 
 def export_format(out: Path, fmt: str) -> str:
@@ -79,12 +85,12 @@ def export_labels(run: Path, out: Path, fmt: str) -> ExportSummary:
         OSError: if ``out`` cannot be written (nothing is left behind).
     """
     with PreferenceStore(RunDir(run).prefs, readonly=True) as store:
-        rows = store.label_history()
+        rows = store.second.with_labels()
     tmp = out.with_name(f".{out.name}.tmp")
     try:
         with tmp.open("w", encoding="utf-8", newline="") as file:
             if fmt == "csv":
-                writer = csv.DictWriter(file, fieldnames=HISTORY_COLUMNS)
+                writer = csv.DictWriter(file, fieldnames=EXPORT_COLUMNS)
                 writer.writeheader()
                 writer.writerows(rows)  # None (an "incomparable" answer's p) is an empty cell
             else:
@@ -95,4 +101,7 @@ def export_labels(run: Path, out: Path, fmt: str) -> ExportSummary:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return ExportSummary(out, len(rows), sum(bool(row["active"]) for row in rows))
+    labels = [row for row in rows if not row["second_opinion"]]
+    return ExportSummary(
+        out, len(labels), sum(bool(row["active"]) for row in labels), len(rows) - len(labels)
+    )

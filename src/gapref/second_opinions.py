@@ -19,7 +19,7 @@ import threading
 import time
 
 from gapref.sqlite_file import StoreFile
-from gapref.types import Label, Query, check_label
+from gapref.types import Label, Query, check_label, history_entry
 
 _GOLDEN = 2654435761  # Knuth's multiplicative hash: consecutive ids spread evenly over [0, 1)
 
@@ -127,6 +127,28 @@ class SecondOpinions:
             )
         keys = ("query_id", "p", "seconds", "labeler", "active", "first_p", "first_labeler")
         return [dict(zip(keys, row, strict=True)) | {"active": bool(row[4])} for row in rows]
+
+    def with_labels(self) -> list[dict[str, object]]:
+        """Every label row (:meth:`PreferenceStore.label_history`'s keys) and every second
+        opinion (``label_id`` None, source ``human``), oldest first, each with
+        ``second_opinion`` true or false; read in one statement, so one consistent snapshot."""
+        labels = (
+            "SELECT l.id, l.query_id, q.round, q.target, q.seg1, q.seg2, l.p, l.source,"
+            " l.seconds, l.labeler, l.active, l.created, 0 FROM labels l"
+            " JOIN queries q ON q.id = l.query_id"
+        )
+        seconds = (
+            "SELECT NULL, s.query_id, q.round, q.target, q.seg1, q.seg2, s.p, 'human',"
+            " s.seconds, s.labeler, s.active, s.created, 1 FROM second_opinions s"
+            " JOIN queries q ON q.id = s.query_id"
+        )
+        with self._lock:
+            if self._present():
+                sql = f"{labels} UNION ALL {seconds} ORDER BY 12, 13, 1"
+            else:
+                sql = f"{labels} ORDER BY l.id"
+            rows = self._file.conn.execute(sql).fetchall()
+        return [history_entry(row[:12]) | {"second_opinion": bool(row[12])} for row in rows]
 
     def seconds(self) -> float:
         """Seconds people spent on second opinions, undone ones included."""
