@@ -18,6 +18,7 @@ import numpy as np
 
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import label_counts, markdown_table
+from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
 from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
@@ -81,8 +82,9 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         ``final_return`` (mean of the last ``window`` evaluations' ``eval/return_mean``; None
         without any), ``best_return`` (None likewise), ``evaluations`` (how many),
         ``steps_reached``, ``human_labels`` (human + simulated_human, from the last feedback
-        row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600)
-        and ``done`` (the run logged its final ``done`` row).
+        row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
+        ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`) and ``done``
+        (the run logged its final ``done`` row).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`gapref.rundir.read_metrics`.
@@ -93,14 +95,17 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     _, returns = series(rows, EVAL_MEAN)
     _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
+    human = sum(counts[source] for source in HUMAN_SOURCES)
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
         "best_return": float(returns.max()) if len(returns) else None,
         "evaluations": len(returns),
         "steps_reached": max((int(row["step"]) for row in rows), default=0),
-        "human_labels": sum(counts[source] for source in HUMAN_SOURCES),
+        "human_labels": human,
         "discriminator_labels": counts["discriminator"],
         "human_hours": float(human_seconds[-1]) / 3600 if len(human_seconds) else 0.0,
+        "time_saved": time_saved(human, counts["discriminator"]),
+        "gan_test": gan_test_after_trust(rows),
         "done": any(row.get(DONE) is True for row in rows),
     }
 
@@ -260,7 +265,8 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         ]
         for key, row in PAPER_TABLE1.items()
     ]
-    return lines + [*markdown_table(["method", *PAPER_ENVS], paper), ""]
+    targets = targets_lines(summary)
+    return lines + [*markdown_table(["method", *PAPER_ENVS], paper), "", *targets]
 
 
 def _json_safe(value: Any) -> Any:

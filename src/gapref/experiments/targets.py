@@ -1,0 +1,100 @@
+"""What a grid says about the preference methods' aims (issue G), beside Table 1.
+
+For each env: every method's final return as a share of real-reward's (when the grid has
+real-reward); for the GAN-assisted methods, the share of labels the discriminator gave (the
+person's time saved against labeling every query, at the same seconds a label), the lowest
+GAN-test after trust, and the rounds where it fell below :data:`GAN_TEST_FLOOR` with no
+fine-tune in that round or the :data:`FINETUNE_WITHIN` after it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from gapref.experiments.report import markdown_table
+from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY
+
+GAN_TEST_FLOOR = 0.7
+"""The GAN-test (the discriminator's accuracy against the true return) it should stay above."""
+FINETUNE_WITHIN = 3
+"""Rounds after a drop below the floor within which a fine-tune should follow."""
+_TRUSTED = "gan/trusted"
+
+
+def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The GAN-test of a run's rounds from the first trusted one on: ``min`` (None before
+    trust), ``rounds`` after trust, and ``misses``: rounds below the floor with no fine-tune
+    in that round or the next :data:`FINETUNE_WITHIN` (a drop in the last rounds of a run is
+    counted only if the run had those rounds to fine-tune in)."""
+    rounds = [row for row in rows if row.get(GAN_ORACLE_ACCURACY) is not None]
+    first = next((i for i, row in enumerate(rounds) if row.get(_TRUSTED)), None)
+    if first is None:
+        return {"min": None, "rounds": 0, "misses": 0}
+    after = rounds[first:]
+    misses = 0
+    for i, row in enumerate(after):
+        if float(row[GAN_ORACLE_ACCURACY]) >= GAN_TEST_FLOOR:
+            continue
+        window = after[i : i + FINETUNE_WITHIN + 1]
+        if len(window) == FINETUNE_WITHIN + 1 and not any(r.get(GAN_FINETUNE) for r in window):
+            misses += 1
+    return {
+        "min": min(float(row[GAN_ORACLE_ACCURACY]) for row in after),
+        "rounds": len(after),
+        "misses": misses,
+    }
+
+
+def time_saved(human_labels: float, discriminator_labels: float) -> float | None:
+    """The share of the labels the discriminator gave: the person's time saved against
+    answering every query themselves; None for a run without discriminator labels."""
+    total = human_labels + discriminator_labels
+    return discriminator_labels / total if discriminator_labels and total else None
+
+
+def _percent(value: float | None) -> str:
+    return "—" if value is None else f"{value:.1%}"
+
+
+def targets_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The "Against the reference" section of ``table.md``; [] when it would be empty."""
+    lines: list[str] = []
+    for env in summary["envs"]:
+        cells = summary["cells"][env]
+        reference = (cells.get("real-reward") or {}).get("final_return_mean")
+        rows = []
+        for method, cell in cells.items():
+            runs = list(cell["runs"].values())
+            mean = cell["final_return_mean"]
+            share = mean / reference if reference and mean is not None else None
+            saved = [r["time_saved"] for r in runs if r["time_saved"] is not None]
+            tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
+            rows.append(
+                [
+                    method,
+                    _percent(share),
+                    _percent(sum(saved) / len(saved)) if saved else "—",
+                    ", ".join(f"{t['min']:.2f}" for t in tests) or "—",
+                    str(sum(t["misses"] for t in tests)) if tests else "—",
+                ]
+            )
+        if reference is None and not any(row[2] != "—" for row in rows):
+            continue
+        header = [
+            "method",
+            "return / real-reward's",
+            "person's time saved",
+            "lowest GAN-test after trust, per seed",
+            f"drops below {GAN_TEST_FLOOR} without a fine-tune within {FINETUNE_WITHIN} rounds",
+        ]
+        lines += [f"### {env}", "", *markdown_table(header, rows), ""]
+    if not lines:
+        return []
+    intro = (
+        "The final return's mean as a share of real-reward's on the same env; the share of "
+        "labels the discriminator gave (the person's time saved against answering every query, "
+        "at the same seconds a label), the mean over seeds; the GAN-test (the discriminator's "
+        "accuracy against the true return on fresh pairs) from the first trusted round on."
+    )
+    return ["## Against the reference (issue G)", "", intro, "", *lines]

@@ -1,0 +1,65 @@
+"""G's aims read off a grid's runs: the GAN-test after trust, and the person's time saved."""
+
+from __future__ import annotations
+
+from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
+
+
+def rounds(*entries: tuple[float, bool, bool]) -> list[dict]:
+    """Metrics rows of feedback rounds, (GAN-test, trusted, fine-tune) each, between rows
+    of other metrics that the reading must skip."""
+    rows: list[dict] = [{"step": 0, "rollout/steps_per_second": 50.0}]
+    for i, (accuracy, trusted, finetune) in enumerate(entries, start=1):
+        rows.append(
+            {
+                "step": 1000 * i,
+                "gan/oracle_accuracy": accuracy,
+                "gan/trusted": trusted,
+                "gan/finetune": finetune,
+            }
+        )
+        rows.append({"step": 1000 * i, "eval/return_mean": 100.0})
+    return rows
+
+
+def test_a_drop_after_trust_counts_only_without_a_fine_tune_within_three_rounds() -> None:
+    before_trust = (0.4, False, False)  # low before trust: not the router's to answer for
+    fine = (0.8, True, False)
+    # A drop at round 3 with a fine-tune two rounds later: caught.
+    caught = rounds(before_trust, fine, (0.5, True, False), fine, (0.75, True, True), fine)
+    assert gan_test_after_trust(caught) == {"min": 0.5, "rounds": 5, "misses": 0}
+    # The same drop with no fine-tune in it or the three rounds after: one miss.
+    missed = rounds(before_trust, fine, (0.5, True, False), fine, fine, fine, fine)
+    assert gan_test_after_trust(missed)["misses"] == 1
+    # A drop in the run's last round had no rounds left to fine-tune in: not a miss.
+    late = rounds(fine, fine, (0.6, True, False))
+    assert gan_test_after_trust(late) == {"min": 0.6, "rounds": 3, "misses": 0}
+    # Never trusted: nothing to judge.
+    assert gan_test_after_trust(rounds(before_trust, before_trust))["min"] is None
+
+
+def test_time_saved_is_the_discriminators_share_of_the_labels() -> None:
+    assert time_saved(100, 900) == 0.9
+    assert time_saved(700, 0) is None and time_saved(0, 0) is None
+
+
+def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
+    def run(saved: float | None, low: float | None, misses: int) -> dict:
+        return {"time_saved": saved, "gan_test": {"min": low, "rounds": 3, "misses": misses}}
+
+    def cell(mean: float, *runs: dict) -> dict:
+        return {"final_return_mean": mean, "runs": {f"s{i}": r for i, r in enumerate(runs)}}
+
+    summary = {
+        "envs": ["Hopper-v5"],
+        "cells": {
+            "Hopper-v5": {
+                "real-reward": cell(2000.0, run(None, None, 0)),
+                "gan-50": cell(1500.0, run(0.9, 0.72, 0), run(0.8, 0.65, 1)),
+            }
+        },
+    }
+    text = "\n".join(targets_lines(summary))
+    assert "| real-reward | 100.0% | — | — | — |" in text
+    assert "| gan-50 | 75.0% | 85.0% | 0.72, 0.65 | 1 |" in text
+    assert targets_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {}}}) == []
