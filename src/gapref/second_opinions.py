@@ -150,6 +150,21 @@ class SecondOpinions:
             rows = self._file.conn.execute(sql).fetchall()
         return [history_entry(row[:12]) | {"second_opinion": bool(row[12])} for row in rows]
 
+    def person_seconds(self, labeler: str) -> list[float]:
+        """The seconds each active answer of ``labeler`` on the page took, their labels and
+        their second opinions alike (what the page shows them of their own pace)."""
+        with self._lock:
+            rows = self._file.conn.execute(
+                "SELECT seconds FROM labels WHERE source = 'human' AND labeler = ? AND active = 1",
+                (labeler,),
+            ).fetchall()
+            if self._present():
+                rows += self._file.conn.execute(
+                    "SELECT seconds FROM second_opinions WHERE labeler = ? AND active = 1",
+                    (labeler,),
+                ).fetchall()
+        return [float(row[0]) for row in rows]
+
     def seconds(self) -> float:
         """Seconds people spent on second opinions, undone ones included."""
         with self._lock:

@@ -73,14 +73,6 @@ class Leases:
 def labeler_summary(store: PreferenceStore, labeler: str) -> dict[str, float | int | None]:
     """What the page shows a person of their own work: answers kept (second opinions
     included) and the median seconds an answer took them (None before the first)."""
-    seconds = [
-        float(row["seconds"])  # type: ignore[arg-type]
-        for row in store.label_history()
-        if row["source"] == "human" and row["labeler"] == labeler and row["active"]
-    ] + [
-        float(row["seconds"])  # type: ignore[arg-type]
-        for row in store.second.history()
-        if row["labeler"] == labeler and row["active"]
-    ]
+    seconds = store.second.person_seconds(labeler)
     median = statistics.median(seconds) if seconds else None
     return {"answers": len(seconds), "median_seconds": median}
