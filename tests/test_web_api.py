@@ -477,3 +477,16 @@ def test_without_second_opinions_an_answered_query_is_not_served_again(run_dir: 
         refused = client.post("/api/answer", json=body, headers=AUTH)
         assert refused.status_code == 409 and "already answered" in refused.text
         assert store_of(app).second.history() == []
+
+
+def test_an_undone_answer_is_the_next_query_its_person_sees(client: TestClient) -> None:
+    def next_for(name: str) -> int | None:
+        return client.get("/api/next", params={"labeler": name}, headers=AUTH).json()["query_id"]
+
+    assert next_for("Ada") == 1
+    assert answer(client, 1, "left", labeler="Ada").status_code == 200
+    assert next_for("Ada") == 2  # now on screen, and held by her
+    undo = client.post("/api/undo", json={"query_id": 1, "labeler": "Ada"}, headers=AUTH)
+    assert undo.status_code == 200
+    assert next_for("Ada") == 1  # the reopened one, not the one she held
+    assert next_for("Bob") == 2  # which is free for someone else again

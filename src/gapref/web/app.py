@@ -236,6 +236,7 @@ def create_app(
         with 409: the page may take back only what this person gave on it.
         """
         if store.second.undo(body.query_id, body.labeler):  # their second opinion, if any
+            leases.give(body.query_id, body.labeler)
             return {"reopened": True, "query_id": body.query_id}
         try:
             reopened = store.undo(body.query_id, sources=("human",), labeler=body.labeler)
@@ -245,6 +246,7 @@ def create_app(
             raise HTTPException(409, str(err)) from None
         if not reopened:
             raise HTTPException(409, f"query {body.query_id} has no answer to undo.")
+        leases.give(body.query_id, body.labeler)  # their page shows it next
         return {"reopened": True, "query_id": body.query_id}
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -63,6 +63,13 @@ class Leases:
             self._held[chosen[0].id] = (labeler, now + self.seconds)
             return chosen
 
+    def give(self, query_id: int, labeler: str) -> None:
+        """Lease ``query_id`` to ``labeler`` in place of what they held: the query they just
+        reopened by undoing their answer is the one their page shows next."""
+        with self._lock:
+            self._held = {q: held for q, held in self._held.items() if held[0] != labeler}
+            self._held[int(query_id)] = (labeler, self.clock() + self.seconds)
+
     def holder(self, query_id: int) -> str | None:
         """Who holds ``query_id`` now (None: nobody)."""
         with self._lock:

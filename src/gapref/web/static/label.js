@@ -270,7 +270,7 @@
     }
     busy = false;
     clearClips();
-    await loadNext(); // the reopened query is the oldest pending one again
+    await loadNext(); // the reopened query is leased to this person: it comes next
   }
 
   async function refreshStatus() {
