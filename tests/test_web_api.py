@@ -105,7 +105,8 @@ def test_undo_reopens_the_query_and_a_new_answer_works(
     assert response.status_code == 200
     assert response.json()["reopened"] is True
     assert store_of(app).query(1).status == "pending"
-    assert client.get("/api/next", headers=AUTH).json()["query_id"] == 1
+    reopened = client.get("/api/next", params={"labeler": "Ada"}, headers=AUTH)
+    assert reopened.json()["query_id"] == 1
     assert answer(client, 1, "right").status_code == 200
     rows = label_rows(run_dir)
     assert [(r[2], r[6]) for r in rows] == [(1.0, 0), (0.0, 1)]  # the undone one kept, inactive
@@ -459,8 +460,8 @@ def test_a_second_opinion_comes_from_someone_else_and_is_never_trained_on(run_di
         before = label_rows(run_dir)
         assert post("/api/undo", 1, "Bob").status_code == 200  # his second look reopens
         assert label_rows(run_dir) == before  # the first answer is untouched
-        assert next_for("Bob")["query_id"] == 3  # he holds 3 since asking after his answer
-        assert next_for("Dee")["query_id"] == 1  # 1 is open for a second look again
+        assert next_for("Bob")["query_id"] == 1  # his page shows the one he reopened
+        assert next_for("Dee")["query_id"] == 3  # and 3, which he held, is free again
         history = store.second.history()
         assert [(h["labeler"], h["p"], h["active"]) for h in history] == [("Bob", 0.0, False)]
 
