@@ -160,3 +160,37 @@ def test_a_clip_is_drawn_at_a_display_rate_in_real_time(
         assert slow.stride == 1 and slow.fps == pytest.approx(20.0)
     with pytest.raises(ValueError, match="max_fps 0 is not accepted"):
         ClipRenderer("Hopper-v5", max_fps=0)
+
+
+def test_shadows_are_off_by_default_and_drawn_when_asked(segment: Segment) -> None:
+    """With shadows the light's shadow map shades the floor and the robot: the drawings
+    differ over much of the picture; the default is the cheaper one without."""
+    with ClipRenderer("Hopper-v5", max_fps=None) as plain:
+        without = plain.render_frames(segment)[0].astype(np.float64)
+    with ClipRenderer("Hopper-v5", max_fps=None, shadows=True) as shaded:
+        with_shadows = shaded.render_frames(segment)[0].astype(np.float64)
+    changed = np.abs(with_shadows - without).max(axis=-1) > 10
+    assert changed.mean() > 0.2  # a fifth of the picture or more, not a rounding difference
+
+
+def test_the_web_teachers_clips_follow_its_clip_settings(segment: Segment, tmp_path: Path) -> None:
+    """--clip-fps reaches the renderer process: at 12.5 frames a second Hopper's clips draw
+    every 10th step, and play in real time."""
+    import time
+
+    from gapref.store import PreferenceStore
+    from gapref.teachers import ClipConfig, WebTeacher
+
+    with PreferenceStore(tmp_path / "prefs.sqlite") as store:
+        ids = store.add_segments([segment, segment])
+        query = store.add_query(ids[0], ids[1], round=0)
+        teacher = WebTeacher("Hopper-v5", tmp_path, store, clips=ClipConfig(clip_fps=12.5))
+        teacher.ask([query], [(segment, segment)])
+        clip = tmp_path / "clips" / f"{query}_b.mp4"
+        deadline = time.monotonic() + 60.0
+        while not clip.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        teacher.close()
+    played = iio.imread(clip, plugin="FFMPEG", index=None)
+    assert len(played) == -(-H // 10)
+    assert iio.immeta(clip, plugin="FFMPEG")["fps"] == pytest.approx(12.5)

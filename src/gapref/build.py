@@ -116,6 +116,7 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
             console=console,
             should_stop=should_stop,
             knobs=cfg.knobs,
+            clips=cfg.clips,
         ),
     )
     if cfg.feedback.teacher == "web":

@@ -31,7 +31,7 @@ from gapref.learn.reward_model import RewardModelConfig
 from gapref.learn.sac import SACConfig
 from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS
 from gapref.rundir import RunDir
-from gapref.teachers import TEACHERS, PageConfig, TeacherKnobs
+from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
 
 
 class ConfigError(ValueError):
@@ -83,6 +83,7 @@ class TrainConfig:
     router: Annotated[RouterConfig, _Flat] = RouterConfig()
     sac: Annotated[SACConfig, _Flat] = SACConfig(**LEARNERS[DEFAULT_LEARNER])  # type: ignore[arg-type]
     page: Annotated[PageConfig, _Flat] = PageConfig()
+    clips: Annotated[ClipConfig, _Flat] = ClipConfig()
 
     learning_starts: int = 5_000
     """Env steps of uniformly random actions before learning (and the first feedback round)."""

@@ -24,7 +24,7 @@ from gapref.presets import (
 )
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
-from gapref.teachers.web import PageConfig
+from gapref.teachers import ClipConfig, PageConfig
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -205,6 +205,16 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(
             f"--second-opinions {cfg.page.second_opinions:g} asks people on the labeling page; "
             "it needs --teacher web (or serve the page with gapref label --second-opinions)."
+        )
+    if not (math.isfinite(cfg.clips.clip_fps) and cfg.clips.clip_fps > 0):
+        raise ConfigError(
+            f"--clip-fps {cfg.clips.clip_fps} is not accepted; it must be a positive number of "
+            "frames a second."
+        )
+    if cfg.clips != ClipConfig() and fb.teacher != "web":
+        raise ConfigError(
+            "--clip-fps and --clip-shadows shape the clips a person sees on the labeling page; "
+            "they need --teacher web."
         )
     if fb.segment_length is not None and fb.segment_length <= 0:
         raise ConfigError(

@@ -1,6 +1,12 @@
 """Who answers preference queries. A teacher is picked by name from :data:`TEACHERS`."""
 
-from gapref.teachers.base import Teacher, TeacherContext, TeacherFactory, TeacherKnobs
+from gapref.teachers.base import (
+    ClipConfig,
+    Teacher,
+    TeacherContext,
+    TeacherFactory,
+    TeacherKnobs,
+)
 from gapref.teachers.oracle import (
     SCRIPTS,
     OracleTeacher,
@@ -28,6 +34,7 @@ __all__ = [
     "SCRIPTS",
     "TEACHERS",
     "OracleTeacher",
+    "ClipConfig",
     "PageConfig",
     "ScriptedTeacher",
     "SimulatedHuman",

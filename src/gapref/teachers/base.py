@@ -55,6 +55,18 @@ class DeferringTeacher(Protocol):
 
 
 @dataclass(frozen=True)
+class ClipConfig:
+    """The clips a person judges on the labeling page (--teacher web)."""
+
+    clip_fps: float = 30.0
+    """The most frames a second a clip shows, in real time (every k-th env step drawn):
+    lower renders sooner, higher plays smoother (benchmarks/clip_render.py)."""
+    clip_shadows: bool = False
+    """Cast the lights' shadows in the clips (with software OpenGL a frame then takes ~2.5x
+    as long)."""
+
+
+@dataclass(frozen=True)
 class TeacherKnobs:
     """The scripted teachers' B-Pref knobs (gapref.teachers.oracle); None: the teacher's own
     default (oracle: a perfect rational teacher; simulated_human: B-Pref's human-like one)."""
@@ -76,7 +88,8 @@ class TeacherKnobs:
 @dataclass(frozen=True)
 class TeacherContext:
     """What a teacher may need to be built: the run's store and RNG, the env, the run folder,
-    the console, a stop request, and the B-Pref knobs a script reads."""
+    the console, a stop request, the B-Pref knobs a script reads and the clips a person
+    sees."""
 
     store: PreferenceStore
     rng: np.random.Generator
@@ -85,6 +98,7 @@ class TeacherContext:
     console: Console | None = None
     should_stop: Callable[[], bool] = lambda: False
     knobs: TeacherKnobs = field(default_factory=TeacherKnobs)
+    clips: ClipConfig = field(default_factory=ClipConfig)
 
 
 TeacherFactory = Callable[[TeacherContext], Teacher]

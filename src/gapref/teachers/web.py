@@ -24,7 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
-from gapref.teachers.base import TeacherContext
+from gapref.teachers.base import ClipConfig, TeacherContext
 from gapref.types import Label, Segment
 
 
@@ -58,8 +58,10 @@ class WebTeacher:
         console: Console | None = None,
         poll_seconds: float = 0.5,
         should_stop: Callable[[], bool] = lambda: False,
+        clips: ClipConfig | None = None,
     ) -> None:
         self.env_id = env_id
+        self.clips = clips or ClipConfig()
         self.run_dir = RunDir(run_dir)
         self.store = store
         self.console = console or Console(stderr=True)
@@ -77,7 +79,14 @@ class WebTeacher:
         """The registry's factory: needs the context's env and run folder."""
         if ctx.run_dir is None or not ctx.env_id:
             raise ValueError("the web teacher needs the run's folder and env to render clips")
-        teacher = cls(ctx.env_id, ctx.run_dir, ctx.store, ctx.console, should_stop=ctx.should_stop)
+        teacher = cls(
+            ctx.env_id,
+            ctx.run_dir,
+            ctx.store,
+            ctx.console,
+            should_stop=ctx.should_stop,
+            clips=ctx.clips,
+        )
         teacher.start_renderer()  # warm (MuJoCo and OpenGL set up) by the first round
         return teacher
 
@@ -114,7 +123,14 @@ class WebTeacher:
         if self._worker is None:
             self._worker = self._context.Process(
                 target=render_clips,
-                args=(self.env_id, self.run_dir.path, self._jobs, self._errors, os.getpid()),
+                args=(
+                    self.env_id,
+                    self.run_dir.path,
+                    self._jobs,
+                    self._errors,
+                    os.getpid(),
+                    self.clips,
+                ),
                 daemon=True,  # gone with the trainer
                 name="gapref-clips",
             )
@@ -174,6 +190,7 @@ def render_clips(
     jobs: multiprocessing.Queue[RenderJob | None],
     errors: multiprocessing.Queue[str],
     parent: int,
+    config: ClipConfig | None = None,
 ) -> None:
     """The renderer process: both clips of each queued query, in order, until ``None``.
 
@@ -191,7 +208,10 @@ def render_clips(
     try:
         # No anti-aliasing: 2.4x faster clips (benchmarks/clip_render.py), a person at
         # 320x240 hardly sees the difference.
-        with ClipRenderer(env_id, multisamples=0) as renderer:
+        config = config or ClipConfig()
+        with ClipRenderer(
+            env_id, multisamples=0, max_fps=config.clip_fps, shadows=config.clip_shadows
+        ) as renderer:
             while True:
                 try:
                     job = jobs.get(timeout=1.0)
