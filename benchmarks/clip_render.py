@@ -5,8 +5,8 @@ Renders the two Hopper-v5 segments of one query, by default of the labeling page
 waits for), same command, with: MuJoCo's default shadow map (the model's
 ``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map (256); the
 reduced map without multisampling; that at a display rate (every 5th of Hopper's 125 steps a
-second, played at 25 fps); and what the labeling page renders, that without shadows. The
-target is ≤ 1 s per pair. The last lines are ``speedup=<default / reduced>`` and
+second, played at 25 fps); what the labeling page renders, that without shadows; and that
+at ``--clip-fps 18``. The target is ≤ 1 s per pair. The last lines are ``speedup=<default / reduced>`` and
 ``seconds_per_pair=<the labeling page's setting>``.
 
     python benchmarks/clip_render.py [--steps 188] [--repeats 3]
@@ -41,6 +41,8 @@ SETTINGS: dict[str, tuple[int | None, float | None, bool]] = {
     "display_rate": (0, 30.0, True),
     # What the labeling page renders (teachers/web.py): ClipRenderer's defaults.
     "labeling_page": (0, 30.0, False),
+    # gapref train --teacher web --clip-fps 18: every 7th Hopper step, 17.9 frames a second.
+    "clip_fps_18": (0, 18.0, False),
 }
 
 
