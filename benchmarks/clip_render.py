@@ -6,8 +6,8 @@ waits for), same command, with: MuJoCo's default shadow map (the model's
 ``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map (256); the
 reduced map without multisampling; that at a display rate (every 5th of Hopper's 125 steps a
 second, played at 25 fps); what the labeling page renders, that without shadows; and that
-at ``--clip-fps 18``. The target is ≤ 1 s per pair. The last lines are ``speedup=<default / reduced>`` and
-``seconds_per_pair=<the labeling page's setting>``.
+at ``--clip-fps 18``. The target is ≤ 1 s per pair. The last lines are
+``speedup=<default / reduced>`` and ``seconds_per_pair=<the labeling page's setting>``.
 
     python benchmarks/clip_render.py [--steps 188] [--repeats 3]
 """
