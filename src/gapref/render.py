@@ -77,7 +77,7 @@ class ClipRenderer:
             cost of jagged edges.
         max_fps: the most frames a second a clip shows: every ``stride``-th step is drawn,
             the least stride that keeps to this rate (``None``: every step).
-        shadows: cast the lights' shadows. Off, a software-rendered frame takes 0.4x the
+        shadows: cast the lights' shadows. Off, software rendering takes 0.6x the
             time (benchmarks/clip_render.py) and the robot stays as easy to follow; the
             floor's reflection, which is cheap, stays.
     """

@@ -62,7 +62,7 @@ class ClipConfig:
     """The most frames a second a clip shows, in real time (every k-th env step drawn):
     lower renders sooner, higher plays smoother (benchmarks/clip_render.py)."""
     clip_shadows: bool = False
-    """Cast the lights' shadows in the clips (with software OpenGL a frame then takes ~2.5x
+    """Cast the lights' shadows in the clips (with software OpenGL a clip then takes ~1.6x
     as long)."""
 
 
