@@ -88,3 +88,27 @@ def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None
     finally:
         parts.store.close()
         parts.envs.close()
+
+
+def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
+    """A non-default value in each component is saved flat in config.json and read back
+    into its component by resume_config, the clips' and the page's too."""
+    from gapref.config import COMPONENTS, resume_config, to_json
+
+    cfg = train_config(
+        method="human-100",
+        teacher="web",
+        clip_fps=18.0,
+        clip_shadows=True,
+        second_opinions=0.25,
+        reward_lr=1e-4,
+        gan_confidence=0.8,
+        out=tmp_path,
+    )
+    saved = to_json(cfg)
+    assert not any(isinstance(v, dict) for v in saved.values())  # flat: no nested component
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    resumed = resume_config(tmp_path)
+    assert resumed == dataclasses.replace(cfg, out=tmp_path)
+    for part in COMPONENTS:
+        assert dataclasses.is_dataclass(getattr(resumed, part)), part

@@ -3,10 +3,10 @@ gapref.validate).
 
 ``gapref train``'s :class:`TrainConfig` is assembled from the components' configs, each
 beside its code (the feedback loop's, the teacher knobs, the reward model's, the
-discriminator's, the router's, the learner's, the labeling page's), with flat flags: every
-setting keeps one flag name (``--reward-lr``, not ``--reward.lr``) and one default, written
-where the component is. A preset is a partial config by flag names, applied with
-:func:`override`; :func:`train_config` applies those ``--nets``, ``--learner`` and
+discriminator's, the router's, the learner's, the labeling page's, its clips'), with flat
+flags: every setting keeps one flag name (``--reward-lr``, not ``--reward.lr``) and one
+default, written where the component is. A preset is a partial config by flag names, applied
+with :func:`override`; :func:`train_config` applies those ``--nets``, ``--learner`` and
 ``--method`` name, then the settings given. The docstring under each field is its
 ``--help`` line (read by tyro). Values that follow from a config (a run's directory, its
 task sentence) are computed by functions here, never by mutating a config.
@@ -109,7 +109,7 @@ class TrainConfig:
 
 
 #: The components of a TrainConfig, by field.
-COMPONENTS = ("feedback", "knobs", "reward", "discriminator", "router", "sac", "page")
+COMPONENTS = ("feedback", "knobs", "reward", "discriminator", "router", "sac", "page", "clips")
 
 
 class Setting(NamedTuple):
