@@ -74,8 +74,7 @@ class PreferenceStore:
         self._conn = self._file.conn
         self._transaction = self._file.transaction
         self._lock = threading.Lock()
-        self.second = SecondOpinions(self._file, self._lock)
-        """A second person's answers to answered queries (:mod:`gapref.second_opinions`)."""
+        self.second = SecondOpinions(self._file, self._lock)  # gapref.second_opinions
 
     def close(self) -> None:
         """Close the connection; every write was already committed."""
