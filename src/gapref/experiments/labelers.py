@@ -17,8 +17,9 @@ from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
 
 
-def _percent(part: float, whole: float) -> str:
-    return f"{part / whole:.1%}"
+def percent(part: float, whole: float) -> str:
+    """``part`` of ``whole`` as a percentage with one decimal (the report's tables)."""
+    return f"{part / whole:.1%}" if whole else "n/a (no labels yet)"
 
 
 def labeler_rows(run_dir: Path) -> list[tuple[str, int, int, str, str, int, str]]:
@@ -55,11 +56,11 @@ def labeler_rows(run_dir: Path) -> list[tuple[str, int, int, str, str, int, str]
     for name, answers in people.items():
         kept = [row for row in answers if row["active"]]
         seconds = float(np.median([float(row["seconds"]) for row in kept])) if kept else math.nan
-        share = _percent(len(kept), kept_total) if kept_total else "–"
+        share = percent(len(kept), kept_total) if kept_total else "–"
         shown = f"{seconds:.1f}" if kept else "–"
         agreed = both.get(name, [])
         agreement = (
-            f"{sum(agreed)}/{len(agreed)} ({_percent(sum(agreed), len(agreed))})" if agreed else "–"
+            f"{sum(agreed)}/{len(agreed)} ({percent(sum(agreed), len(agreed))})" if agreed else "–"
         )
         undone = len(answers) - len(kept)
         table.append(

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from gapref.experiments.labelers import labeler_rows
+from gapref.experiments.labelers import percent as _percent
 from gapref.experiments.plots import (
     flag_set,
     plot_gan_test,
@@ -190,10 +191,6 @@ def has_gan_data(rows: Iterable[Mapping[str, Any]]) -> bool:
         for row in rows
         for key, value in row.items()
     )
-
-
-def _percent(part: float, whole: float) -> str:
-    return f"{part / whole:.1%}" if whole else "n/a (no labels yet)"
 
 
 def _last_value(rows: Sequence[Mapping[str, Any]], key: str, missing: str) -> str:
