@@ -41,6 +41,8 @@ from gapref.cli import main
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),
         (["--audit-reserve", "1.2"], "--audit-reserve 1.2"),
+        (["--retry-size", "-1"], "--retry-size -1 is not accepted; it must be 0 or more"),
+        (["--discriminator-folds", "1"], "--discriminator-folds 1 is not accepted"),
         # The labeling page (issue H).
         (["--second-opinions", "1.5"], "--second-opinions 1.5 is not accepted"),
         (["--second-opinions", "0.2"], "--second-opinions 0.2 asks people on the labeling page"),

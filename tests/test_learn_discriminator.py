@@ -53,7 +53,7 @@ def test_discriminator_reaches_085_from_50_labels() -> None:
     fresh = toy_pairs(1000, rng)
     chance = disc.oracle_accuracy(fresh)
     fit = disc.fit(labeled(train, rng), rng)
-    assert fit.num_labels == 50 and fit.num_heldout == 10
+    assert fit.num_labels == 50 and fit.num_heldout == 50 and fit.folds == 5
     assert disc.oracle_accuracy(fresh) >= 0.85, chance
     # Calibrated: on confident answers it is right at least as often as it claims.
     q = disc.label_probability(fresh)

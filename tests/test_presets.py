@@ -17,6 +17,22 @@ from gapref.presets import LEARNERS, METHODS, NETS
 BEFORE = json.loads((Path(__file__).parent / "data" / "presets_495d250.json").read_text())
 
 
+GONE = object()
+#: Deliberate changes since then (issue G), by (method, component, field): the new value, or
+#: GONE for a field that is gone (the discriminator's hold-out gave way to cross-validation).
+CHANGED: dict[tuple[str, str, str], object] = {
+    ("gan-50", "feedback", "labels_per_round"): 200,
+    ("*", "discriminator", "heldout_fraction"): GONE,
+}
+
+
+def _expected(method: str, part: str, field: str, before: object) -> object:
+    for key in ((method, part, field), ("*", part, field)):
+        if key in CHANGED:
+            return CHANGED[key]
+    return before
+
+
 def _plain(value: object) -> object:
     return list(value) if isinstance(value, tuple) else value
 
@@ -29,7 +45,11 @@ def test_every_method_resolves_as_it_did_before(key: str) -> None:
     for part in ("feedback", "reward", "discriminator", "sac"):
         now = dataclasses.asdict(getattr(cfg, part))
         for field, value in old[part].items():
-            assert _plain(now[field]) == value, (key, part, field)
+            expected = _expected(method, part, field, value)
+            if expected is GONE:
+                assert field not in now, (key, part, field)
+            else:
+                assert _plain(now[field]) == expected, (key, part, field)
     if "router" in old:
         fb, router = cfg.feedback, cfg.router
         assert fb.labels_initial == old["router"]["human_initial"]

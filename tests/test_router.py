@@ -90,20 +90,20 @@ def make_loop(tmp_path: Path, teacher: FlippingTeacher, **flags: object) -> Feed
 def test_router_unit_rules() -> None:
     router = LabelerRouter(RouterConfig(unsure_to_human=1, audits_per_round=2), 50, 60)
     assert not router.record_fit(0.65) and router.record_fit(0.85)
-    rng = np.random.default_rng(0)
-    routing = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    q = np.array([0.9, 0.55, 0.1, 0.48, 0.8])
+    routing = router.route(q)
     assert list(routing.machine) == [0, 2, 4]
     assert list(routing.human) == [3]  # the most uncertain unsure pair goes to the person
     assert list(routing.dropped) == [1]
-    assert set(routing.audits) <= set(routing.machine) and len(routing.audits) == 2
+    assert list(routing.audits) == [0, 2]  # its two most confident answers (0.9 and 0.1)
     router.charge(57)  # 3 labels left: the audits take 2 of them before the unsure pair
-    low = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    low = router.route(q)
     assert len(low.audits) == 2 and list(low.human) == [3]
     router.charge(1)
-    lower = router.route(np.array([0.9, 0.55, 0.1, 0.48, 0.8]), rng)
+    lower = router.route(q)
     assert len(lower.audits) == 2 and len(lower.human) == 0 and list(lower.dropped) == [3, 1]
     router.charge(2)  # budget spent: nothing more for the person
-    spent = router.route(np.array([0.5, 0.9]), rng)
+    spent = router.route(np.array([0.5, 0.9]))
     assert len(spent.human) == 0 and len(spent.audits) == 0
 
 
@@ -115,7 +115,8 @@ def test_no_hand_over_before_trust(tmp_path: Path) -> None:
         assert metrics["gan/trusted"] is False
     counts = loop.store.label_counts()
     assert counts["discriminator"] == 0
-    # 50 first, then retries up to the budget less the reserve kept for audits (0.4 x 100).
+    # 50 first, then a retry of 5 a round (the run's rounds are not known here, so the
+    # reserve of 0.4 x 100 stays whole).
     assert counts["simulated_human"] == 60
 
 
@@ -125,7 +126,7 @@ def test_hand_over_after_trust(tmp_path: Path) -> None:
     assert first["gan/trusted"] is True and first["gan/heldout_accuracy"] >= 0.8
     second = loop.run_round()
     counts = loop.store.label_counts()
-    assert counts["discriminator"] > 40  # it answered most of two rounds of 50
+    assert counts["discriminator"] > 100  # it answered most of a round of 200
     # Audits (4) and unsure pairs (at most 2) only.
     assert (
         second["gan/human_asked"]
@@ -171,12 +172,17 @@ def test_audits_need_clear_evidence_before_a_fine_tune() -> None:
 
 
 def _audit_rounds(
-    rounds: int, flip_at: int | None, rng: np.random.Generator, mistakes: float = 0.1
+    rounds: int,
+    drift_at: int | None,
+    rng: np.random.Generator,
+    mistakes: float = 0.1,
+    drift: str = "flip",
 ) -> list[bool]:
     """Rounds of a trusted, calibrated discriminator audited at the defaults; True where the
     drift test fired. Each round it answers 50 pairs with confidence c in [0.7, 1): it is
-    right with probability c, the person answers the truth but slips with ``mistakes``, and
-    from round ``flip_at`` on the person prefers the opposite."""
+    right with probability c, the person answers the truth but slips with ``mistakes``. From
+    round ``drift_at`` on, ``drift="flip"``: the person prefers the opposite; ``"half"``: the
+    discriminator is right only half the time, at any confidence."""
     router = LabelerRouter(RouterConfig(), 50, 10_000)
     router.trusted = True
     fired = []
@@ -184,12 +190,13 @@ def _audit_rounds(
         c = rng.uniform(0.7, 1.0, size=50)
         says_first = rng.random(50) < 0.5
         q = np.where(says_first, c, 1.0 - c)
-        right = rng.random(50) < c
+        drifted = drift_at is not None and r >= drift_at
+        right = rng.random(50) < (0.5 if drifted and drift == "half" else c)
         truth_first = np.where(right, says_first, ~says_first)
-        if flip_at is not None and r >= flip_at:
+        if drifted and drift == "flip":
             truth_first = ~truth_first
         person_first = np.where(rng.random(50) < mistakes, ~truth_first, truth_first)
-        audits = router.route(q, rng).audits
+        audits = router.route(q).audits
         assert len(audits) == 4
         fired.append(router.record_audits(person_first[audits].astype(float), q[audits]))
         if fired[-1]:
@@ -199,27 +206,54 @@ def _audit_rounds(
 
 def test_a_person_who_flips_preference_is_caught_within_three_rounds() -> None:
     rng = np.random.default_rng(0)
-    runs = [_audit_rounds(8, flip_at=5, rng=rng) for _ in range(200)]
+    runs = [_audit_rounds(8, drift_at=5, rng=rng) for _ in range(200)]
     caught = [any(run[5:8]) for run in runs]
-    assert np.mean(caught) >= 0.85, np.mean(caught)  # ~0.92 by the docstring's simulation
+    assert np.mean(caught) >= 0.95, np.mean(caught)  # ~1.0 by the docstring's simulation
     assert caught[0]  # the seeded run of the issue: caught in time
+
+
+def test_agreement_falling_to_one_half_is_caught_within_three_rounds() -> None:
+    rng = np.random.default_rng(2)
+    runs = [_audit_rounds(8, drift_at=5, rng=rng, drift="half") for _ in range(200)]
+    caught = np.mean([any(run[5:8]) for run in runs])
+    assert caught >= 0.7, caught  # ~0.8 by the docstring's simulation
 
 
 def test_a_good_discriminator_raises_at_most_one_false_alarm_in_twenty_rounds() -> None:
     rng = np.random.default_rng(1)
-    alarms = np.array([sum(_audit_rounds(20, flip_at=None, rng=rng)) for _ in range(200)])
-    assert np.mean(alarms >= 2) <= 0.08, np.mean(alarms >= 2)  # ~0.04 by simulation
+    alarms = np.array([sum(_audit_rounds(20, drift_at=None, rng=rng)) for _ in range(200)])
+    assert np.mean(alarms >= 2) <= 0.05, np.mean(alarms >= 2)  # ~0.02 by simulation
     assert alarms[0] <= 1
 
 
 def test_the_reserve_is_never_spent_before_trust() -> None:
-    router = LabelerRouter(RouterConfig(audit_reserve=0.4, finetune_size=25), 50, 100)
+    router = LabelerRouter(RouterConfig(audit_reserve=0.4, finetune_size=25, retry_size=5), 50, 100)
     assert router.human_batch_size(first=True) == 50
     router.charge(50)
-    assert router.human_batch_size(first=False) == 10  # a retry: 100 - 50 - 40 reserved
-    router.charge(10)
-    assert router.human_batch_size(first=False) == 0
+    assert router.human_batch_size(first=False) == 5  # a retry, at human-100's pace
+    router.charge(5)
+    assert router.human_batch_size(first=False) == 5
+    router.charge(5)
+    assert router.human_batch_size(first=False) == 0  # 100 - 60 - 40 reserved
     router.record_fit(0.9)  # trusted: the reserve pays for audits and fine-tunes
     assert router.human_batch_size(first=False) == 25
-    audits = router.route(np.array([0.95, 0.72, 0.1, 0.8, 0.05, 0.99]), np.random.default_rng(0))
-    assert 1 in audits.audits  # the least sure of its answers is always audited
+    audits = router.route(np.array([0.95, 0.72, 0.1, 0.8, 0.05, 0.99]))
+    assert list(audits.audits) == [0, 2, 4, 5]  # its four most confident answers
+
+
+def test_a_discriminator_never_trusted_leaves_the_budget_to_the_person() -> None:
+    # Ten rounds known: the reserve shrinks to what the rounds left could audit, so the
+    # person's budget is spent on the reward model as human-100 spends it.
+    router = LabelerRouter(RouterConfig(), 50, 100, rounds=10)
+    asked = []
+    for r in range(10):
+        n = router.human_batch_size(first=r == 0, round_index=r)
+        router.charge(n)
+        asked.append(n)
+    assert asked[0] == 50 and sum(asked) == 100, asked
+    # Trusted at round 3 instead, the reserve still pays for every later round's audits.
+    late = LabelerRouter(RouterConfig(), 50, 100, rounds=10)
+    for r in range(3):
+        late.charge(late.human_batch_size(first=r == 0, round_index=r))
+    late.record_fit(0.9)
+    assert late.human_left >= late.config.audits_per_round * (10 - 3)

@@ -4,6 +4,7 @@ checkpoint for ``gapref eval``."""
 
 from __future__ import annotations
 
+import math
 import secrets
 import threading
 from dataclasses import dataclass
@@ -126,7 +127,10 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
         discriminator = Discriminator(
             parts.obs_dim, act_dim, seed=cfg.seed + 2, config=cfg.discriminator
         )
-        router = LabelerRouter(cfg.router, cfg.feedback.labels_initial, cfg.feedback.human_budget)
+        fb = cfg.feedback
+        start = cfg.learning_starts + fb.pretrain_steps
+        rounds = max(0, math.ceil((cfg.steps - start) / fb.feedback_every))
+        router = LabelerRouter(cfg.router, fb.labels_initial, fb.human_budget, rounds)
     parts.feedback = FeedbackLoop(
         config=cfg.feedback,
         learning_starts=cfg.learning_starts,

@@ -98,12 +98,14 @@ METHODS: dict[str, Preset] = {
     # of 90-100% of the segment.
     "surf": _PEBBLE | {"temporal_crop": 0.9, "pseudo_label_threshold": 0.99},
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
-    # discriminator, which then labels 50 (175) pairs a round; sparse audits and fine-tunes
-    # after that, within a human budget of 100 (250) labels.
+    # discriminator, which then labels up to 200 (175) pairs a round, those it is confident
+    # of; sparse audits and fine-tunes after that, within a human budget of 100 (250) labels.
+    # gan-50's 200 a round: its answers cost no person's time, and at 50 a round its share of
+    # the labels could not pass 82% over a 100k run (issue G asks for 95%).
     "gan-50": {
         "teacher": "simulated_human",
         "labels_initial": 50,
-        "labels_per_round": 50,
+        "labels_per_round": 200,
         "feedback_every": 10_000,
         "label_budget": 10_000,
         "discriminator": True,

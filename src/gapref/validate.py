@@ -75,7 +75,6 @@ def _check_numbers(cfg: TrainConfig) -> None:
         "--temporal-crop": (reward.crop_min, 0.0, 1.0, False, True),
         "--reward-val-fraction": (reward.val_fraction, 0.0, 1.0, True, False),
         "--discriminator-dropout": (disc.dropout, 0.0, 1.0, True, False),
-        "--discriminator-heldout": (disc.heldout_fraction, 0.0, 1.0, False, False),
         "--teacher-eps-mistake": (cfg.knobs.eps_mistake, 0.0, 1.0, True, True),
         "--teacher-eps-skip": (cfg.knobs.eps_skip, 0.0, 1.0, True, True),
         "--teacher-eps-equal": (cfg.knobs.eps_equal, 0.0, 1.0, True, True),
@@ -127,6 +126,7 @@ def _check_numbers(cfg: TrainConfig) -> None:
     counts = {
         "--unsure-to-human": router.unsure_to_human,
         "--audits-per-round": router.audits_per_round,
+        "--retry-size": router.retry_size,
         "--seed": cfg.seed,
         "--learning-starts": cfg.learning_starts,
         "--pretrain-steps": fb.pretrain_steps,
@@ -171,6 +171,11 @@ def _check_numbers(cfg: TrainConfig) -> None:
     for flag, value in positive.items():
         if value <= 0:
             raise ConfigError(f"{flag} {value} is not accepted; it must be a positive integer.")
+    if disc.folds < 2:
+        raise ConfigError(
+            f"--discriminator-folds {disc.folds} is not accepted; it must be an integer of 2 or "
+            f"more."
+        )
     for flag, sizes in {
         "--actor-hidden": sac.actor_hidden,
         "--critic-hidden": sac.critic_hidden,

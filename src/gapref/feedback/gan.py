@@ -37,7 +37,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
 
     # The person trains the discriminator until it is trusted (C1, eq. 1).
     if not router.trusted:
-        n = router.human_batch_size(first=not disc.fitted)
+        n = router.human_batch_size(first=not disc.fitted, round_index=loop.round_index)
         if n > 0:
             loop.ask_teacher(loop.select_pairs(n))
             heldout = fit_discriminator(loop)
@@ -47,7 +47,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         wanted = min(loop.config.labels_per_round, loop.config.label_budget - loop.labels_used)
         pairs = loop.select_pairs(wanted)
         q = disc.label_probability(pairs)
-        routing = router.route(q, loop.rng)
+        routing = router.route(q)
         coverage = len(routing.machine) / max(len(pairs), 1)
         loop.ask_discriminator([pairs[i] for i in routing.machine], q[routing.machine])
         loop.ask_teacher([pairs[i] for i in routing.human])

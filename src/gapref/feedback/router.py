@@ -2,21 +2,26 @@
 
 The :class:`LabelerRouter` holds the trust state of the GAN-assisted methods:
 
-1. **Before trust** every query goes to the person; after each human batch the discriminator
-   is refitted, and it is trusted once its accuracy on held-out human pairs reaches
-   ``trust_accuracy``.
+1. **Before trust** every query goes to the person: ``labels_initial`` first, then
+   ``retry_size`` a round; after each human batch the discriminator is refitted, and it is
+   trusted once its cross-validated accuracy on the person's pairs reaches ``trust_accuracy``.
 2. **After trust** the discriminator answers the round's queries where its calibrated
    probability is confident (``q ≥ confidence`` or ``q ≤ 1 − confidence``); pairs it is unsure
    of go to the person (at most ``unsure_to_human`` a round, within the human budget) instead
    of being guessed, and the rest are dropped.
-3. **Audits**: each round ``audits_per_round`` of the discriminator's pairs are also asked of
-   the person, half of them where it is least sure, the rest at random among its answers.
-   Their agreement over the last ``audit_window`` audits is the GAN-test figure when no
-   oracle exists (paper Fig. 3). A sequential test watches them (:class:`DriftDetector`, a
-   CUSUM); when it fires, a fresh human batch of ``finetune_size`` fine-tunes the
-   discriminator on the recent answers, and trust is judged again.
+3. **Audits**: each round ``audits_per_round`` of the discriminator's answers, its most
+   confident ones, are also asked of the person. Their agreement over the last
+   ``audit_window`` audits is the GAN-test figure when no oracle exists (paper Fig. 3). A
+   sequential test watches them (:class:`DriftDetector`, a CUSUM); when it fires, a fresh
+   human batch of ``finetune_size`` refits the discriminator on the recent answers, and trust
+   is judged again. Why the most confident: a confident answer the person contradicts weighs
+   most in the test, and a confident wrong answer is what misleads the reward model most (an
+   unsure one is a soft label near 1/2); ``DriftDetector`` has the measured rates.
 4. **A reserve**: ``audit_reserve`` of the person's budget is kept for audits and fine-tunes
-   after trust; the batches that train the discriminator towards trust never spend it.
+   after trust; the batches that train the discriminator towards trust never spend it. When
+   the run's number of rounds is known, the reserve shrinks to what the rounds left can use
+   (their audits and one fine-tune), so a discriminator never trusted still lets the person
+   spend the budget on the reward model.
 """
 
 from __future__ import annotations
@@ -39,15 +44,16 @@ class RouterConfig:
     person, in [0, 1]."""
     confidence: Annotated[float, tyro.conf.arg(name="gan_confidence")] = 0.7
     """The discriminator answers a pair only when its q >= this or q <= 1 - this, in [0.5, 1]."""
-    unsure_to_human: int = 2
-    """Most pairs a round the discriminator is unsure of that go to the person instead."""
+    unsure_to_human: int = 0
+    """Most pairs a round the discriminator is unsure of that go to the person instead (0:
+    gan-50's budget of 100 is spent on audits and fine-tunes)."""
     audits_per_round: int = 4
-    """Pairs a round answered by both the discriminator and the person, to audit it (half
-    where it is least sure, half at random)."""
+    """Pairs a round answered by both the discriminator and the person, to audit it (its most
+    confident answers)."""
     audit_window: int = 10
     """Audits over which the person's agreement with the discriminator is reported
     (gan/audit_agreement)."""
-    drift_threshold: float = 3.0
+    drift_threshold: float = 4.0
     """The audits' drift test (a CUSUM of log-likelihood ratios, docs/method.md) fires a
     fine-tune when it exceeds this: lower catches drift sooner and raises more false alarms."""
     person_mistake_rate: float = 0.1
@@ -56,8 +62,10 @@ class RouterConfig:
     audit_reserve: float = 0.4
     """Share of --human-budget kept for audits and fine-tunes after trust, in [0, 1]: the
     batches that train the discriminator towards trust never spend it."""
-    finetune_size: int = 25
-    """Human labels asked for a fine-tune (or a retry before trust)."""
+    finetune_size: int = 15
+    """Human labels asked for a fine-tune after a drift alarm."""
+    retry_size: int = 5
+    """Human labels a round before trust, after the first batch (human-100's pace); 0: none."""
 
 
 class DriftDetector:
@@ -71,11 +79,13 @@ class DriftDetector:
     sum kept at 0 or above; the test fires when the sum exceeds ``threshold``, and starts
     afresh. A disagreement on a confident pair weighs most; an agreement pulls the sum down.
 
-    At the defaults (4 audits a round, threshold 3, ε = 0.1), measured by simulation
-    (``tests/test_router.py``): a person who flips preference is caught within 3 rounds ~92%
-    of the time, a calibrated discriminator raises 2 or more false alarms in 20 rounds ~4%
-    of the time, and a fall to agreement 0.5 is caught within 3 rounds ~40% of the time
-    (the information in 12 audits bounds this; more audits a round buy it back).
+    At the defaults (the 4 most confident answers audited a round, threshold 4, ε = 0.1),
+    measured by simulation (``tests/test_router.py``; confidences uniform in [0.7, 1)): a
+    person who flips preference is caught within 3 rounds ~100% of the time, a fall of the
+    person's agreement to 1/2 within 3 rounds ~80% of the time, and a calibrated
+    discriminator raises 2 or more false alarms in 20 rounds ~2% of the time. (Auditing half
+    at its least sure and half at random, at threshold 3, caught the fall to 1/2 ~55% of the
+    time: an audit at confidence 0.7 carries a tenth of the evidence of one at 0.95.)
     """
 
     def __init__(self, threshold: float, mistake_rate: float) -> None:
@@ -112,12 +122,19 @@ class Routing:
 class LabelerRouter:
     """Trust, routing and audits for one run (see the module docstring)."""
 
-    def __init__(self, config: RouterConfig, human_initial: int, human_budget: int) -> None:
+    def __init__(
+        self,
+        config: RouterConfig,
+        human_initial: int,
+        human_budget: int,
+        rounds: int | None = None,
+    ) -> None:
         """``human_initial``: labels the person gives before the discriminator may answer
         (gan-50: 50); ``human_budget``: most labels asked of the person over the run
-        (initial, audits, unsure pairs, fine-tunes)."""
+        (initial, retries, audits, unsure pairs, fine-tunes); ``rounds``: the run's feedback
+        rounds, if known (the reserve then shrinks as they pass)."""
         self.config = config
-        self.human_initial, self.human_budget = human_initial, human_budget
+        self.human_initial, self.human_budget, self.rounds = human_initial, human_budget, rounds
         # The audit reserve, in labels: never more than what the first batch leaves.
         self.reserve = min(
             int(round(config.audit_reserve * human_budget)), max(0, human_budget - human_initial)
@@ -132,14 +149,30 @@ class LabelerRouter:
     def human_left(self) -> int:
         return max(0, self.human_budget - self.human_used)
 
-    def human_batch_size(self, first: bool) -> int:
-        """Size of a human batch to (re)train the discriminator: initial or fine-tune.
+    def reserve_at(self, round_index: int) -> int:
+        """Labels kept for audits and fine-tunes as round ``round_index`` (0-based) runs: the
+        reserve, or less once the rounds left cannot use it all."""
+        if self.rounds is None:
+            return self.reserve
+        left = max(0, self.rounds - round_index - 1)
+        needed = left * self.config.audits_per_round + (self.config.finetune_size if left else 0)
+        return min(self.reserve, needed)
+
+    def human_batch_size(self, first: bool, round_index: int = 0) -> int:
+        """Size of a human batch: the first, a retry before trust or a fine-tune after.
 
         Before trust (the first batch and its retries) the reserve is off limits."""
-        wanted = self.human_initial if first else self.config.finetune_size
+        if first:
+            wanted = self.human_initial
+        elif self.trusted or self.finetunes:
+            wanted = self.config.finetune_size
+        elif self.rounds is not None and round_index >= self.rounds - 1:
+            wanted = self.human_left  # never trusted: the last round spends what is left
+        else:
+            wanted = self.config.retry_size
         left = self.human_left
         if not self.trusted and self.finetunes == 0:
-            left = max(0, left - self.reserve)
+            left = max(0, left - self.reserve_at(round_index))
         return min(wanted, left)
 
     def charge(self, n: int) -> None:
@@ -153,7 +186,7 @@ class LabelerRouter:
         )
         return self.trusted
 
-    def route(self, q: np.ndarray, rng: np.random.Generator) -> Routing:
+    def route(self, q: np.ndarray) -> Routing:
         """Split pairs with discriminator probabilities ``q`` ``[N]`` among the labelers."""
         c = self.config.confidence
         confident = (q >= c) | (q <= 1 - c)
@@ -162,16 +195,12 @@ class LabelerRouter:
         # The most uncertain first: those are where a person's answer is worth most.
         unsure = unsure[np.argsort(np.abs(q[unsure] - 0.5), kind="stable")]
         # Audits come first: once the budget runs low, watching the discriminator is worth
-        # more than a person's answer to one unsure pair.
+        # more than a person's answer to one unsure pair. Its most confident answers: a
+        # contradiction there is the strongest evidence of drift (class docstring).
         n_audits = min(len(machine), self.config.audits_per_round, self.human_left)
         n_human = min(len(unsure), self.config.unsure_to_human, self.human_left - n_audits)
-        # Half where it is least sure (errors start there), half at random (a flip shows
-        # fastest where it is confident).
-        by_doubt = machine[np.argsort(np.abs(q[machine] - 0.5), kind="stable")]
-        unsure_half = by_doubt[: (n_audits + 1) // 2]
-        rest = by_doubt[len(unsure_half) :]
-        n_random = min(n_audits - len(unsure_half), len(rest))
-        audits = np.concatenate([unsure_half, rng.choice(rest, size=n_random, replace=False)])
+        by_confidence = machine[np.argsort(-np.abs(q[machine] - 0.5), kind="stable")]
+        audits = by_confidence[:n_audits]
         return Routing(
             machine=machine,
             human=unsure[:n_human],

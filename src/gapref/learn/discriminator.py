@@ -4,12 +4,19 @@
 hidden layers of 64 as in the paper. It is trained on human labels only, with eq. 1's binary
 cross-entropy: the preferred segment of a pair is a positive (target 1), the other a negative
 (target 0); "equal" answers are left out. It sees few labels, so it is regularised (dropout,
-weight decay) and early-stopped on held-out human pairs, and then calibrated: a temperature T
-is fitted on the held-out pairs so that its pairwise probability
+weight decay) and judged by K-fold cross-validation: each decided human pair is predicted once
+by a discriminator fitted, early-stopped, on the other folds. Those out-of-fold predictions
+give the accuracy that decides trust and calibrate a temperature T so that its pairwise
+probability
 
     q(τ1 ≻ τ2) = σ((ℓ(τ1) − ℓ(τ2)) / T)
 
-means what it says. The paper's literal label (eq. 6 with independent ``Y(τ1)``, ``Y(τ2)``) is
+means what it says; the discriminator that answers is then fitted on every pair for the
+folds' median number of epochs. (A single 20% hold-out of 50 labels judged trust on 10 pairs:
+in the 100k grid it kept two of three seeds whose discriminators ordered 0.9 of fresh pairs
+right from ever being trusted.)
+
+The paper's literal label (eq. 6 with independent ``Y(τ1)``, ``Y(τ2)``) is
 ``label_form="literal"``; see ``docs/method.md`` for why it is the soft label
 ``(1 + Y(τ1) − Y(τ2)) / 2`` up to a constant.
 
@@ -33,6 +40,7 @@ from gapref.learn.discriminator_fns import (
     init_params,
 )
 from gapref.learn.fit import (
+    FitOutcome,
     PairData,
     bucket,
     fit_early_stopped,
@@ -71,9 +79,9 @@ class DiscriminatorConfig:
     """Most epochs of one discriminator fit."""
     batch_size: Annotated[int, tyro.conf.arg(name="discriminator_batch")] = 32
     """Labeled pairs per discriminator minibatch."""
-    heldout_fraction: Annotated[float, tyro.conf.arg(name="discriminator_heldout")] = 0.2
-    """Share of the decided human pairs held out to early-stop, calibrate T and judge trust,
-    in (0, 1) (at least one pair; none below 5 pairs)."""
+    folds: Annotated[int, tyro.conf.arg(name="discriminator_folds")] = 5
+    """Folds of the cross-validation that judges trust and calibrates T, at least 2 (fewer
+    when there are under two decided pairs a fold)."""
     patience: Annotated[int, tyro.conf.arg(name="discriminator_patience")] = 40
     """A discriminator fit stops after this many epochs without a lower held-out loss."""
 
@@ -83,11 +91,15 @@ class DiscriminatorConfig:
             raise ValueError(f"label_form {self.label_form!r} is unknown; accepted: {LABEL_FORMS}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout {self.dropout!r} is not a rate; accepted: 0 <= dropout < 1")
+        if self.folds < 2:
+            raise ValueError(f"folds {self.folds!r} is too few; accepted: an integer >= 2")
 
 
 @dataclass(frozen=True)
 class DiscriminatorFit:
-    """What one discriminator fit did. Accuracies are pairwise (which segment is preferred)."""
+    """What one discriminator fit did. Accuracies are pairwise (which segment is preferred);
+    ``heldout_accuracy`` is the cross-validated one, over the ``num_heldout`` pairs predicted
+    out of fold (NaN and 0 below four decided pairs)."""
 
     train_accuracy: float
     heldout_accuracy: float
@@ -95,6 +107,7 @@ class DiscriminatorFit:
     num_labels: int
     num_heldout: int
     epochs: int
+    folds: int = 0
 
 
 class Discriminator:
@@ -148,16 +161,17 @@ class Discriminator:
         return self.config.label_form
 
     # --- predictions ---------------------------------------------------------------------
-    def logits(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+    def logits(self, obs: np.ndarray, act: np.ndarray, params: Any = None) -> np.ndarray:
         """ℓ(τ) ``[N]`` for segments ``[N, H, O]``, ``[N, H, A]``: the mean per-step logit, in
-        evaluation mode (no dropout)."""
+        evaluation mode (no dropout); ``params``: another fit's network (a fold's)."""
+        params = self.params if params is None else params
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         out = []
         for start in range(0, max(len(x), 1), SEGMENT_CHUNK):
             chunk = x[start : start + SEGMENT_CHUNK]
             rows = min(bucket(len(chunk)), SEGMENT_CHUNK)
             padded = jnp.asarray(pad_rows(chunk, rows))
-            out.append(np.asarray(eval_logits(self._spec, self.params, padded))[: len(chunk)])
+            out.append(np.asarray(eval_logits(self._spec, params, padded))[: len(chunk)])
         return np.concatenate(out)
 
     def pair_logits(self, pairs: list[tuple[Segment, Segment]]) -> tuple[np.ndarray, np.ndarray]:
@@ -189,50 +203,86 @@ class Discriminator:
         rng: np.random.Generator,
         max_epochs: int | None = None,
         batch_size: int | None = None,
-        heldout_fraction: float | None = None,
+        folds: int | None = None,
         patience: int | None = None,
     ) -> DiscriminatorFit:
-        """Fit eq. 1 on human-labelled pairs (ties left out), warm-starting from the last fit.
+        """Fit eq. 1 on human-labelled pairs (ties left out), each fit from a fresh network.
 
-        A share of the pairs is held out: it early-stops training, calibrates T and gives the
-        held-out accuracy that decides whether the discriminator may answer for the person.
+        K-fold cross-validation (module docstring) gives the held-out accuracy that decides
+        whether the discriminator may answer for the person and the temperature T; the
+        answering network is then fitted on every decided pair for the folds' median epochs.
         Arguments left ``None`` take the config's values.
         """
         cfg = self.config
-        heldout_fraction = cfg.heldout_fraction if heldout_fraction is None else heldout_fraction
+        max_epochs = cfg.max_epochs if max_epochs is None else max_epochs
         decided = np.flatnonzero(data.p != 0.5)
         if len(decided) < 2:
             raise ValueError("the discriminator needs at least two decided human labels to fit")
         order = rng.permutation(decided)
-        n_held = max(1, int(round(heldout_fraction * len(order)))) if len(order) >= 5 else 0
-        held, train = order[:n_held], order[n_held:]
+        k = min(cfg.folds if folds is None else folds, len(order) // 2)
         pairs = PairData.from_labeled(data)
-        fit_key, self._key = jax.random.split(self._key)
-        outcome = fit_early_stopped(
-            self._spec,
-            self.params,
-            self.opt_state,
-            pairs,
-            train,
-            held if n_held else train,
-            rng,
-            fit_key,
-            max_epochs=cfg.max_epochs if max_epochs is None else max_epochs,
-            batch_size=cfg.batch_size if batch_size is None else batch_size,
-            patience=cfg.patience if patience is None else patience,
-        )
-        self.params, self.opt_state = outcome.params, outcome.opt_state
-        l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
         p = np.asarray(data.p, np.float32)
-        self.temperature = _calibrate(l1[held] - l2[held], p[held]) if n_held >= 5 else 1.0
+        settings = {
+            "batch_size": cfg.batch_size if batch_size is None else batch_size,
+            "patience": cfg.patience if patience is None else patience,
+        }
+        out_of_fold = np.zeros(len(data), np.float32)
+        epochs = max_epochs
+        if k >= 2:
+            best = []
+            for fold in np.array_split(order, k):
+                rest = order[~np.isin(order, fold)]
+                outcome = self._fit_fresh(pairs, rest, fold, rng, max_epochs, **settings)
+                l1 = self.logits(data.obs1[fold], data.act1[fold], outcome.params)
+                l2 = self.logits(data.obs2[fold], data.act2[fold], outcome.params)
+                out_of_fold[fold] = l1 - l2
+                best.append(outcome.best_epoch + 1)
+            epochs = max(1, int(np.median(best)))
+        # Every pair, for the folds' epochs: nothing is left to watch, so it runs them all.
+        final = self._fit_fresh(pairs, order, order, rng, epochs, settings["batch_size"], epochs)
+        self.params, self.opt_state = final.params, final.opt_state
+        l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
+        self.temperature = _calibrate(out_of_fold[order], p[order]) if k >= 2 else 1.0
         self.fitted = True
         return DiscriminatorFit(
-            train_accuracy=_accuracy(l1, l2, p, train),
-            heldout_accuracy=_accuracy(l1, l2, p, held) if n_held else float("nan"),
+            train_accuracy=_accuracy(l1, l2, p, order),
+            heldout_accuracy=(
+                _accuracy(out_of_fold, np.zeros_like(out_of_fold), p, order)
+                if k >= 2
+                else float("nan")
+            ),
             temperature=self.temperature,
             num_labels=len(decided),
-            num_heldout=n_held,
-            epochs=outcome.epochs,
+            num_heldout=len(order) if k >= 2 else 0,
+            epochs=final.epochs,
+            folds=k if k >= 2 else 0,
+        )
+
+    def _fit_fresh(
+        self,
+        pairs: PairData,
+        train: np.ndarray,
+        watch: np.ndarray,
+        rng: np.random.Generator,
+        max_epochs: int,
+        batch_size: int,
+        patience: int,
+    ) -> FitOutcome:
+        """One early-stopped fit of a fresh network (its own init and dropout keys)."""
+        init_key, fit_key, self._key = jax.random.split(self._key, 3)
+        params, opt_state = init_params(self._spec, init_key)
+        return fit_early_stopped(
+            self._spec,
+            params,
+            opt_state,
+            pairs,
+            train,
+            watch,
+            rng,
+            fit_key,
+            max_epochs=max_epochs,
+            batch_size=batch_size,
+            patience=patience,
         )
 
     def confident_contradictions(
