@@ -82,10 +82,11 @@ class DriftDetector:
     At the defaults (the 4 most confident answers audited a round, threshold 4, ε = 0.1),
     measured by simulation (``tests/test_router.py``; confidences uniform in [0.7, 1)): a
     person who flips preference is caught within 3 rounds ~100% of the time, a fall of the
-    person's agreement to 1/2 within 3 rounds ~80% of the time, and a calibrated
-    discriminator raises 2 or more false alarms in 20 rounds ~2% of the time. (Auditing half
-    at its least sure and half at random, at threshold 3, caught the fall to 1/2 ~55% of the
-    time: an audit at confidence 0.7 carries a tenth of the evidence of one at 0.95.)
+    person's agreement to 1/2 within 3 rounds ~84% of the time, and a calibrated
+    discriminator raises 2 or more false alarms in 20 rounds ~3.5% of the time. (Auditing half
+    at its least sure and half at random, at threshold 3, caught the fall to 1/2 ~46% of the
+    time: an audit at confidence 0.7 carries a tenth of the evidence of one at 0.95;
+    ``benchmarks/audit_rules.py``.)
     """
 
     def __init__(self, threshold: float, mistake_rate: float) -> None:
