@@ -5,9 +5,10 @@ Renders the two Hopper-v5 segments of one query, by default of the labeling page
 waits for), same command, with: MuJoCo's default shadow map (the model's
 ``vis.quality.shadowsize``, 4096) and one frame per env step; the reduced map (256); the
 reduced map without multisampling; that at a display rate (every 5th of Hopper's 125 steps a
-second, played at 25 fps); what the labeling page renders, that without shadows; and that
-at ``--clip-fps 18``. The target is ≤ 1 s per pair. The last lines are
-``speedup=<default / reduced>`` and ``seconds_per_pair=<the labeling page's setting>``.
+second, played at 25 fps); that without shadows; what the labeling page renders, that
+without the floor's reflection too; and that at ``--clip-fps 18``. The target is ≤ 1 s per
+pair. The last lines are ``speedup=<default / reduced>`` and ``seconds_per_pair=<the
+labeling page's setting>``.
 
     python benchmarks/clip_render.py [--steps 188] [--repeats 3]
 """
@@ -32,17 +33,20 @@ from gapref.types import Segment
 ENV = "Hopper-v5"
 
 
-#: Each setting's anti-aliasing (None: the model's 4x), frame-rate cap (None: every step) and
-#: shadows; the shadow map is the model's own (4096) for "default", 256 for the rest.
-SETTINGS: dict[str, tuple[int | None, float | None, bool]] = {
-    "default": (None, None, True),
-    "reduced": (None, None, True),
-    "reduced_no_msaa": (0, None, True),
-    "display_rate": (0, 30.0, True),
+#: Each setting's anti-aliasing (None: the model's 4x), frame-rate cap (None: every step),
+#: shadows and floor reflection; the shadow map is the model's own (4096) for "default", 256
+#: for the rest.
+SETTINGS: dict[str, tuple[int | None, float | None, bool, bool]] = {
+    "default": (None, None, True, True),
+    "reduced": (None, None, True, True),
+    "reduced_no_msaa": (0, None, True, True),
+    "display_rate": (0, 30.0, True, True),
+    # The labeling page before reflections were turned off.
+    "reflections_on": (0, 30.0, False, True),
     # What the labeling page renders (teachers/web.py): ClipRenderer's defaults.
-    "labeling_page": (0, 30.0, False),
+    "labeling_page": (0, 30.0, False, False),
     # gapref train --teacher web --clip-fps 18: every 7th Hopper step, 17.9 frames a second.
-    "clip_fps_18": (0, 18.0, False),
+    "clip_fps_18": (0, 18.0, False, False),
 }
 
 
@@ -77,11 +81,17 @@ def time_pair(
     repeats: int,
     max_fps: float | None = None,
     shadows: bool = True,
+    reflections: bool = True,
 ) -> dict[str, float]:
     """Median seconds to render and encode both clips of ``pair``, and the two parts."""
     started = time.perf_counter()
     renderer = ClipRenderer(
-        ENV, shadow_size=shadow_size, multisamples=multisamples, max_fps=max_fps, shadows=shadows
+        ENV,
+        shadow_size=shadow_size,
+        multisamples=multisamples,
+        max_fps=max_fps,
+        shadows=shadows,
+        reflections=reflections,
     )
     setup = time.perf_counter() - started
     render_s, encode_s = [], []
@@ -108,6 +118,7 @@ def time_pair(
         "encode_seconds_per_pair": statistics.median(encode_s),
         "setup_seconds": setup,
         "shadows": shadows,
+        "reflections": reflections,
         "max_fps": max_fps if max_fps is not None else -1,
     }
 
@@ -142,9 +153,15 @@ def main() -> None:
     shadow = {"default": default_shadow}
     results = {
         name: time_pair(
-            shadow.get(name, 256), multisamples, pair, args.repeats, max_fps=fps, shadows=shadows
+            shadow.get(name, 256),
+            multisamples,
+            pair,
+            args.repeats,
+            max_fps=fps,
+            shadows=shadows,
+            reflections=reflections,
         )
-        for name, (multisamples, fps, shadows) in SETTINGS.items()
+        for name, (multisamples, fps, shadows, reflections) in SETTINGS.items()
         if name in chosen
     }
     speedup = (
@@ -155,7 +172,8 @@ def main() -> None:
     for name, r in results.items():
         print(
             f"{name:16s} shadow={r['shadow_size']:5d} msaa={r['multisamples']:2d} "
-            f"fps<={r['max_fps']:g} shadows={r['shadows']!s:5s}  "
+            f"fps<={r['max_fps']:g} shadows={r['shadows']!s:5s} "
+            f"reflections={r['reflections']!s:5s}  "
             f"{r['seconds_per_pair']:.3f} s/pair  (render {r['render_seconds_per_pair']:.3f}, "
             f"encode {r['encode_seconds_per_pair']:.3f}; renderer setup {r['setup_seconds']:.2f} s)"
         )

@@ -47,7 +47,8 @@ from gapref.cli import main
         (["--second-opinions", "1.5"], "--second-opinions 1.5 is not accepted"),
         (["--second-opinions", "0.2"], "--second-opinions 0.2 asks people on the labeling page"),
         (["--teacher", "web", "--clip-fps", "0"], "--clip-fps 0.0 is not accepted"),
-        (["--clip-fps", "20"], "--clip-fps and --clip-shadows shape the clips a person sees"),
+        (["--clip-fps", "20"], "--clip-fps, --clip-shadows and --clip-reflections shape the"),
+        (["--clip-reflections"], "they need --teacher web"),
         # The learner (issue F).
         (["--learner", "td3"], "--learner 'td3' is unknown; accepted: crossq, sac"),
         (["--lr", "0"], "--lr 0.0 is not accepted"),

@@ -137,7 +137,7 @@ def test_a_renderer_that_fails_is_one_sentence_not_a_hang(tmp_path: Path) -> Non
 
 
 def test_the_renderer_ends_when_the_trainer_is_killed(tmp_path: Path) -> None:
-    """kill -9 of the trainer leaves no renderer process behind."""
+    """kill -9 of the trainer leaves no renderer process behind (the renderer, its helper)."""
     import os
     import signal
     import subprocess
@@ -159,24 +159,31 @@ store = PreferenceStore(Path({str(tmp_path)!r}) / "prefs.sqlite")
 ids = store.add_segments([seg, seg]); query = store.add_query(ids[0], ids[1], round=0)
 teacher = WebTeacher("Hopper-v5", Path({str(tmp_path)!r}), store)
 teacher.ask([query], [(seg, seg)])
-print(teacher._worker.pid, flush=True)
+print(" ".join(str(w.pid) for w in teacher._workers), flush=True)
 time.sleep(600)
 """
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
-    renderer = int(proc.stdout.readline())
+    renderers = [int(pid) for pid in proc.stdout.readline().split()]
+    assert len(renderers) == 2
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+            # A zombie is gone too: its parent (now init) reaps it.
+            with open(f"/proc/{pid}/stat") as stat:
+                return stat.read().split()[2] != "Z"
+        except (ProcessLookupError, FileNotFoundError):
+            return False
+
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
-        try:
-            os.kill(renderer, 0)
-        except ProcessLookupError:
+        if not any(alive(pid) for pid in renderers):
             return
-        # A zombie is gone too: its parent (now init) reaps it.
-        with open(f"/proc/{renderer}/stat") as stat:
-            if stat.read().split()[2] == "Z":
-                return
         time.sleep(0.2)
-    os.kill(renderer, signal.SIGKILL)
+    for pid in renderers:
+        if alive(pid):
+            os.kill(pid, signal.SIGKILL)
     raise AssertionError("the renderer outlived the killed trainer by 30 s")

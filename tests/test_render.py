@@ -173,6 +173,19 @@ def test_shadows_are_off_by_default_and_drawn_when_asked(segment: Segment) -> No
     assert changed.mean() > 0.2  # a fifth of the picture or more, not a rounding difference
 
 
+def test_reflections_are_off_by_default_and_drawn_when_asked(segment: Segment) -> None:
+    """The floor mirrors the robot only when asked: the mirrored robot changes the floor
+    below it (~0.7% of the picture), where a second drawing without it changes nothing."""
+    with ClipRenderer("Hopper-v5", max_fps=None) as plain:
+        without = plain.render_frames(segment)[0].astype(np.float64)
+        again = plain.render_frames(segment)[0].astype(np.float64)
+    with ClipRenderer("Hopper-v5", max_fps=None, reflections=True) as mirrored:
+        with_reflection = mirrored.render_frames(segment)[0].astype(np.float64)
+    assert np.array_equal(again, without)
+    changed = np.abs(with_reflection - without).max(axis=-1) > 3
+    assert changed.mean() > 0.003, changed.mean()
+
+
 def test_the_web_teachers_clips_follow_its_clip_settings(segment: Segment, tmp_path: Path) -> None:
     """--clip-fps reaches the renderer process: at 12.5 frames a second Hopper's clips draw
     every 10th step, and play in real time."""
@@ -186,11 +199,13 @@ def test_the_web_teachers_clips_follow_its_clip_settings(segment: Segment, tmp_p
         query = store.add_query(ids[0], ids[1], round=0)
         teacher = WebTeacher("Hopper-v5", tmp_path, store, clips=ClipConfig(clip_fps=12.5))
         teacher.ask([query], [(segment, segment)])
-        clip = tmp_path / "clips" / f"{query}_b.mp4"
+        # The left clip comes from the renderer, the right one from its helper: both follow.
+        clips = [tmp_path / "clips" / f"{query}_{side}.mp4" for side in "ab"]
         deadline = time.monotonic() + 60.0
-        while not clip.exists() and time.monotonic() < deadline:
+        while not all(c.exists() for c in clips) and time.monotonic() < deadline:
             time.sleep(0.1)
         teacher.close()
-    played = iio.imread(clip, plugin="FFMPEG", index=None)
-    assert len(played) == -(-H // 10)
-    assert iio.immeta(clip, plugin="FFMPEG")["fps"] == pytest.approx(12.5)
+    for clip in clips:
+        played = iio.imread(clip, plugin="FFMPEG", index=None)
+        assert len(played) == -(-H // 10)
+        assert iio.immeta(clip, plugin="FFMPEG")["fps"] == pytest.approx(12.5)

@@ -78,8 +78,10 @@ class ClipRenderer:
         max_fps: the most frames a second a clip shows: every ``stride``-th step is drawn,
             the least stride that keeps to this rate (``None``: every step).
         shadows: cast the lights' shadows. Off, software rendering takes 0.6x the
-            time (benchmarks/clip_render.py) and the robot stays as easy to follow; the
-            floor's reflection, which is cheap, stays.
+            time (benchmarks/clip_render.py) and the robot stays as easy to follow.
+        reflections: mirror the robot in the floor. MuJoCo draws a reflective floor by
+            drawing the scene a second time, mirrored; off, a software-rendered frame takes
+            ~0.6x the time, and the checkered floor still shows each hop and fall.
     """
 
     def __init__(
@@ -91,6 +93,7 @@ class ClipRenderer:
         multisamples: int | None = None,
         max_fps: float | None = 30.0,
         shadows: bool = False,
+        reflections: bool = False,
     ) -> None:
         if width <= 0 or height <= 0 or width % 2 or height % 2:
             raise ValueError(
@@ -127,6 +130,7 @@ class ClipRenderer:
             ) from error
         # Scene flags persist across update_scene calls: set once.
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(reflections)
 
         cam_config = unwrapped.mujoco_renderer.default_cam_config or {}  # type: ignore[attr-defined]
         self.camera = mujoco.MjvCamera()

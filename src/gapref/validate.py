@@ -218,8 +218,8 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         )
     if cfg.clips != ClipConfig() and fb.teacher != "web":
         raise ConfigError(
-            "--clip-fps and --clip-shadows shape the clips a person sees on the labeling page; "
-            "they need --teacher web."
+            "--clip-fps, --clip-shadows and --clip-reflections shape the clips a person sees on "
+            "the labeling page; they need --teacher web."
         )
     if fb.segment_length is not None and fb.segment_length <= 0:
         raise ConfigError(

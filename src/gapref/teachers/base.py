@@ -64,6 +64,9 @@ class ClipConfig:
     clip_shadows: bool = False
     """Cast the lights' shadows in the clips (with software OpenGL a clip then takes ~1.6x
     as long)."""
+    clip_reflections: bool = False
+    """Mirror the robot in the floor in the clips (with software OpenGL a clip then takes
+    ~1.6x as long)."""
 
 
 @dataclass(frozen=True)

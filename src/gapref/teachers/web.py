@@ -1,7 +1,9 @@
 """A person answers on the labeling page; the store is the queue between them and the trainer.
 
 The trainer writes each query for the person as a pending ``human`` query and has its two
-clips rendered when it is created (not before), in a process of its own; it then waits, with
+clips rendered when it is created (not before), in a process of its own (and the second clip
+of a batch's first query in a helper beside it, so that the first pair plays sooner); it then
+waits, with
 a progress bar, until the person has answered them on the page (:mod:`gapref.web.app`), which
 commits each answer to the store as it arrives, or, with ``--label-while-training``, trains
 on and uses the answers at the next fit. Ctrl-C keeps every stored answer.
@@ -68,10 +70,12 @@ class WebTeacher:
         self.poll_seconds = poll_seconds
         self.should_stop = should_stop
         context = multiprocessing.get_context("spawn")  # no forked JAX or OpenGL state
+        # The renderer's clips, in order, and the helper's: a batch's first right-hand clip.
         self._jobs: multiprocessing.Queue[RenderJob | None] = context.Queue()
+        self._helper_jobs: multiprocessing.Queue[RenderJob | None] = context.Queue()
         self._errors: multiprocessing.Queue[str] = context.Queue()
         self._context = context
-        self._worker: BaseProcess | None = None
+        self._workers: list[BaseProcess] = []
         self.render_error: str | None = None
 
     @classmethod
@@ -109,45 +113,57 @@ class WebTeacher:
         The person can answer the first query while the next ones render (the page waits for
         a query's clips to exist). Clips go to ``RUN/clips/<id>_a.mp4`` and ``<id>_b.mp4``.
         The renderer runs on a core of its own where there are two or more, so software
-        OpenGL does not take the learner's.
+        OpenGL does not take the learner's; only the first query's right-hand clip goes to a
+        helper on the other core, so that the first pair of a round is ready in the time of
+        one clip rather than two (~0.4 s of the learner's core a batch).
         """
         self.start_renderer()
-        for query_id, (first, second) in zip(query_ids, pairs, strict=True):
-            if not self.run_dir.clip(query_id, "b").exists():
-                self._jobs.put((query_id, first, second))
+        first = True
+        for query_id, (left, right) in zip(query_ids, pairs, strict=True):
+            missing = [
+                (side, segment)
+                for side, segment in (("a", left), ("b", right))
+                if not self.run_dir.clip(query_id, side).exists()
+            ]
+            for side, segment in missing:
+                helper = first and side == "b" and len(missing) == 2
+                (self._helper_jobs if helper else self._jobs).put((query_id, side, segment))
+            first = first and not missing
 
     def start_renderer(self) -> None:
-        """Start the renderer process now (if it is not running), so that it has set up
-        MuJoCo and OpenGL before the first query: the first pair of a round plays sooner."""
+        """Start the renderer processes now (if they are not running), so that they have set
+        up MuJoCo and OpenGL before the first query: the first pair of a round plays sooner."""
         self.run_dir.clips.mkdir(parents=True, exist_ok=True)
-        if self._worker is None:
-            self._worker = self._context.Process(
-                target=render_clips,
-                args=(
-                    self.env_id,
-                    self.run_dir.path,
-                    self._jobs,
-                    self._errors,
-                    os.getpid(),
-                    self.clips,
-                ),
-                daemon=True,  # gone with the trainer
-                name="gapref-clips",
-            )
-            self._worker.start()
+        if not self._workers:
+            for jobs, core, name in (
+                (self._jobs, -1, "gapref-clips"),
+                (self._helper_jobs, 0, "gapref-clips-helper"),
+            ):
+                worker = self._context.Process(
+                    target=render_clips,
+                    args=(self.env_id, self.run_dir.path, jobs, self._errors, os.getpid()),
+                    kwargs={"config": self.clips, "core": core},
+                    daemon=True,  # gone with the trainer
+                    name=name,
+                )
+                worker.start()
+                self._workers.append(worker)
 
     def close(self) -> None:
-        """Stop the renderer after the clips already queued (also done at the trainer's exit)."""
-        if self._worker is not None:
-            self._jobs.put(None)
-            self._worker.join(timeout=30)
-            self._worker = None
+        """Stop the renderers after the clips already queued (also done at the trainer's
+        exit)."""
+        for jobs in (self._jobs, self._helper_jobs):
+            jobs.put(None)
+        for worker in self._workers:
+            worker.join(timeout=30)
+        self._workers = []
 
     def _check_renderer(self) -> None:
         with contextlib.suppress(queue.Empty):
             self.render_error = self._errors.get_nowait()
-        if self.render_error is None and self._worker is not None and not self._worker.is_alive():
-            self.render_error = f"the renderer process stopped (exit code {self._worker.exitcode})"
+        for worker in self._workers:
+            if self.render_error is None and not worker.is_alive():
+                self.render_error = f"the renderer process stopped (exit code {worker.exitcode})"
         if self.render_error is not None:
             raise RuntimeError(
                 f"clips for the labeling page could not be rendered: {self.render_error}"
@@ -180,8 +196,8 @@ class WebTeacher:
         return [answered[q] for q in query_ids]
 
 
-RenderJob = tuple[int, Segment, Segment]
-"""A query's id and its two segments, for the renderer process."""
+RenderJob = tuple[int, str, Segment]
+"""A query's id, the clip's side (``"a"``, left, or ``"b"``) and its segment, for a renderer."""
 
 
 def render_clips(
@@ -191,17 +207,19 @@ def render_clips(
     errors: multiprocessing.Queue[str],
     parent: int,
     config: ClipConfig | None = None,
+    core: int = -1,
 ) -> None:
-    """The renderer process: both clips of each queued query, in order, until ``None``.
+    """A renderer process: each queued clip, in order, until ``None``.
 
-    Pinned to the last core where there are two or more (the learner takes the first); an
-    error is sent back as one line, for :meth:`WebTeacher.wait` to raise. It ends with the
-    trainer, however the trainer ends (a daemon process is not reaped after ``kill -9``).
+    Pinned to core ``core`` of those it may use where there are two or more (the last, -1,
+    for the renderer; the learner takes the first); an error is sent back as one line, for
+    :meth:`WebTeacher.wait` to raise. It ends with the trainer, however the trainer ends (a
+    daemon process is not reaped after ``kill -9``).
     """
     # ``parent`` is the trainer's pid, passed in: read here, it could already be init's.
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) > 1:
-        os.sched_setaffinity(0, {cores[-1]})
+        os.sched_setaffinity(0, {cores[core]})
     from gapref.render import ClipRenderer
 
     clips = RunDir(run_dir)
@@ -210,7 +228,11 @@ def render_clips(
         # 320x240 hardly sees the difference.
         config = config or ClipConfig()
         with ClipRenderer(
-            env_id, multisamples=0, max_fps=config.clip_fps, shadows=config.clip_shadows
+            env_id,
+            multisamples=0,
+            max_fps=config.clip_fps,
+            shadows=config.clip_shadows,
+            reflections=config.clip_reflections,
         ) as renderer:
             while True:
                 try:
@@ -221,9 +243,7 @@ def render_clips(
                     continue
                 if job is None:
                     return
-                query_id, first, second = job
-                renderer.render_pair(
-                    first, second, (clips.clip(query_id, "a"), clips.clip(query_id, "b"))
-                )
+                query_id, side, segment = job
+                renderer.write_mp4(segment, clips.clip(query_id, side))
     except BaseException as err:  # noqa: BLE001  # any failure ends the process: say why
         errors.put(f"{type(err).__name__}: {err}")
