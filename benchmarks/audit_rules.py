@@ -3,7 +3,7 @@ before it (half where it is least sure, half at random), at several drift thresh
 
 A trusted, calibrated discriminator answers 50 pairs a round with confidence c uniform in
 [--low, 1); the person answers the truth and slips with probability 0.1; the drift test is
-gapref's own :class:`~gapref.feedback.router.DriftDetector`. For each rule and threshold,
+gapref's own (:func:`~gapref.feedback.router.simulate_audits`). For each rule and threshold,
 over --runs seeded runs: how often a person who flips preference, and a fall of agreement to
 1/2 at every confidence, is caught within 3 rounds, and how often 20 rounds without drift
 raise 2 or more false alarms (issue G's three targets).
@@ -14,20 +14,11 @@ raise 2 or more false alarms (issue G's three targets).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
 
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
-from gapref.feedback.router import DriftDetector, LabelerRouter, RouterConfig
-
-Rule = Callable[[np.ndarray, int, np.random.Generator], np.ndarray]
-
-
-def most_confident(q: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
-    """The router's rule, through the router itself."""
-    router = LabelerRouter(RouterConfig(audits_per_round=k), 0, 10**9)
-    return router.route(q).audits
+from gapref.feedback.router import AuditRule, RouterConfig, simulate_audits
 
 
 def least_sure_and_random(q: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -38,44 +29,14 @@ def least_sure_and_random(q: np.ndarray, k: int, rng: np.random.Generator) -> np
     return np.concatenate([half, rest])
 
 
-def run(
-    rule: Rule,
-    k: int,
-    threshold: float,
-    rounds: int,
-    drift_at: int | None,
-    drift: str,
-    low: float,
-    rng: np.random.Generator,
-) -> list[bool]:
-    """One run's rounds; True where the test fired."""
-    detector = DriftDetector(threshold, 0.1)
-    fired = []
-    for r in range(rounds):
-        c = rng.uniform(low, 1.0, size=50)
-        says_first = rng.random(50) < 0.5
-        q = np.where(says_first, c, 1.0 - c)
-        drifted = drift_at is not None and r >= drift_at
-        right = rng.random(50) < (0.5 if drifted and drift == "half" else c)
-        truth = np.where(right, says_first, ~says_first)
-        if drifted and drift == "flip":
-            truth = ~truth
-        person = np.where(rng.random(50) < 0.1, ~truth, truth)
-        hit = False
-        for i in rule(q, k, rng):
-            hit |= detector.update(bool(person[i] == says_first[i]), max(q[i], 1 - q[i]))
-        fired.append(hit)
-    return fired
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=400)
     parser.add_argument("--audits", type=int, default=4, help="audits a round")
     parser.add_argument("--low", type=float, default=0.7, help="lowest confidence answered")
     args = parser.parse_args()
-    rules: dict[str, Rule] = {
-        "most_confident": most_confident,
+    rules: dict[str, AuditRule | None] = {
+        "most_confident": None,  # the router's own
         "least_sure_and_random": least_sure_and_random,
     }
     rows = []
@@ -83,14 +44,15 @@ def main() -> None:
         for threshold in (3.0, 4.0, 5.0):
             rng = np.random.default_rng(0)
             figures = {}
+            config = RouterConfig(audits_per_round=args.audits, drift_threshold=threshold)
             for drift in ("flip", "half"):
                 caught = [
-                    any(run(rule, args.audits, threshold, 8, 5, drift, args.low, rng)[5:])
+                    any(simulate_audits(config, 8, rng, 5, drift, args.low, rule=rule)[5:])
                     for _ in range(args.runs)
                 ]
                 figures[f"{drift}_caught_within_3"] = float(np.mean(caught))
             alarms = [
-                sum(run(rule, args.audits, threshold, 20, None, "", args.low, rng))
+                sum(simulate_audits(config, 20, rng, None, low=args.low, rule=rule))
                 for _ in range(args.runs)
             ]
             figures["two_false_alarms_in_20"] = float(np.mean(np.array(alarms) >= 2))

@@ -11,6 +11,7 @@ import pytest
 
 from gapref.config import train_config
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.feedback.router import simulate_audits
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
 from gapref.replay import ReplayBuffer
@@ -172,36 +173,12 @@ def test_audits_need_clear_evidence_before_a_fine_tune() -> None:
 
 
 def _audit_rounds(
-    rounds: int,
-    drift_at: int | None,
-    rng: np.random.Generator,
-    mistakes: float = 0.1,
-    drift: str = "flip",
+    rounds: int, drift_at: int | None, rng: np.random.Generator, drift: str = "flip"
 ) -> list[bool]:
-    """Rounds of a trusted, calibrated discriminator audited at the defaults; True where the
-    drift test fired. Each round it answers 50 pairs with confidence c in [0.7, 1): it is
-    right with probability c, the person answers the truth but slips with ``mistakes``. From
-    round ``drift_at`` on, ``drift="flip"``: the person prefers the opposite; ``"half"``: the
-    discriminator is right only half the time, at any confidence."""
-    router = LabelerRouter(RouterConfig(), 50, 10_000)
-    router.trusted = True
-    fired = []
-    for r in range(rounds):
-        c = rng.uniform(0.7, 1.0, size=50)
-        says_first = rng.random(50) < 0.5
-        q = np.where(says_first, c, 1.0 - c)
-        drifted = drift_at is not None and r >= drift_at
-        right = rng.random(50) < (0.5 if drifted and drift == "half" else c)
-        truth_first = np.where(right, says_first, ~says_first)
-        if drifted and drift == "flip":
-            truth_first = ~truth_first
-        person_first = np.where(rng.random(50) < mistakes, ~truth_first, truth_first)
-        audits = router.route(q).audits
-        assert len(audits) == 4
-        fired.append(router.record_audits(person_first[audits].astype(float), q[audits]))
-        if fired[-1]:
-            router.finetuned()
-    return fired
+    """:func:`simulate_audits` at the defaults: 4 audits a round, confidences in [0.7, 1),
+    a person with 10% mistakes."""
+    assert RouterConfig().audits_per_round == 4
+    return simulate_audits(RouterConfig(), rounds, rng, drift_at=drift_at, drift=drift)
 
 
 def test_a_person_who_flips_preference_is_caught_within_three_rounds() -> None:
