@@ -44,8 +44,9 @@ def test_time_saved_is_the_discriminators_share_of_the_labels() -> None:
 
 
 def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
-    def run(saved: float | None, low: float | None, misses: int) -> dict:
-        return {"time_saved": saved, "gan_test": {"min": low, "rounds": 3, "misses": misses}}
+    def run(saved: float | None, low: float | None, misses: int, taught: float | None) -> dict:
+        gan_test = {"min": low, "rounds": 3, "misses": misses}
+        return {"time_saved": saved, "gan_test": gan_test, "reward_accuracy": taught}
 
     def cell(mean: float, *runs: dict) -> dict:
         return {"final_return_mean": mean, "runs": {f"s{i}": r for i, r in enumerate(runs)}}
@@ -54,12 +55,12 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
         "envs": ["Hopper-v5"],
         "cells": {
             "Hopper-v5": {
-                "real-reward": cell(2000.0, run(None, None, 0)),
-                "gan-50": cell(1500.0, run(0.9, 0.72, 0), run(0.8, 0.65, 1)),
+                "real-reward": cell(2000.0, run(None, None, 0, None)),
+                "gan-50": cell(1500.0, run(0.9, 0.72, 0, 0.8), run(0.8, 0.65, 1, 0.7)),
             }
         },
     }
     text = "\n".join(targets_lines(summary))
-    assert "| real-reward | 100.0% | — | — | — |" in text
-    assert "| gan-50 | 75.0% | 85.0% | 0.72, 0.65 | 1 |" in text
+    assert "| real-reward | 100.0% | — | — | — | — |" in text
+    assert "| gan-50 | 75.0% | 0.75 | 85.0% | 0.72, 0.65 | 1 |" in text
     assert targets_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {}}}) == []

@@ -19,7 +19,7 @@ import numpy as np
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import label_counts, markdown_table
 from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
-from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS
+from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
@@ -83,8 +83,10 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         without any), ``best_return`` (None likewise), ``evaluations`` (how many),
         ``steps_reached``, ``human_labels`` (human + simulated_human, from the last feedback
         row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
-        ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`) and ``done``
-        (the run logged its final ``done`` row).
+        ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
+        ``reward_accuracy`` (the reward model's agreement with the true return on fresh
+        pairs, the mean over its fits; None without one) and ``done`` (the run logged its
+        final ``done`` row).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`gapref.rundir.read_metrics`.
@@ -95,6 +97,8 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     _, returns = series(rows, EVAL_MEAN)
     _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
+    _, reward_accuracy = series(rows, ORACLE_ACCURACY)
+    reward_accuracy = reward_accuracy[np.isfinite(reward_accuracy)]
     human = sum(counts[source] for source in HUMAN_SOURCES)
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
@@ -106,6 +110,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         "human_hours": float(human_seconds[-1]) / 3600 if len(human_seconds) else 0.0,
         "time_saved": time_saved(human, counts["discriminator"]),
         "gan_test": gan_test_after_trust(rows),
+        "reward_accuracy": float(np.mean(reward_accuracy)) if len(reward_accuracy) else None,
         "done": any(row.get(DONE) is True for row in rows),
     }
 

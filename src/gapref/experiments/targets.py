@@ -1,10 +1,11 @@
 """What a grid says about the preference methods' aims (issue G), beside Table 1.
 
 For each env: every method's final return as a share of real-reward's (when the grid has
-real-reward); for the GAN-assisted methods, the share of labels the discriminator gave (the
-person's time saved against labeling every query, at the same seconds a label), the lowest
-GAN-test after trust, and the rounds where it fell below :data:`GAN_TEST_FLOOR` with no
-fine-tune in that round or the :data:`FINETUNE_WITHIN` after it.
+real-reward) and its reward model's agreement with the true return (what the labels taught
+it, whoever gave them); for the GAN-assisted methods, the share of labels the discriminator
+gave (the person's time saved against labeling every query, at the same seconds a label),
+the lowest GAN-test after trust, and the rounds where it fell below :data:`GAN_TEST_FLOOR`
+with no fine-tune in that round or the :data:`FINETUNE_WITHIN` after it.
 """
 
 from __future__ import annotations
@@ -69,11 +70,13 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             mean = cell["final_return_mean"]
             share = mean / reference if reference and mean is not None else None
             saved = [r["time_saved"] for r in runs if r["time_saved"] is not None]
+            taught = [r["reward_accuracy"] for r in runs if r.get("reward_accuracy") is not None]
             tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
             rows.append(
                 [
                     method,
                     _percent(share),
+                    f"{sum(taught) / len(taught):.2f}" if taught else "—",
                     _percent(sum(saved) / len(saved)) if saved else "—",
                     ", ".join(f"{t['min']:.2f}" for t in tests) or "—",
                     str(sum(t["misses"] for t in tests)) if tests else "—",
@@ -84,6 +87,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         header = [
             "method",
             "return / real-reward's",
+            "reward model vs true return",
             "person's time saved",
             "lowest GAN-test after trust, per seed",
             f"drops below {GAN_TEST_FLOOR} without a fine-tune within {FINETUNE_WITHIN} rounds",
@@ -92,7 +96,9 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     if not lines:
         return []
     intro = (
-        "The final return's mean as a share of real-reward's on the same env; the share of "
+        "The final return's mean as a share of real-reward's on the same env; the reward "
+        "model's agreement with the true return on 200 fresh pairs, the mean over its fits "
+        "and seeds; the share of "
         "labels the discriminator gave (the person's time saved against answering every query, "
         "at the same seconds a label), the mean over seeds; the GAN-test (the discriminator's "
         "accuracy against the true return on fresh pairs) from the first trusted round on."
