@@ -2,7 +2,8 @@
 
 Before trust the person's batches train the discriminator (eq. 1); once the router trusts it,
 it answers the round's confident queries in the person's place, the person audits some of
-its answers, and a drift alarm brings a fresh human batch that fine-tunes it. Every fit also
+its answers, and a drift alarm brings a fresh human batch that fine-tunes it (the paper's
+word; each fit starts from a fresh network, :meth:`Discriminator.fit`). Every fit also
 flags the person's labels the discriminator confidently contradicts (``flagged_labels.json``).
 """
 
