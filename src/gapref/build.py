@@ -4,7 +4,6 @@ checkpoint for ``gapref eval``."""
 
 from __future__ import annotations
 
-import math
 import secrets
 import threading
 from dataclasses import dataclass
@@ -128,8 +127,7 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
             parts.obs_dim, act_dim, seed=cfg.seed + 2, config=cfg.discriminator
         )
         fb = cfg.feedback
-        start = cfg.learning_starts + fb.pretrain_steps
-        rounds = max(0, math.ceil((cfg.steps - start) / fb.feedback_every))
+        rounds = fb.rounds_in(cfg.steps, cfg.learning_starts)
         router = LabelerRouter(cfg.router, fb.labels_initial, fb.human_budget, rounds)
     parts.feedback = FeedbackLoop(
         config=cfg.feedback,

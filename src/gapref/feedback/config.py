@@ -5,6 +5,7 @@ default method."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -65,6 +66,18 @@ class FeedbackConfig:
     @property
     def uses_preferences(self) -> bool:
         return self.teacher is not None
+
+    def first_round_step(self, learning_starts: int) -> int:
+        """The env step of the first round: after the random warm-up and PEBBLE's
+        pre-training, if any."""
+        return learning_starts + self.pretrain_steps
+
+    def rounds_in(self, steps: int, learning_starts: int) -> int:
+        """Feedback rounds a run of ``steps`` env steps holds (the label budget may end them
+        sooner)."""
+        return max(
+            0, math.ceil((steps - self.first_round_step(learning_starts)) / self.feedback_every)
+        )
 
 
 #: Simulated seconds a clip shows a person by default (--teacher web).

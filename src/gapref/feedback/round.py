@@ -113,8 +113,7 @@ class FeedbackLoop:
         return {}
 
     def due(self, step: int) -> bool:
-        # Labels start after the random warm-up and PEBBLE's pre-training, if any.
-        start = self.learning_starts + self.config.pretrain_steps
+        start = self.config.first_round_step(self.learning_starts)
         if self.refit_pending:
             return step >= start
         next_step = start + self.round_index * self.config.feedback_every
