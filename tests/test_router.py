@@ -11,6 +11,7 @@ import pytest
 
 from gapref.config import train_config
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.feedback.gan import answer_diagnostics
 from gapref.feedback.router import simulate_audits
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -19,6 +20,7 @@ from gapref.segments import UniformSelector
 from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, ScriptedTeacher
 from gapref.types import Label, Segment
+from toy import toy_segment
 
 W = np.array([1.0, -1.0, 0.5], np.float32)
 
@@ -134,6 +136,40 @@ def test_hand_over_after_trust(tmp_path: Path) -> None:
         <= loop.router.config.audits_per_round + loop.router.config.unsure_to_human
     )
     assert first["gan/oracle_accuracy"] >= 0.8
+    # Its answers, against the true return: right, and measured against a reward model only
+    # once one has been fitted (after the first round).
+    assert first["gan/answered_accuracy"] >= 0.8
+    assert np.isnan(first["gan/reward_model_on_answered"])
+    assert second["gan/answered_accuracy"] >= 0.8
+    assert 0.0 <= second["gan/disagreement"] <= 1.0
+
+
+def test_answer_diagnostics_single_out_the_answers_that_differ_from_the_reward_model() -> None:
+    rng = np.random.default_rng(0)
+    pairs = [(toy_segment(rng, np.ones(3)), toy_segment(rng, np.ones(3))) for _ in range(40)]
+    truth = np.array([a.true_return > b.true_return for a, b in pairs])
+    # The reward model orders the first 30 right and the last 10 wrong; the discriminator
+    # gets the first 20 right, the next 10 wrong, and the last 10 right.
+    believes = truth.copy()
+    believes[30:] = ~truth[30:]
+    says = truth.copy()
+    says[20:30] = ~truth[20:30]
+
+    class Believer:
+        fitted = True
+
+        def pair_probabilities(self, _pairs: list) -> np.ndarray:
+            return np.where(believes, 0.8, 0.2)[None]
+
+    q = np.where(says, 0.9, 0.1)
+    out = answer_diagnostics(pairs, q, Believer())  # type: ignore[arg-type]
+    assert out["gan/answered_accuracy"] == 0.75 and out["gan/reward_model_on_answered"] == 0.75
+    # They differ on 20 pairs: the discriminator is right on 10 of them.
+    assert out["gan/disagreement"] == 0.5 and out["gan/disagreement_accuracy"] == 0.5
+    Believer.fitted = False
+    unfitted = answer_diagnostics(pairs, q, Believer())  # type: ignore[arg-type]
+    assert unfitted["gan/answered_accuracy"] == 0.75 and np.isnan(unfitted["gan/disagreement"])
+    assert all(np.isnan(v) for v in answer_diagnostics([], q[:0], Believer()).values())  # type: ignore[arg-type]
 
 
 def test_audits_catch_a_change_of_mind_and_a_fine_tune_follows(tmp_path: Path) -> None:

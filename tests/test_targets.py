@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
+from gapref.experiments.targets import (
+    discriminator_answers,
+    gan_test_after_trust,
+    targets_lines,
+    time_saved,
+)
 
 
 def rounds(*entries: tuple[float, bool, bool]) -> list[dict]:
@@ -44,9 +49,17 @@ def test_time_saved_is_the_discriminators_share_of_the_labels() -> None:
 
 
 def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
-    def run(saved: float | None, low: float | None, misses: int, taught: float | None) -> dict:
+    def run(
+        saved: float | None, low: float | None, misses: int, taught: float | None, right=None
+    ) -> dict:
         gan_test = {"min": low, "rounds": 3, "misses": misses}
-        return {"time_saved": saved, "gan_test": gan_test, "reward_accuracy": taught}
+        answers = {"right": right, "reward_model_right": 0.7, "right_where_disagrees": 0.4}
+        return {
+            "time_saved": saved,
+            "gan_test": gan_test,
+            "reward_accuracy": taught,
+            "answers": answers if right is not None else {},
+        }
 
     def cell(mean: float, *runs: dict) -> dict:
         return {"final_return_mean": mean, "runs": {f"s{i}": r for i, r in enumerate(runs)}}
@@ -56,11 +69,38 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
         "cells": {
             "Hopper-v5": {
                 "real-reward": cell(2000.0, run(None, None, 0, None)),
-                "gan-50": cell(1500.0, run(0.9, 0.72, 0, 0.8), run(0.8, 0.65, 1, 0.7)),
+                "gan-50": cell(1500.0, run(0.9, 0.72, 0, 0.8, 0.8), run(0.8, 0.65, 1, 0.7, 0.6)),
             }
         },
     }
     text = "\n".join(targets_lines(summary))
-    assert "| real-reward | 100.0% | — | — | — | — |" in text
-    assert "| gan-50 | 75.0% | 0.75 | 85.0% | 0.72, 0.65 | 1 |" in text
+    assert "| real-reward | 100.0% | — | — | — | — | — | — |" in text
+    assert "| gan-50 | 75.0% | 0.75 | 85.0% | 0.72, 0.65 | 1 | 0.70 vs 0.70 | 0.40, 0.40 |" in text
     assert targets_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {}}}) == []
+
+
+def test_the_answers_are_weighed_by_how_many_each_round_gave() -> None:
+    def row(total: int, right: float | None, reward: float | None, differ: float, there) -> dict:
+        return {
+            "step": total,
+            "feedback/labels_discriminator": total,
+            "gan/answered_accuracy": right,
+            "gan/reward_model_on_answered": reward,
+            "gan/disagreement": differ,
+            "gan/disagreement_accuracy": there,
+        }
+
+    # 150 answers at 0.9, then 50 at 0.5; the reward model unfitted at the first round; the
+    # first round's disagreement weighs 150 x 0.2 = 30, the second's 50 x 0.6 = 30.
+    rows = [row(150, 0.9, None, 0.2, 0.8), {"step": 5}, row(200, 0.5, 0.6, 0.6, 0.2)]
+    answers = discriminator_answers(rows)
+    assert abs(answers["right"] - 0.8) < 1e-9
+    assert abs(answers["reward_model_right"] - 0.6) < 1e-9
+    assert abs(answers["right_where_disagrees"] - 0.5) < 1e-9
+    # A run without these metrics (older runs, or no discriminator) has nothing to say.
+    old = [{"step": 1, "feedback/labels_discriminator": 0}]
+    assert discriminator_answers(old) == {
+        "right": None,
+        "reward_model_right": None,
+        "right_where_disagrees": None,
+    }

@@ -32,6 +32,12 @@ GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
 GAN_HUMAN_ASKED = "gan/human_asked"
 GAN_FINETUNE = "gan/finetune"
 GAN_FLAGGED = "gan/flagged_human_labels"
+# Evaluation only (the true return): are the discriminator's answers worth more than what the
+# reward model already believes? (feedback.gan.answer_diagnostics)
+GAN_ANSWERED_ACCURACY = "gan/answered_accuracy"
+GAN_REWARD_ON_ANSWERED = "gan/reward_model_on_answered"
+GAN_DISAGREEMENT = "gan/disagreement"
+GAN_DISAGREEMENT_ACCURACY = "gan/disagreement_accuracy"
 SAC_PREFIX = "sac/"
 # The last row of a finished run.
 DONE = "done"

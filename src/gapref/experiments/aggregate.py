@@ -18,7 +18,12 @@ import numpy as np
 
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import label_counts, markdown_table
-from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
+from gapref.experiments.targets import (
+    discriminator_answers,
+    gan_test_after_trust,
+    targets_lines,
+    time_saved,
+)
 from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
@@ -85,8 +90,9 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
         ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
         ``reward_accuracy`` (the reward model's agreement with the true return on fresh
-        pairs, the mean over its fits; None without one) and ``done`` (the run logged its
-        final ``done`` row).
+        pairs, the mean over its fits; None without one), ``answers`` (how right the
+        discriminator's answers were, :func:`gapref.experiments.targets.discriminator_answers`)
+        and ``done`` (the run logged its final ``done`` row).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`gapref.rundir.read_metrics`.
@@ -111,6 +117,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         "time_saved": time_saved(human, counts["discriminator"]),
         "gan_test": gan_test_after_trust(rows),
         "reward_accuracy": float(np.mean(reward_accuracy)) if len(reward_accuracy) else None,
+        "answers": discriminator_answers(rows),
         "done": any(row.get(DONE) is True for row in rows),
     }
 

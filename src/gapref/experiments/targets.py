@@ -13,14 +13,24 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from gapref.experiments.report import markdown_table
-from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY
+from gapref.metrics import (
+    GAN_ANSWERED_ACCURACY,
+    GAN_DISAGREEMENT,
+    GAN_DISAGREEMENT_ACCURACY,
+    GAN_FINETUNE,
+    GAN_ORACLE_ACCURACY,
+    GAN_REWARD_ON_ANSWERED,
+)
 
 GAN_TEST_FLOOR = 0.7
 """The GAN-test (the discriminator's accuracy against the true return) it should stay above."""
 FINETUNE_WITHIN = 3
 """Rounds after a drop below the floor within which a fine-tune should follow."""
 _TRUSTED = "gan/trusted"
+_DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
 
 
 def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -47,11 +57,53 @@ def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
+def discriminator_answers(rows: Sequence[Mapping[str, Any]]) -> dict[str, float | None]:
+    """Over a run, how right the discriminator's answers were against the true return
+    (:func:`gapref.feedback.gan.answer_diagnostics`), each round weighted by the answers it
+    gave: ``right`` (its answers), ``reward_model_right`` (the reward model's order of the
+    same pairs before it learned from them) and ``right_where_disagrees`` (its answers where
+    the two differ, weighted by how many did). None where no round measured it (runs from
+    before these metrics, or without a discriminator)."""
+    rounds = [row for row in rows if _DISCRIMINATOR_LABELS in row]
+    counts = np.diff([0] + [int(row[_DISCRIMINATOR_LABELS]) for row in rounds])
+
+    def mean(key: str, extra: str | None = None) -> float | None:
+        values, weights = [], []
+        for n, row in zip(counts, rounds, strict=True):
+            value = row.get(key)
+            weight = float(n) * (float(row.get(extra) or 0.0) if extra else 1.0)
+            if value is not None and np.isfinite(value) and weight > 0:
+                values.append(float(value))
+                weights.append(weight)
+        return float(np.average(values, weights=weights)) if weights else None
+
+    return {
+        "right": mean(GAN_ANSWERED_ACCURACY),
+        "reward_model_right": mean(GAN_REWARD_ON_ANSWERED),
+        "right_where_disagrees": mean(GAN_DISAGREEMENT_ACCURACY, GAN_DISAGREEMENT),
+    }
+
+
 def time_saved(human_labels: float, discriminator_labels: float) -> float | None:
     """The share of the labels the discriminator gave: the person's time saved against
     answering every query themselves; None for a run without discriminator labels."""
     total = human_labels + discriminator_labels
     return discriminator_labels / total if discriminator_labels and total else None
+
+
+def _seeds(answers: Sequence[Mapping[str, Any]], key: str) -> str:
+    """Per seed, ``key`` of each run's :func:`discriminator_answers` ("—" where none)."""
+    return ", ".join(f"{a[key]:.2f}" for a in answers if a.get(key) is not None) or "—"
+
+
+def _pair(answers: Sequence[Mapping[str, Any]], key: str, against: str) -> str:
+    """The mean over seeds of ``key`` and of ``against``, as "0.71 vs 0.69"."""
+    both = [(a[key], a[against]) for a in answers if a.get(key) is not None]
+    if not both:
+        return "—"
+    mine = sum(b[0] for b in both) / len(both)
+    theirs = [b[1] for b in both if b[1] is not None]
+    return f"{mine:.2f} vs {sum(theirs) / len(theirs):.2f}" if theirs else f"{mine:.2f}"
 
 
 def _percent(value: float | None) -> str:
@@ -72,6 +124,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             saved = [r["time_saved"] for r in runs if r["time_saved"] is not None]
             taught = [r["reward_accuracy"] for r in runs if r.get("reward_accuracy") is not None]
             tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
+            answers = [r.get("answers") or {} for r in runs]
             rows.append(
                 [
                     method,
@@ -80,6 +133,8 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
                     _percent(sum(saved) / len(saved)) if saved else "—",
                     ", ".join(f"{t['min']:.2f}" for t in tests) or "—",
                     str(sum(t["misses"] for t in tests)) if tests else "—",
+                    _pair(answers, "right", "reward_model_right"),
+                    _seeds(answers, "right_where_disagrees"),
                 ]
             )
         if reference is None and not any(row[2] != "—" for row in rows):
@@ -91,6 +146,8 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             "person's time saved",
             "lowest GAN-test after trust, per seed",
             f"drops below {GAN_TEST_FLOOR} without a fine-tune within {FINETUNE_WITHIN} rounds",
+            "its answers right, against the reward model's order of them",
+            "its answers right where they differ from the reward model's, per seed",
         ]
         lines += [f"### {env}", "", *markdown_table(header, rows), ""]
     if not lines:
@@ -101,6 +158,11 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         "and seeds; the share of "
         "labels the discriminator gave (the person's time saved against answering every query, "
         "at the same seconds a label), the mean over seeds; the GAN-test (the discriminator's "
-        "accuracy against the true return on fresh pairs) from the first trusted round on."
+        "accuracy against the true return on fresh pairs) from the first trusted round on; "
+        "how often the discriminator's own answers ordered their pairs as the true return "
+        "does, beside how often the reward model (before learning from them) already did, and "
+        "how often it was right where the two differ, the only answers that change what the "
+        "reward model orders (under 0.5: they teach it the wrong order), each round weighted "
+        "by its answers."
     )
     return ["## Against the reference (issue G)", "", intro, "", *lines]

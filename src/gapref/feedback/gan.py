@@ -14,18 +14,30 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from gapref.metrics import (
+    GAN_ANSWERED_ACCURACY,
     GAN_AUDIT_AGREEMENT,
+    GAN_DISAGREEMENT,
+    GAN_DISAGREEMENT_ACCURACY,
     GAN_FINETUNE,
     GAN_FLAGGED,
     GAN_HUMAN_ASKED,
     GAN_ORACLE_ACCURACY,
+    GAN_REWARD_ON_ANSWERED,
 )
 from gapref.rundir import RunDir
 from gapref.segments import Pair
-from gapref.types import HUMAN_SOURCES
+from gapref.types import HUMAN_SOURCES, oracle_agreement
 
 if TYPE_CHECKING:
     from gapref.feedback.round import FeedbackLoop
+    from gapref.learn.reward_model import RewardModel
+
+NO_ANSWERS: dict[str, float] = {
+    GAN_ANSWERED_ACCURACY: float("nan"),
+    GAN_REWARD_ON_ANSWERED: float("nan"),
+    GAN_DISAGREEMENT: float("nan"),
+    GAN_DISAGREEMENT_ACCURACY: float("nan"),
+}
 
 
 def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[Pair]]:
@@ -34,7 +46,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
     disc, router = loop.discriminator, loop.router
     assert disc is not None and router is not None
     human_before, finetune, coverage = router.human_used, False, float("nan")
-    heldout = float("nan")
+    heldout, answers = float("nan"), dict(NO_ANSWERS)
 
     # The person trains the discriminator until it is trusted (C1, eq. 1).
     if not router.trusted:
@@ -50,7 +62,9 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         q = disc.label_probability(pairs)
         routing = router.route(q)
         coverage = len(routing.machine) / max(len(pairs), 1)
-        loop.ask_discriminator([pairs[i] for i in routing.machine], q[routing.machine])
+        answered = [pairs[i] for i in routing.machine]
+        answers = answer_diagnostics(answered, q[routing.machine], loop.reward_model)
+        loop.ask_discriminator(answered, q[routing.machine])
         loop.ask_teacher([pairs[i] for i in routing.human])
         audits = loop.ask_teacher([pairs[i] for i in routing.audits])
         human_p = np.array([np.nan if a.p is None else a.p for a in audits])
@@ -80,7 +94,41 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         GAN_FINETUNE: finetune,
         GAN_FLAGGED: len(loop.flagged),
         "gan/temperature": disc.temperature,
+        **answers,
     }, fresh
+
+
+def answer_diagnostics(
+    pairs: list[Pair], q: np.ndarray, reward_model: RewardModel
+) -> dict[str, float]:
+    """Evaluation only (the true return; nothing here feeds training): what the
+    discriminator's answers ``q`` ``[N]`` to ``pairs`` can teach the reward model.
+
+    ``gan/answered_accuracy``: the share of its answers that order the pair as the true
+    return does (the GAN-test counts every fresh pair; this, the ones it labeled).
+    ``gan/reward_model_on_answered``: the same for the reward model as it stands before this
+    round's fit. ``gan/disagreement``: the share of answers whose winner differs from the
+    reward model's, the only answers that can change what it orders; and
+    ``gan/disagreement_accuracy``: how often the discriminator is right on those. Under 1/2,
+    its labels teach the reward model the wrong order where they teach anything. NaN where
+    there is nothing to measure (no answers, the reward model not yet fitted, no
+    disagreement).
+    """
+    if not pairs:
+        return dict(NO_ANSWERS)
+    says_first = q > 0.5
+    out = NO_ANSWERS | {GAN_ANSWERED_ACCURACY: oracle_agreement(pairs, says_first)}
+    if not reward_model.fitted:
+        return out
+    believes_first = reward_model.pair_probabilities(pairs).mean(0) > 0.5
+    differ = np.flatnonzero(says_first != believes_first)
+    out[GAN_REWARD_ON_ANSWERED] = oracle_agreement(pairs, believes_first)
+    out[GAN_DISAGREEMENT] = len(differ) / len(pairs)
+    if len(differ):
+        out[GAN_DISAGREEMENT_ACCURACY] = oracle_agreement(
+            [pairs[i] for i in differ], says_first[differ]
+        )
+    return out
 
 
 def fit_discriminator(loop: FeedbackLoop, recent: int | None = None) -> float:
