@@ -239,6 +239,13 @@ def make_gan_rows() -> list[dict[str, Any]]:
              "gan/trusted": round_ > 1, "gan/human_asked": asked, "gan/finetune": finetune,
              "gan/flagged_human_labels": flagged}
         )  # fmt: skip
+        if round_ > 1:  # the discriminator answers; the reward model is fitted from round 3
+            rows[-1] |= {
+                "gan/answered_accuracy": 0.9 if round_ == 2 else 0.8,
+                "gan/reward_model_on_answered": None if round_ == 2 else 0.7,
+                "gan/disagreement": None if round_ == 2 else 0.2,
+                "gan/disagreement_accuracy": None if round_ == 2 else 0.6,
+            }
     for step, mean, std in [*EVALS, FINAL_EVAL]:
         rows.append({"step": step, "time": step / 100, "eval/return_mean": mean,
                      "eval/return_std": std})  # fmt: skip
@@ -272,6 +279,11 @@ def test_gan_report(tmp_path: Path) -> None:
     ) in section
     assert "| GAN-test (discriminator vs oracle), last | 0.880 (step 18,000) |" in section
     assert "| Audit agreement with the person, last | 0.800 (step 18,000) |" in section
+    # 200 answers right at 0.9, then 740 at 0.8.
+    assert (
+        "| Its answers right against the true return (the reward model's order of the same "
+        "pairs before it learned from them) | 0.821 (0.700); 0.600 where the two differ |"
+    ) in section
     assert "| Fine-tunes | 1 |" in section
     assert "| Flagged human labels (likely mistakes) | 3 |" in section
     assert "![GAN-test](gan_test.png)" in section

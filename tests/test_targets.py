@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-from gapref.experiments.targets import (
-    discriminator_answers,
-    gan_test_after_trust,
-    targets_lines,
-    time_saved,
-)
+from gapref.experiments.report import discriminator_answers
+from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
 
 
 def rounds(*entries: tuple[float, bool, bool]) -> list[dict]:

@@ -17,13 +17,8 @@ from typing import Any
 import numpy as np
 
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
-from gapref.experiments.report import label_counts, markdown_table
-from gapref.experiments.targets import (
-    discriminator_answers,
-    gan_test_after_trust,
-    targets_lines,
-    time_saved,
-)
+from gapref.experiments.report import discriminator_answers, label_counts, markdown_table
+from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
 from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
@@ -91,7 +86,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
         ``reward_accuracy`` (the reward model's agreement with the true return on fresh
         pairs, the mean over its fits; None without one), ``answers`` (how right the
-        discriminator's answers were, :func:`gapref.experiments.targets.discriminator_answers`)
+        discriminator's answers were, :func:`gapref.experiments.report.discriminator_answers`)
         and ``done`` (the run logged its final ``done`` row).
 
     Raises:

@@ -16,6 +16,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gapref.experiments.labelers import labeler_rows
 from gapref.experiments.labelers import percent as _percent
 from gapref.experiments.plots import (
@@ -29,11 +31,15 @@ from gapref.metrics import (
     EVAL_MEAN,
     EVAL_STD,
     FEEDBACK_ROUND,
+    GAN_ANSWERED_ACCURACY,
     GAN_AUDIT_AGREEMENT,
+    GAN_DISAGREEMENT,
+    GAN_DISAGREEMENT_ACCURACY,
     GAN_FINETUNE,
     GAN_FLAGGED,
     GAN_ORACLE_ACCURACY,
     GAN_PREFIX,
+    GAN_REWARD_ON_ANSWERED,
     HUMAN_SECONDS,
     LABELS_TOTAL,
     ORACLE_ACCURACY,
@@ -43,6 +49,7 @@ from gapref.rundir import FLAGGED_LABELS, RunDir
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
 _FLAGGED_SHOWN = 10
+DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
 
 
 # --------------------------------------------------------------------------------------
@@ -201,6 +208,33 @@ def _last_value(rows: Sequence[Mapping[str, Any]], key: str, missing: str) -> st
     return f"{values[-1]:.3f} (step {int(steps[-1]):,})"
 
 
+def discriminator_answers(rows: Sequence[Mapping[str, Any]]) -> dict[str, float | None]:
+    """Over a run, how right the discriminator's answers were against the true return
+    (:func:`gapref.feedback.gan.answer_diagnostics`), each round weighted by the answers it
+    gave: ``right`` (its answers), ``reward_model_right`` (the reward model's order of the
+    same pairs before it learned from them) and ``right_where_disagrees`` (its answers where
+    the two differ, weighted by how many did). None where no round measured it (runs from
+    before these metrics, or without a discriminator)."""
+    rounds = [row for row in rows if DISCRIMINATOR_LABELS in row]
+    counts = np.diff([0] + [int(row[DISCRIMINATOR_LABELS]) for row in rounds])
+
+    def mean(key: str, extra: str | None = None) -> float | None:
+        values, weights = [], []
+        for n, row in zip(counts, rounds, strict=True):
+            value = row.get(key)
+            weight = float(n) * (float(row.get(extra) or 0.0) if extra else 1.0)
+            if value is not None and np.isfinite(value) and weight > 0:
+                values.append(float(value))
+                weights.append(weight)
+        return float(np.average(values, weights=weights)) if weights else None
+
+    return {
+        "right": mean(GAN_ANSWERED_ACCURACY),
+        "reward_model_right": mean(GAN_REWARD_ON_ANSWERED),
+        "right_where_disagrees": mean(GAN_DISAGREEMENT_ACCURACY, GAN_DISAGREEMENT),
+    }
+
+
 def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
     """The GAN-assisted labeling table as (what, value) pairs."""
     _, counts = label_counts(rows)
@@ -230,9 +264,25 @@ def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
             "Audit agreement with the person, last",
             _last_value(rows, GAN_AUDIT_AGREEMENT, "no audits yet"),
         ),
+        (
+            "Its answers right against the true return (the reward model's order of the same "
+            "pairs before it learned from them)",
+            _answers_line(discriminator_answers(rows)),
+        ),
         ("Fine-tunes", f"{sum(flag_set(row, GAN_FINETUNE) for row in rows)}"),
         ("Flagged human labels (likely mistakes)", f"{int(flagged[-1]) if len(flagged) else 0:,}"),
     ]
+
+
+def _answers_line(answers: Mapping[str, float | None]) -> str:
+    if answers["right"] is None:
+        return "not measured"
+    line = f"{answers['right']:.3f}"
+    if answers["reward_model_right"] is not None:
+        line += f" ({answers['reward_model_right']:.3f})"
+    if answers["right_where_disagrees"] is not None:
+        line += f"; {answers['right_where_disagrees']:.3f} where the two differ"
+    return line
 
 
 def _flagged_lines(run_dir: Path) -> list[str]:

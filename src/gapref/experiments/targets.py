@@ -13,24 +13,14 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
-
 from gapref.experiments.report import markdown_table
-from gapref.metrics import (
-    GAN_ANSWERED_ACCURACY,
-    GAN_DISAGREEMENT,
-    GAN_DISAGREEMENT_ACCURACY,
-    GAN_FINETUNE,
-    GAN_ORACLE_ACCURACY,
-    GAN_REWARD_ON_ANSWERED,
-)
+from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY
 
 GAN_TEST_FLOOR = 0.7
 """The GAN-test (the discriminator's accuracy against the true return) it should stay above."""
 FINETUNE_WITHIN = 3
 """Rounds after a drop below the floor within which a fine-tune should follow."""
 _TRUSTED = "gan/trusted"
-_DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
 
 
 def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -57,33 +47,6 @@ def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
-def discriminator_answers(rows: Sequence[Mapping[str, Any]]) -> dict[str, float | None]:
-    """Over a run, how right the discriminator's answers were against the true return
-    (:func:`gapref.feedback.gan.answer_diagnostics`), each round weighted by the answers it
-    gave: ``right`` (its answers), ``reward_model_right`` (the reward model's order of the
-    same pairs before it learned from them) and ``right_where_disagrees`` (its answers where
-    the two differ, weighted by how many did). None where no round measured it (runs from
-    before these metrics, or without a discriminator)."""
-    rounds = [row for row in rows if _DISCRIMINATOR_LABELS in row]
-    counts = np.diff([0] + [int(row[_DISCRIMINATOR_LABELS]) for row in rounds])
-
-    def mean(key: str, extra: str | None = None) -> float | None:
-        values, weights = [], []
-        for n, row in zip(counts, rounds, strict=True):
-            value = row.get(key)
-            weight = float(n) * (float(row.get(extra) or 0.0) if extra else 1.0)
-            if value is not None and np.isfinite(value) and weight > 0:
-                values.append(float(value))
-                weights.append(weight)
-        return float(np.average(values, weights=weights)) if weights else None
-
-    return {
-        "right": mean(GAN_ANSWERED_ACCURACY),
-        "reward_model_right": mean(GAN_REWARD_ON_ANSWERED),
-        "right_where_disagrees": mean(GAN_DISAGREEMENT_ACCURACY, GAN_DISAGREEMENT),
-    }
-
-
 def time_saved(human_labels: float, discriminator_labels: float) -> float | None:
     """The share of the labels the discriminator gave: the person's time saved against
     answering every query themselves; None for a run without discriminator labels."""
@@ -92,7 +55,8 @@ def time_saved(human_labels: float, discriminator_labels: float) -> float | None
 
 
 def _seeds(answers: Sequence[Mapping[str, Any]], key: str) -> str:
-    """Per seed, ``key`` of each run's :func:`discriminator_answers` ("—" where none)."""
+    """Per seed, ``key`` of each run's answers
+    (:func:`gapref.experiments.report.discriminator_answers`; "—" where none)."""
     return ", ".join(f"{a[key]:.2f}" for a in answers if a.get(key) is not None) or "—"
 
 
