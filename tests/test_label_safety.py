@@ -112,7 +112,11 @@ class Person:
         """
         base, token = self.pages[self._count % len(self.pages)]
         headers = {"X-Gapref-Token": token}
-        nxt = httpx.get(f"{base}/api/next", headers=headers, timeout=30).json()
+        # As the page does, the person asks by name: each is leased a query of their own, so
+        # two people do not race for one (whoever lost every race would write nothing).
+        nxt = httpx.get(
+            f"{base}/api/next", headers=headers, params={"labeler": self.name}, timeout=30
+        ).json()
         query_id = nxt["query_id"]
         if query_id is None:
             mine = [q for (q, _), active in self.acked.items() if active]
