@@ -40,12 +40,12 @@ def run_answers(run_dir: Path) -> tuple[dict[str, int], list[dict[str, object]]]
     if not store_path.exists():
         raise SystemExit(f"{run_dir} has no preference store ({store_path.name}); give a run dir.")
     with PreferenceStore(store_path, readonly=True) as store:
-        returns: dict[int, float] = {}
+        segments: dict[int, Segment] = {}
 
-        def true_return(segment_id: int) -> float:
-            if segment_id not in returns:
-                returns[segment_id] = store.segment(segment_id).true_return
-            return returns[segment_id]
+        def segment(segment_id: int) -> Segment:  # decoded once, however many queries show it
+            if segment_id not in segments:
+                segments[segment_id] = store.segment(segment_id)
+            return segments[segment_id]
 
         right: dict[tuple[int, str], list[bool]] = {}
         falls = {"one_fell": 0, "fallen_higher_return": 0, "person_preferred_fallen": 0}
@@ -53,11 +53,12 @@ def run_answers(run_dir: Path) -> tuple[dict[str, int], list[dict[str, object]]]
             p, seg1, seg2 = entry["p"], int(entry["seg1"]), int(entry["seg2"])  # type: ignore[call-overload]
             if not entry["active"] or p is None or p == 0.5:
                 continue
-            diff = true_return(seg1) - true_return(seg2)
+            first, second = segment(seg1), segment(seg2)
+            diff = first.true_return - second.true_return
             if diff == 0:
                 continue
             who = "person" if entry["source"] in HUMAN_SOURCES else str(entry["source"])
-            first_fell, second_fell = fell(store.segment(seg1)), fell(store.segment(seg2))
+            first_fell, second_fell = fell(first), fell(second)
             if who == "person" and first_fell != second_fell:
                 falls["one_fell"] += 1
                 falls["fallen_higher_return"] += int((diff > 0) == first_fell)

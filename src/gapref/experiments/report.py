@@ -49,7 +49,7 @@ from gapref.rundir import FLAGGED_LABELS, RunDir
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
 _FLAGGED_SHOWN = 10
-DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
+_DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
 
 
 # --------------------------------------------------------------------------------------
@@ -215,8 +215,8 @@ def discriminator_answers(rows: Sequence[Mapping[str, Any]]) -> dict[str, float 
     same pairs before it learned from them) and ``right_where_disagrees`` (its answers where
     the two differ, weighted by how many did). None where no round measured it (runs from
     before these metrics, or without a discriminator)."""
-    rounds = [row for row in rows if DISCRIMINATOR_LABELS in row]
-    counts = np.diff([0] + [int(row[DISCRIMINATOR_LABELS]) for row in rounds])
+    rounds = [row for row in rows if _DISCRIMINATOR_LABELS in row]
+    counts = np.diff([0] + [int(row[_DISCRIMINATOR_LABELS]) for row in rounds])
 
     def mean(key: str, extra: str | None = None) -> float | None:
         values, weights = [], []
