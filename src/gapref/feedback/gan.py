@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from gapref.feedback.round import FeedbackLoop
     from gapref.learn.reward_model import RewardModel
 
-NO_ANSWERS: dict[str, float] = {
+_NO_ANSWERS: dict[str, float] = {
     GAN_ANSWERED_ACCURACY: float("nan"),
     GAN_REWARD_ON_ANSWERED: float("nan"),
     GAN_DISAGREEMENT: float("nan"),
@@ -46,7 +46,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
     disc, router = loop.discriminator, loop.router
     assert disc is not None and router is not None
     human_before, finetune, coverage = router.human_used, False, float("nan")
-    heldout, answers = float("nan"), dict(NO_ANSWERS)
+    heldout, answers = float("nan"), dict(_NO_ANSWERS)
 
     # The person trains the discriminator until it is trusted (C1, eq. 1).
     if not router.trusted:
@@ -115,9 +115,9 @@ def answer_diagnostics(
     disagreement).
     """
     if not pairs:
-        return dict(NO_ANSWERS)
+        return dict(_NO_ANSWERS)
     says_first = q > 0.5
-    out = NO_ANSWERS | {GAN_ANSWERED_ACCURACY: oracle_agreement(pairs, says_first)}
+    out = _NO_ANSWERS | {GAN_ANSWERED_ACCURACY: oracle_agreement(pairs, says_first)}
     if not reward_model.fitted:
         return out
     believes_first = reward_model.pair_probabilities(pairs).mean(0) > 0.5
