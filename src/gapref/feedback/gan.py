@@ -62,9 +62,9 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         q = disc.label_probability(pairs)
         routing = router.route(q)
         coverage = len(routing.machine) / max(len(pairs), 1)
-        answered = [pairs[i] for i in routing.machine]
-        answers = answer_diagnostics(answered, q[routing.machine], loop.reward_model)
-        loop.ask_discriminator(answered, q[routing.machine])
+        answered, answered_q = [pairs[i] for i in routing.machine], q[routing.machine]
+        answers = answer_diagnostics(answered, answered_q, loop.reward_model)
+        loop.ask_discriminator(answered, answered_q)
         loop.ask_teacher([pairs[i] for i in routing.human])
         audits = loop.ask_teacher([pairs[i] for i in routing.audits])
         human_p = np.array([np.nan if a.p is None else a.p for a in audits])
