@@ -18,6 +18,7 @@ from gapref.experiments.plots import (
     series,
 )
 from gapref.experiments.report import format_duration, has_gan_data, write_report
+from gapref.metrics import run_seconds
 from gapref.rundir import RunDir, read_metrics
 
 CONFIG: dict[str, Any] = {
@@ -169,6 +170,22 @@ def test_report_on_a_run_with_almost_nothing(tmp_path: Path) -> None:
     assert "| Wall time | 0 s (last logged row) |" in text
     assert "reward_accuracy.png" not in text
     assert not (run_dir / "reward_accuracy.png").exists()
+
+
+def test_a_resumed_runs_wall_time_sums_its_processes(tmp_path: Path) -> None:
+    """Each process's clock starts at 0; the report adds them rather than showing the last."""
+    rows = [row for row in make_rows() if "done" not in row]  # times 0-180 s, one process
+    first = max(row["time"] for row in rows)
+    resumed = [
+        {"step": 20000, "time": 30.0, "feedback/round": 9},  # a new process's clock
+        {"step": 20000, "time": 2400.0, "done": True, "wall_seconds": 2401.0},
+    ]
+    assert run_seconds(rows + resumed) == (first + 2400.0, 2)
+    assert run_seconds([{"step": 0}, {"step": 1, "time": "?"}]) == (0.0, 0)
+    run_dir = write_run(tmp_path / "run", rows + resumed)
+    text = write_report(run_dir).read_text()
+    expected = format_duration(first + 2400.0)
+    assert f"| Wall time | {expected} in 2 processes (work a stop lost" in text
 
 
 def test_single_eval_row_plots(tmp_path: Path) -> None:

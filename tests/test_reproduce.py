@@ -24,6 +24,7 @@ from gapref.experiments.aggregate import (
     PAPER_HEADING,
     aggregate,
     cell_summary,
+    table_lines,
     write_outputs,
 )
 from gapref.experiments.backends import _init_worker, cell_state
@@ -97,6 +98,25 @@ def test_cell_summary_reads_the_final_return_window(grid: Path) -> None:
     assert cell_summary(grid / ENV / "real-reward" / "s0")["done"] is True
 
 
+def test_a_resumed_cell_counts_the_wall_time_of_each_process(grid: Path) -> None:
+    """A cell stopped and resumed: its clock restarts at 0, and the grid adds the two."""
+    run = grid / ENV / "real-reward" / "s0"
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    rows = [row for row in rows if not row.get("done")]  # the first process ends at 5 s
+    rows.append({"step": 5000, "time": 2.0, "sac/alpha": 0.1})  # the second's clock
+    rows.append({"step": 5000, "time": 7195.0, "done": True, "wall_seconds": 7196.0})
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert cell_summary(run)["wall_hours"] == pytest.approx(2.0)
+    summary = aggregate(grid)
+    # real-reward's other seed ran 9 s in one process: the mean per run is ~1 h.
+    assert summary["per_method"]["real-reward"]["wall_hours_mean"] == pytest.approx(
+        (7200.0 + 9.0) / 2 / 3600
+    )
+    assert "| real-reward | 45.0 ± 5.0 (2 seeds) | 0 | 0.00 | 1.00 |" in "\n".join(
+        table_lines(summary)
+    )
+
+
 def test_aggregate_means_and_population_std(grid: Path) -> None:
     summary = aggregate(grid)
     assert summary["envs"] == [ENV]
@@ -125,9 +145,9 @@ def test_write_outputs_table_json_and_plots(grid: Path) -> None:
 
     table = (grid / "table.md").read_text()
     ours, paper = table.split(PAPER_HEADING)
-    assert f"| method | {ENV} | human labels | human hours |" in ours
-    assert "| real-reward | 45.0 ± 5.0 (2 seeds) | 0 | 0.00 |" in ours
-    assert "| gan-50 | 5.5 ± 2.5 (2 seeds, 1 unfinished) | 60 | 0.08 |" in ours
+    assert f"| method | {ENV} | human labels | human hours | wall hours a run |" in ours
+    assert "| real-reward | 45.0 ± 5.0 (2 seeds) | 0 | 0.00 | 0.00 |" in ours
+    assert "| gan-50 | 5.5 ± 2.5 (2 seeds, 1 unfinished) | 60 | 0.08 | 0.00 |" in ours
     assert "last 3 evaluations" in ours
     assert "| Real Reward (real-reward) | 88 | 3322 | 1882 | 8 |" in paper
     assert "| GAN-assisted-175 (gan-175) | 131 | 4124 | 8238 | 878 |" in paper

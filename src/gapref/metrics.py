@@ -10,8 +10,10 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 # --- keys of metrics.jsonl -----------------------------------------------------------------
 EVAL_MEAN = "eval/return_mean"
@@ -42,6 +44,26 @@ SAC_PREFIX = "sac/"
 # The last row of a finished run.
 DONE = "done"
 WALL_SECONDS = "wall_seconds"
+
+
+def run_seconds(rows: Iterable[Mapping[str, Any]]) -> tuple[float, int]:
+    """The wall seconds behind a run's rows and how many processes logged them.
+
+    Each process's logger starts its ``time`` at 0, so a resumed run's clock falls back where
+    a new process took over; the run's time is the sum of each process's last ``time``. The
+    work a process did after its last checkpoint is dropped with its rows on resume and is
+    not counted: this is what the kept run cost, not everything the machine spent on it.
+    """
+    total, last, processes = 0.0, None, 0
+    for row in rows:
+        now = row.get("time")
+        if not isinstance(now, int | float):
+            continue
+        if last is None or now < last:
+            total += last or 0.0
+            processes += 1
+        last = float(now)
+    return total + (last or 0.0), processes
 
 
 class TensorBoardWriter:

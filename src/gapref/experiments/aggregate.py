@@ -19,7 +19,7 @@ import numpy as np
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import discriminator_answers, label_counts, markdown_table
 from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
-from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY
+from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY, run_seconds
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
@@ -85,7 +85,8 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
         ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
         ``reward_accuracy`` (the reward model's agreement with the true return on fresh
-        pairs, the mean over its fits; None without one), ``answers`` (how right the
+        pairs, the mean over its fits; None without one), ``wall_hours`` (the wall time of
+        its processes, :func:`gapref.metrics.run_seconds`), ``answers`` (how right the
         discriminator's answers were, :func:`gapref.experiments.report.discriminator_answers`)
         and ``done`` (the run logged its final ``done`` row).
 
@@ -113,6 +114,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         "gan_test": gan_test_after_trust(rows),
         "reward_accuracy": float(np.mean(reward_accuracy)) if len(reward_accuracy) else None,
         "answers": discriminator_answers(rows),
+        "wall_hours": run_seconds(rows)[0] / 3600,
         "done": any(row.get(DONE) is True for row in rows),
     }
 
@@ -159,7 +161,8 @@ def aggregate(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, An
         (seeds not done), ``human_labels_mean``, ``discriminator_labels_mean``,
         ``human_hours_mean`` (over every seed) and ``runs`` (each seed's
         :func:`cell_summary`, keyed ``s<seed>``); ``per_method``: ``{method:
-        {"runs", "human_labels_mean", "human_hours_mean"}}`` over every env and seed.
+        {"runs", "human_labels_mean", "human_hours_mean", "wall_hours_mean"}}`` over every env
+        and seed.
     """
     grid = find_cells(grid_dir)
     cells: dict[str, dict[str, Any]] = {}
@@ -193,6 +196,7 @@ def aggregate(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, An
             "runs": len(per_run[method]),
             "human_labels_mean": _mean([r["human_labels"] for r in per_run[method]]),
             "human_hours_mean": _mean([r["human_hours"] for r in per_run[method]]),
+            "wall_hours_mean": _mean([r["wall_hours"] for r in per_run[method]]),
         }
         for method in methods_order
     }
@@ -243,18 +247,20 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
             *(format_cell(summary["cells"][env].get(method)) for env in envs),
             _count(summary["per_method"][method]["human_labels_mean"]),
             _number(summary["per_method"][method]["human_hours_mean"], 2),
+            _number(summary["per_method"][method]["wall_hours_mean"], 2),
         ]
         for method in methods
     ]
-    header = ["method", *envs, "human labels", "human hours"]
+    header = ["method", *envs, "human labels", "human hours", "wall hours a run"]
     window = summary["window"]
     lines = [
         "# Table 1, reproduced",
         "",
         f"Final true return: the mean `eval/return_mean` of each run's last {window} "
         "evaluations (the final-return window), then mean ± population std over seeds. "
-        "Human labels (human + simulated human) and human hours: the mean per run over every "
-        "env and seed of the method.",
+        "Human labels (human + simulated human), human hours and wall hours (the run's "
+        "processes, a resumed run's summed): the mean per run over every env and seed of the "
+        "method.",
         "",
         *markdown_table(header, ours),
         "",

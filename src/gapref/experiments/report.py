@@ -44,6 +44,7 @@ from gapref.metrics import (
     LABELS_TOTAL,
     ORACLE_ACCURACY,
     WALL_SECONDS,
+    run_seconds,
 )
 from gapref.rundir import FLAGGED_LABELS, RunDir
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
@@ -182,12 +183,14 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
             )
         )
 
-    _, wall = series(rows, WALL_SECONDS)
-    _, times = series(rows, "time")
-    if len(wall):
-        summary.append(("Wall time", format_duration(float(wall[-1]))))
-    elif len(times):
-        summary.append(("Wall time", f"{format_duration(float(times[-1]))} (last logged row)"))
+    seconds, processes = run_seconds(rows)
+    if processes:
+        wall = format_duration(seconds)
+        if processes > 1:
+            wall += f" in {processes} processes (work a stop lost after a checkpoint not counted)"
+        elif not any(WALL_SECONDS in row for row in rows):
+            wall += " (last logged row)"
+        summary.append(("Wall time", wall))
     return summary
 
 
