@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gapref.config import ConfigError, override, train_config
+from gapref.presets import METHODS
 from gapref.store import PreferenceStore
 from gapref.types import LABEL_SOURCES, Label, Segment
 from gapref.validate import validate_train
@@ -45,20 +46,7 @@ INVALID = [
     (
         "method",
         "--method",
-        st.text(min_size=1).filter(
-            lambda s: (
-                s
-                not in {
-                    "real-reward",
-                    "synthetic-175",
-                    "human-175",
-                    "human-345",
-                    "gan-50",
-                    "gan-175",
-                    "christiano",
-                }
-            )
-        ),
+        st.text(min_size=1).filter(lambda s: s not in METHODS),
     ),
     ("env", "--env", st.text(min_size=1, max_size=30)),
 ]

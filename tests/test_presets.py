@@ -132,3 +132,17 @@ def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
     assert resumed == dataclasses.replace(cfg, out=tmp_path)
     for part in COMPONENTS:
         assert dataclasses.is_dataclass(getattr(resumed, part)), part
+
+
+def test_the_oracle_700_row_is_human_345_without_the_mistakes() -> None:
+    """Issue G's "an oracle with 700 labels": the same schedule and budget as human-345, only
+    the teacher differs (the oracle makes no mistakes; the simulated human 10%)."""
+    oracle, human = train_config(method="oracle-700"), train_config(method="human-345")
+    assert oracle.feedback.teacher == "oracle" and human.feedback.teacher == "simulated_human"
+    differ = {
+        field
+        for field, value in dataclasses.asdict(oracle.feedback).items()
+        if getattr(human.feedback, field) != value
+    }
+    assert differ == {"teacher"}
+    assert oracle.feedback.label_budget == 700 and oracle.sac == human.sac

@@ -75,6 +75,15 @@ METHODS: dict[str, Preset] = {
         "feedback_every": 1_000,
         "label_budget": 700,
     },
+    # Issue G's "an oracle with 700 labels": human-345's schedule and budget, answered by the
+    # oracle (the higher true return, no mistakes): what 700 labels can teach at best.
+    "oracle-700": {
+        "teacher": "oracle",
+        "labels_initial": 345,
+        "labels_per_round": 6,
+        "feedback_every": 1_000,
+        "label_budget": 700,
+    },
     # Christiano et al. 2017: reward ensemble, queries chosen by its disagreement, 700 labels.
     "christiano": {
         "teacher": "simulated_human",
