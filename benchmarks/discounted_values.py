@@ -27,45 +27,27 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref import checkpoint
 from gapref.build import load_policy
-from gapref.config import resume_config
+from gapref.config import TrainConfig, resume_config
 from gapref.envs import make_env
+from gapref.evaluation import evaluate
 from gapref.learn.reward_model import RewardModel
 
 EVAL_SEED = 10_000
 """The first evaluation episode's seed (train.py evaluates from 10_000 + step)."""
 
 
-def rollouts(run: Path, env_id: str, episodes: int) -> list[dict[str, Any]]:
-    """The final deterministic policy's episodes: observations, actions, true rewards and
-    whether each ended in a fall."""
-    sac = load_policy(run, "final")
+def rollouts(run: Path, env_id: str, episodes: int) -> list[dict[str, np.ndarray]]:
+    """The final deterministic policy's episodes, as an evaluation runs them: observations,
+    actions, true rewards and whether each ended in a fall."""
     env = make_env(env_id)
-    out = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=EVAL_SEED + i)
-        observations, actions, rewards = [], [], []
-        terminated = truncated = False
-        while not (terminated or truncated):
-            act = sac.act(obs[None], deterministic=True)[0]
-            observations.append(obs)
-            actions.append(act)
-            obs, reward, terminated, truncated, _ = env.step(act)
-            rewards.append(float(reward))
-        out.append(
-            {
-                "obs": np.asarray(observations, np.float32),
-                "act": np.asarray(actions, np.float32),
-                "reward": np.asarray(rewards),
-                "fell": bool(terminated),
-            }
-        )
+    out: list[dict[str, np.ndarray]] = []
+    evaluate(load_policy(run, "final"), env, episodes, EVAL_SEED, trajectories=out)
     env.close()
     return out
 
@@ -83,9 +65,8 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))[0, 1])
 
 
-def reward_model_of(run: Path, obs_dim: int, act_dim: int) -> RewardModel | None:
+def reward_model_of(run: Path, cfg: TrainConfig, obs_dim: int, act_dim: int) -> RewardModel | None:
     """The run's reward model as its last checkpoint saved it (None for a real-reward run)."""
-    cfg = resume_config(run)
     if not cfg.feedback.uses_preferences:
         return None
     state, _ = checkpoint.load(run / "checkpoints")
@@ -117,22 +98,23 @@ def main() -> None:
         policies[name] = {
             "return": float(np.mean([e["reward"].sum() for e in eps])),
             "length": float(np.mean([len(e["reward"]) for e in eps])),
-            "falls": float(np.mean([e["fell"] for e in eps])),
+            "falls": float(np.mean([bool(e["fell"]) for e in eps])),
             "discounted_true": float(np.mean([discounted(e["reward"], gamma) for e in eps])),
         }
         print(f"{name}: " + ", ".join(f"{k} {v:.2f}" for k, v in policies[name].items()))
     obs_dim = episodes[names[0]][0]["obs"].shape[1]
     act_dim = episodes[names[0]][0]["act"].shape[1]
     under: dict[str, dict[str, float]] = {}
-    for name, run in zip(names, args.runs, strict=True):
-        model = reward_model_of(run, obs_dim, act_dim)
+    for name, run, cfg in zip(names, args.runs, cfgs, strict=True):
+        model = reward_model_of(run, cfg, obs_dim, act_dim)
         if model is None:
             continue
         held = model.absorbing_reward()
         under[name] = {"absorbing_reward": held}
         for other, eps in episodes.items():
             values = [
-                discounted(model.reward(e["obs"], e["act"]), gamma, held, e["fell"]) for e in eps
+                discounted(model.reward(e["obs"], e["act"]), gamma, held, bool(e["fell"]))
+                for e in eps
             ]
             under[name][other] = float(np.mean(values))
     print(f"\ndiscounted value (gamma {gamma}) of each policy (columns) under each r̂ (rows)")
