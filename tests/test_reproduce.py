@@ -55,7 +55,10 @@ def write_run(grid: Path, method: str, seed: int) -> Path:
     values = EVALS[(method, seed)]
     for i, value in enumerate(values, start=1):
         rows.append({"step": i * 1000, "time": i, "sac/alpha": 0.1})
-        rows.append({"step": i * 1000, "time": i, "eval/return_mean": value, "eval/return_std": 1})
+        rows.append(
+            {"step": i * 1000, "time": i, "eval/return_mean": value, "eval/return_std": 1,
+             "eval/length_mean": 100 + i}
+        )  # fmt: skip
         if method == "gan-50":
             human, seconds, disc = GAN_FEEDBACK[seed]
             rows.append(
@@ -87,6 +90,7 @@ def grid(tmp_path: Path) -> Path:
 def test_cell_summary_reads_the_final_return_window(grid: Path) -> None:
     s = cell_summary(grid / ENV / "gan-50" / "s1")
     assert s["final_return"] == pytest.approx(8.0)
+    assert s["final_length"] == pytest.approx(104.0)  # the same last 3 evaluations' lengths
     assert s["best_return"] == 9.0
     assert s["evaluations"] == 5
     assert s["steps_reached"] == 5000

@@ -46,7 +46,12 @@ def test_time_saved_is_the_discriminators_share_of_the_labels() -> None:
 
 def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
     def run(
-        saved: float | None, low: float | None, misses: int, taught: float | None, right=None
+        saved: float | None,
+        low: float | None,
+        misses: int,
+        taught: float | None,
+        right=None,
+        steps: float | None = None,
     ) -> dict:
         gan_test = {"min": low, "rounds": 3, "misses": misses}
         answers = {"right": right, "reward_model_right": 0.7, "right_where_disagrees": 0.4}
@@ -55,6 +60,7 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
             "gan_test": gan_test,
             "reward_accuracy": taught,
             "answers": answers if right is not None else {},
+            "final_length": steps,
         }
 
     def cell(mean: float, *runs: dict) -> dict:
@@ -65,14 +71,29 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
         "cells": {
             "Hopper-v5": {
                 "real-reward": cell(2000.0, run(None, None, 0, None)),
-                "gan-50": cell(1500.0, run(0.9, 0.72, 0, 0.8, 0.8), run(0.8, 0.65, 1, 0.7, 0.6)),
+                "gan-50": cell(
+                    1500.0,
+                    run(0.9, 0.72, 0, 0.8, 0.8, steps=1000.0),
+                    run(0.8, 0.65, 1, 0.7, 0.6, steps=87.4),
+                ),
             }
         },
     }
     text = "\n".join(targets_lines(summary))
-    assert "| real-reward | 100.0% | — | — | — | — | — | — |" in text
-    assert "| gan-50 | 75.0% | 0.75 | 85.0% | 0.72, 0.65 | 1 | 0.70 vs 0.70 | 0.40, 0.40 |" in text
+    assert "| real-reward | 100.0% | — | — | — | — | — | — | — |" in text
+    assert (
+        "| gan-50 | 75.0% | 1000, 87 | 0.75 | 85.0% | 0.72, 0.65 | 1 | 0.70 vs 0.70 | 0.40, 0.40 |"
+        in text
+    )
     assert targets_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {}}}) == []
+    # Without real-reward, an env is shown only if some reward model was fitted there.
+    alone = {
+        "envs": ["Hopper-v5"],
+        "cells": {"Hopper-v5": {"gan-50": cell(5.0, run(None, None, 0, None))}},
+    }
+    assert targets_lines(alone) == []
+    alone["cells"]["Hopper-v5"]["gan-50"] = cell(5.0, run(None, None, 0, 0.6))
+    assert "| gan-50 | — | — | 0.60 |" in "\n".join(targets_lines(alone))
 
 
 def test_the_answers_are_weighed_by_how_many_each_round_gave() -> None:

@@ -19,7 +19,14 @@ import numpy as np
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import discriminator_answers, label_counts, markdown_table
 from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
-from gapref.metrics import DONE, EVAL_MEAN, HUMAN_SECONDS, ORACLE_ACCURACY, run_seconds
+from gapref.metrics import (
+    DONE,
+    EVAL_LENGTH,
+    EVAL_MEAN,
+    HUMAN_SECONDS,
+    ORACLE_ACCURACY,
+    run_seconds,
+)
 from gapref.presets import METHODS
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES
@@ -80,9 +87,10 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
 
     Returns:
         ``final_return`` (mean of the last ``window`` evaluations' ``eval/return_mean``; None
-        without any), ``best_return`` (None likewise), ``evaluations`` (how many),
-        ``steps_reached``, ``human_labels`` (human + simulated_human, from the last feedback
-        row), ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
+        without any), ``final_length`` (their ``eval/length_mean``, likewise),
+        ``best_return`` (None likewise), ``evaluations`` (how many), ``steps_reached``,
+        ``human_labels`` (human + simulated_human, from the last feedback row),
+        ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
         ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
         ``reward_accuracy`` (the reward model's agreement with the true return on fresh
         pairs, the mean over its fits; None without one), ``wall_hours`` (the wall time of
@@ -97,6 +105,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         raise ValueError(f"The final-return window must be a positive integer, got {window}.")
     rows = RunDir(run_dir).read_metrics()
     _, returns = series(rows, EVAL_MEAN)
+    _, lengths = series(rows, EVAL_LENGTH)
     _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
     _, reward_accuracy = series(rows, ORACLE_ACCURACY)
@@ -104,6 +113,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     human = sum(counts[source] for source in HUMAN_SOURCES)
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
+        "final_length": float(np.mean(lengths[-window:])) if len(lengths) else None,
         "best_return": float(returns.max()) if len(returns) else None,
         "evaluations": len(returns),
         "steps_reached": max((int(row["step"]) for row in rows), default=0),

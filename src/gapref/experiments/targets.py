@@ -80,7 +80,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     for env in summary["envs"]:
         cells = summary["cells"][env]
         reference = (cells.get("real-reward") or {}).get("final_return_mean")
-        rows = []
+        rows, fitted = [], False
         for method, cell in cells.items():
             runs = list(cell["runs"].values())
             mean = cell["final_return_mean"]
@@ -89,10 +89,13 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             taught = [r["reward_accuracy"] for r in runs if r.get("reward_accuracy") is not None]
             tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
             answers = [r.get("answers") or {} for r in runs]
+            lengths = [r["final_length"] for r in runs if r.get("final_length") is not None]
+            fitted = fitted or bool(taught)
             rows.append(
                 [
                     method,
                     _percent(share),
+                    ", ".join(f"{steps:.0f}" for steps in lengths) or "—",
                     f"{sum(taught) / len(taught):.2f}" if taught else "—",
                     _percent(sum(saved) / len(saved)) if saved else "—",
                     ", ".join(f"{t['min']:.2f}" for t in tests) or "—",
@@ -101,11 +104,12 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
                     _seeds(answers, "right_where_disagrees"),
                 ]
             )
-        if reference is None and not any(row[2] != "—" for row in rows):
+        if reference is None and not fitted:
             continue
         header = [
             "method",
             "return / real-reward's",
+            "episode steps at the end, per seed",
             "reward model vs true return",
             "person's time saved",
             "lowest GAN-test after trust, per seed",
@@ -117,7 +121,9 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     if not lines:
         return []
     intro = (
-        "The final return's mean as a share of real-reward's on the same env; the reward "
+        "The final return's mean as a share of real-reward's on the same env; each seed's "
+        "episode length over the same last evaluations (a policy that falls ends early, so "
+        "on Hopper and Walker2d a return says little without it); the reward "
         "model's agreement with the true return on 200 fresh pairs, the mean over its fits "
         "and seeds; the share of "
         "labels the discriminator gave (the person's time saved against answering every query, "
