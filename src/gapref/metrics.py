@@ -46,6 +46,11 @@ DONE = "done"
 WALL_SECONDS = "wall_seconds"
 
 
+def labels_key(source: str) -> str:
+    """The key of the cumulative label count of one source (gapref.types.LABEL_SOURCES)."""
+    return f"feedback/labels_{source}"
+
+
 def run_seconds(rows: Iterable[Mapping[str, Any]]) -> tuple[float, int]:
     """The wall seconds behind a run's rows and how many processes logged them.
 

@@ -44,13 +44,14 @@ from gapref.metrics import (
     LABELS_TOTAL,
     ORACLE_ACCURACY,
     WALL_SECONDS,
+    labels_key,
     run_seconds,
 )
 from gapref.rundir import FLAGGED_LABELS, RunDir
 from gapref.types import HUMAN_SOURCES, LABEL_SOURCES
 
 _FLAGGED_SHOWN = 10
-_DISCRIMINATOR_LABELS = "feedback/labels_discriminator"
+_DISCRIMINATOR_LABELS = labels_key("discriminator")
 
 
 # --------------------------------------------------------------------------------------
@@ -117,11 +118,9 @@ def label_counts(
 ) -> tuple[Mapping[str, Any], dict[str, int]]:
     """The last feedback row and the run's label counts by source (0 where not logged)."""
     # Label counts are cumulative, so the last feedback row holds the run's totals.
-    label_keys = [f"feedback/labels_{source}" for source in LABEL_SOURCES]
+    label_keys = [labels_key(source) for source in LABEL_SOURCES]
     feedback = _last_with(rows, [LABELS_TOTAL, *label_keys]) or {}
-    counts = {
-        source: int(feedback.get(f"feedback/labels_{source}") or 0) for source in LABEL_SOURCES
-    }
+    counts = {source: int(feedback.get(labels_key(source)) or 0) for source in LABEL_SOURCES}
     return feedback, counts
 
 

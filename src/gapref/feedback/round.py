@@ -21,6 +21,7 @@ from gapref.metrics import (
     LABELS_TOTAL,
     ORACLE_ACCURACY,
     NumericalError,
+    labels_key,
 )
 from gapref.replay import ReplayBuffer
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
@@ -228,7 +229,7 @@ class FeedbackLoop:
         counts = self.store.label_counts()
         return {
             LABELS_TOTAL: self.labels_used,
-            **{f"feedback/labels_{src}": c for src, c in counts.items()},
+            **{labels_key(src): c for src, c in counts.items()},
             HUMAN_SECONDS: self.store.human_seconds(),
         }
 
