@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 from gapref.experiments.report import discriminator_answers
-from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
+from gapref.experiments.targets import (
+    gan_test_after_trust,
+    targets_lines,
+    time_saved,
+    verdict_lines,
+)
 
 
 def rounds(*entries: tuple[float, bool, bool]) -> list[dict]:
@@ -121,3 +126,58 @@ def test_the_answers_are_weighed_by_how_many_each_round_gave() -> None:
         "reward_model_right": None,
         "right_where_disagrees": None,
     }
+
+
+def test_each_target_is_judged_only_once_its_rows_have_three_finished_seeds() -> None:
+    def runs(saved: float | None, low: float | None = None, misses: int = 0) -> dict:
+        gan_test = {"min": low, "rounds": 3, "misses": misses}
+        return {"time_saved": saved, "gan_test": gan_test, "done": True}
+
+    def cell(*finals: float, unfinished=(), saved=None, low=None, misses=0) -> dict:
+        return {
+            "final_returns": list(finals),
+            "seeds": list(range(len(finals))),
+            "unfinished": list(unfinished),
+            "runs": {f"s{i}": runs(saved, low, misses) for i in range(len(finals))},
+        }
+
+    cells = {
+        "real-reward": cell(2000.0, 2000.0, 2000.0),
+        # 1500 ± 0: 75% of real-reward's; above human-100 (separated), under surf (the
+        # seeds' ranges meet); its discriminator missed one drop on each seed.
+        "gan-50": cell(1500.0, 1500.0, 1500.0, saved=0.9, low=0.6, misses=1),
+        "human-100": cell(1000.0, 1100.0, 1200.0),
+        "surf": cell(1400.0, 1600.0, 2000.0),
+        "human-345": cell(1000.0, 1000.0, 1000.0, unfinished=(2,)),
+    }
+    text = "\n".join(verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": cells}}))
+    assert (
+        "| gan-50 ≥ 70% of real-reward's return | 1500.0 ± 0.0 against 2000.0 ± 0.0: 75% | met |"
+        in text
+    )
+    assert "| gan-50 ≥ human-100 | 1500.0 ± 0.0 against 1100.0 ± 81.6 | met, separated |" in text
+    assert (
+        "| gan-50 ≥ surf | 1500.0 ± 0.0 against 1666.7 ± 249.4 | not met, inside the noise" in text
+    )
+    assert "| gan-50 ≥ human-345 | — | open (human-345: 2 of 3 seeds finished) |" in text
+    assert (
+        "lowest 0.60, 0.60, 0.60 (3 of 3 seeds trusted); 3 drops without a fine-tune | not met"
+        in text
+    )
+    assert (
+        "| gan-50: the person's time saved ≥ 95% | 90.0% (per seed 90.0%, 90.0%, 90.0%) | not met |"
+        in text
+    )
+    # No oracle-700 cells: no row for its target; no gan-50 and no oracle-700: no section.
+    assert "oracle-700" not in text
+    assert (
+        verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {"surf": cells["surf"]}}})
+        == []
+    )
+    # The oracle's row against a reference with too few seeds stays open.
+    few = {"real-reward": cell(2000.0), "oracle-700": cell(1800.0, 1900.0, 2000.0)}
+    text = "\n".join(verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": few}}))
+    assert (
+        "| oracle-700 ≥ 85% of real-reward's return | — "
+        "| open (real-reward: 1 of 3 seeds finished) |" in text
+    )

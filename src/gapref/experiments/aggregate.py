@@ -18,7 +18,12 @@ import numpy as np
 
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.report import discriminator_answers, label_counts, markdown_table
-from gapref.experiments.targets import gan_test_after_trust, targets_lines, time_saved
+from gapref.experiments.targets import (
+    gan_test_after_trust,
+    targets_lines,
+    time_saved,
+    verdict_lines,
+)
 from gapref.metrics import (
     DONE,
     EVAL_LENGTH,
@@ -288,7 +293,7 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         ]
         for key, row in PAPER_TABLE1.items()
     ]
-    targets = targets_lines(summary)
+    targets = targets_lines(summary) + verdict_lines(summary)
     return lines + [*markdown_table(["method", *PAPER_ENVS], paper), "", *targets]
 
 

@@ -5,7 +5,10 @@ real-reward) and its reward model's agreement with the true return (what the lab
 it, whoever gave them); for the GAN-assisted methods, the share of labels the discriminator
 gave (the person's time saved against labeling every query, at the same seconds a label),
 the lowest GAN-test after trust, and the rounds where it fell below :data:`GAN_TEST_FLOOR`
-with no fine-tune in that round or the :data:`FINETUNE_WITHIN` after it.
+with no fine-tune in that round or the :data:`FINETUNE_WITHIN` after it. Then, per env,
+G's targets themselves (:func:`verdict_lines`): each with its figure and whether it is met,
+open (a compared row has fewer than :data:`SEEDS_NEEDED` finished seeds) or, for a
+comparison of two rows, inside the seeds' noise.
 """
 
 from __future__ import annotations
@@ -21,6 +24,17 @@ GAN_TEST_FLOOR = 0.7
 FINETUNE_WITHIN = 3
 """Rounds after a drop below the floor within which a fine-tune should follow."""
 _TRUSTED = "gan/trusted"
+SEEDS_NEEDED = 3
+"""Finished seeds a row needs before a target that reads it is judged."""
+GAN = "gan-50"
+"""The row G's return and time targets are about: the discriminator with <= 100 person labels."""
+SHARE_TARGETS = ((GAN, 0.70), ("oracle-700", 0.85))
+"""(row, share of real-reward's final return it should reach)."""
+BEATS_TARGETS = ("human-345", "human-100", "surf")
+"""Rows gan-50's final return should reach: 700 person labels, then the same person budget
+without a discriminator and with SURF's pseudo-labels."""
+TIME_SAVED_TARGET = 0.95
+"""gan-50's share of the labels given by the discriminator (the paper reports 99.8%)."""
 
 
 def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -136,3 +150,109 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         "by its answers."
     )
     return ["## Against the reference (issue G)", "", intro, "", *lines]
+
+
+def _finals(cell: Mapping[str, Any] | None) -> list[float] | str:
+    """A row's per-seed final returns once :data:`SEEDS_NEEDED` seeds have finished, else
+    why it cannot be judged yet."""
+    if cell is None:
+        return "not in the grid"
+    finished = [
+        float(ret)
+        for seed, ret in zip(cell["seeds"], cell["final_returns"], strict=True)
+        if seed not in cell.get("unfinished", [])
+    ]
+    if len(finished) < SEEDS_NEEDED:
+        return f"{len(finished)} of {SEEDS_NEEDED} seeds finished"
+    return finished
+
+
+def _mean_std(values: Sequence[float]) -> str:
+    mean = sum(values) / len(values)
+    std = (sum((v - mean) ** 2 for v in values) / len(values)) ** 0.5
+    return f"{mean:.1f} ± {std:.1f}"
+
+
+def _share_row(cells: Mapping[str, Any], method: str, floor: float) -> list[str]:
+    target = f"{method} ≥ {floor:.0%} of real-reward's return"
+    mine, reference = _finals(cells.get(method)), _finals(cells.get("real-reward"))
+    if isinstance(mine, str) or isinstance(reference, str):
+        why = f"{method}: {mine}" if isinstance(mine, str) else f"real-reward: {reference}"
+        return [target, "—", f"open ({why})"]
+    share = (sum(mine) / len(mine)) / (sum(reference) / len(reference))
+    figure = f"{_mean_std(mine)} against {_mean_std(reference)}: {share:.0%}"
+    return [target, figure, "met" if share >= floor else "not met"]
+
+
+def _beats_row(cells: Mapping[str, Any], method: str, other: str) -> list[str]:
+    """``method``'s mean return against ``other``'s; separated when the seeds' ranges do not
+    meet, else inside the noise."""
+    target = f"{method} ≥ {other}"
+    mine, theirs = _finals(cells.get(method)), _finals(cells.get(other))
+    if isinstance(mine, str) or isinstance(theirs, str):
+        why = f"{method}: {mine}" if isinstance(mine, str) else f"{other}: {theirs}"
+        return [target, "—", f"open ({why})"]
+    met = sum(mine) / len(mine) >= sum(theirs) / len(theirs)
+    separated = min(mine) > max(theirs) or max(mine) < min(theirs)
+    verdict = ("met" if met else "not met") + (
+        ", separated" if separated else ", inside the noise (the seeds' ranges meet)"
+    )
+    return [target, f"{_mean_std(mine)} against {_mean_std(theirs)}", verdict]
+
+
+def _gan_test_row(method: str, runs: Sequence[Mapping[str, Any]]) -> list[str] | None:
+    """Every trusted seed's GAN-test stays >= the floor, or a fine-tune follows a drop."""
+    tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
+    if not tests:
+        return None
+    target = (
+        f"{method}: GAN-test ≥ {GAN_TEST_FLOOR} after trust, or a fine-tune within "
+        f"{FINETUNE_WITHIN} rounds of a drop"
+    )
+    misses = sum(t["misses"] for t in tests)
+    lowest = ", ".join(f"{t['min']:.2f}" for t in tests)
+    figure = (
+        f"lowest {lowest} ({len(tests)} of {len(runs)} "
+        f"seeds trusted); {misses} drop{'s' if misses != 1 else ''} without a fine-tune"
+    )
+    return [target, figure, "met" if misses == 0 else "not met"]
+
+
+def _time_saved_row(runs: Sequence[Mapping[str, Any]]) -> list[str]:
+    target = f"{GAN}: the person's time saved ≥ {TIME_SAVED_TARGET:.0%}"
+    saved = [r["time_saved"] or 0.0 for r in runs]
+    if len(saved) < SEEDS_NEEDED:
+        return [target, "—", f"open ({len(saved)} of {SEEDS_NEEDED} seeds)"]
+    mean = sum(saved) / len(saved)
+    figure = f"{_percent(mean)} (per seed {', '.join(_percent(s) for s in saved)})"
+    return [target, figure, "met" if mean >= TIME_SAVED_TARGET else "not met"]
+
+
+def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
+    """The "G's targets" section of ``table.md``: per env that ran gan-50 or oracle-700, each
+    target's figure and verdict; [] when no env did."""
+    lines: list[str] = []
+    for env in summary["envs"]:
+        cells = summary["cells"][env]
+        rows: list[list[str]] = []
+        if GAN in cells:
+            rows.append(_share_row(cells, GAN, SHARE_TARGETS[0][1]))
+            rows += [_beats_row(cells, GAN, other) for other in BEATS_TARGETS]
+        rows += [_share_row(cells, m, floor) for m, floor in SHARE_TARGETS[1:] if m in cells]
+        for method, cell in cells.items():
+            row = _gan_test_row(method, list(cell["runs"].values()))
+            if row is not None:
+                rows.append(row)
+        if GAN in cells:
+            done = [r for r in cells[GAN]["runs"].values() if r.get("done", True)]
+            rows.append(_time_saved_row(done))
+        if rows:
+            lines += [f"### {env}", "", *markdown_table(["target", "figure", "verdict"], rows), ""]
+    if not lines:
+        return []
+    intro = (
+        f"Issue G's targets at the grid's steps, each judged once the rows it reads have "
+        f"{SEEDS_NEEDED} finished seeds: returns are the final return's mean ± std over seeds; "
+        "a comparison of two rows is separated only when their seeds' ranges do not meet."
+    )
+    return ["## G's targets", "", intro, "", *lines]
