@@ -129,16 +129,18 @@ def test_the_answers_are_weighed_by_how_many_each_round_gave() -> None:
 
 
 def test_each_target_is_judged_only_once_its_rows_have_three_finished_seeds() -> None:
-    def runs(saved: float | None, low: float | None = None, misses: int = 0) -> dict:
+    def run(saved: float | None, low: float | None, misses: int, done: bool) -> dict:
         gan_test = {"min": low, "rounds": 3, "misses": misses}
-        return {"time_saved": saved, "gan_test": gan_test, "done": True}
+        return {"time_saved": saved, "gan_test": gan_test, "done": done}
 
     def cell(*finals: float, unfinished=(), saved=None, low=None, misses=0) -> dict:
         return {
             "final_returns": list(finals),
             "seeds": list(range(len(finals))),
             "unfinished": list(unfinished),
-            "runs": {f"s{i}": runs(saved, low, misses) for i in range(len(finals))},
+            "runs": {
+                f"s{i}": run(saved, low, misses, i not in unfinished) for i in range(len(finals))
+            },
         }
 
     cells = {
@@ -174,6 +176,12 @@ def test_each_target_is_judged_only_once_its_rows_have_three_finished_seeds() ->
         verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": {"surf": cells["surf"]}}})
         == []
     )
+    # A GAN row with a seed still running: its GAN-test and time-saved targets stay open.
+    cells["gan-50"] = cell(1500.0, 1500.0, 1500.0, unfinished=(1,), saved=0.99, low=0.8)
+    text = "\n".join(verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": cells}}))
+    assert "a drop | — | open (2 of 3 seeds finished) |" in text
+    assert "time saved ≥ 95% | — | open (2 of 3 seeds finished) |" in text
+    assert "| gan-50 ≥ human-100 | — | open (gan-50: 2 of 3 seeds finished) |" in text
     # The oracle's row against a reference with too few seeds stays open.
     few = {"real-reward": cell(2000.0), "oracle-700": cell(1800.0, 1900.0, 2000.0)}
     text = "\n".join(verdict_lines({"envs": ["Hopper-v5"], "cells": {"Hopper-v5": few}}))

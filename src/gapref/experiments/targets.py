@@ -200,31 +200,40 @@ def _beats_row(cells: Mapping[str, Any], method: str, other: str) -> list[str]:
     return [target, f"{_mean_std(mine)} against {_mean_std(theirs)}", verdict]
 
 
-def _gan_test_row(method: str, runs: Sequence[Mapping[str, Any]]) -> list[str] | None:
-    """Every trusted seed's GAN-test stays >= the floor, or a fine-tune follows a drop."""
-    tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
-    if not tests:
+def _finished_runs(cell: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    return [run for run in cell["runs"].values() if run["done"]]
+
+
+def _gan_test_row(method: str, cell: Mapping[str, Any]) -> list[str] | None:
+    """Every trusted seed's GAN-test stays >= the floor, or a fine-tune follows a drop; None
+    for a row whose discriminator was never trusted (or that has none)."""
+    if not any(run["gan_test"]["min"] is not None for run in cell["runs"].values()):
         return None
     target = (
         f"{method}: GAN-test ≥ {GAN_TEST_FLOOR} after trust, or a fine-tune within "
         f"{FINETUNE_WITHIN} rounds of a drop"
     )
+    runs = _finished_runs(cell)
+    if len(runs) < SEEDS_NEEDED:
+        return [target, "—", f"open ({len(runs)} of {SEEDS_NEEDED} seeds finished)"]
+    tests = [run["gan_test"] for run in runs if run["gan_test"]["min"] is not None]
     misses = sum(t["misses"] for t in tests)
     lowest = ", ".join(f"{t['min']:.2f}" for t in tests)
     figure = (
-        f"lowest {lowest} ({len(tests)} of {len(runs)} "
-        f"seeds trusted); {misses} drop{'s' if misses != 1 else ''} without a fine-tune"
+        f"lowest {lowest} ({len(tests)} of {len(runs)} seeds trusted); "
+        f"{misses} drop{'s' if misses != 1 else ''} without a fine-tune"
     )
     return [target, figure, "met" if misses == 0 else "not met"]
 
 
-def _time_saved_row(runs: Sequence[Mapping[str, Any]]) -> list[str]:
+def _time_saved_row(cell: Mapping[str, Any]) -> list[str]:
     target = f"{GAN}: the person's time saved ≥ {TIME_SAVED_TARGET:.0%}"
-    saved = [r["time_saved"] or 0.0 for r in runs]
-    if len(saved) < SEEDS_NEEDED:
-        return [target, "—", f"open ({len(saved)} of {SEEDS_NEEDED} seeds)"]
+    runs = _finished_runs(cell)
+    if len(runs) < SEEDS_NEEDED:
+        return [target, "—", f"open ({len(runs)} of {SEEDS_NEEDED} seeds finished)"]
+    saved = [run["time_saved"] or 0.0 for run in runs]  # None: the discriminator gave none
     mean = sum(saved) / len(saved)
-    figure = f"{_percent(mean)} (per seed {', '.join(_percent(s) for s in saved)})"
+    figure = f"{_percent(mean)} (per seed {', '.join(_percent(x) for x in saved)})"
     return [target, figure, "met" if mean >= TIME_SAVED_TARGET else "not met"]
 
 
@@ -240,12 +249,11 @@ def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
             rows += [_beats_row(cells, GAN, other) for other in BEATS_TARGETS]
         rows += [_share_row(cells, m, floor) for m, floor in SHARE_TARGETS[1:] if m in cells]
         for method, cell in cells.items():
-            row = _gan_test_row(method, list(cell["runs"].values()))
+            row = _gan_test_row(method, cell)
             if row is not None:
                 rows.append(row)
         if GAN in cells:
-            done = [r for r in cells[GAN]["runs"].values() if r.get("done", True)]
-            rows.append(_time_saved_row(done))
+            rows.append(_time_saved_row(cells[GAN]))
         if rows:
             lines += [f"### {env}", "", *markdown_table(["target", "figure", "verdict"], rows), ""]
     if not lines:
