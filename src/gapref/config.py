@@ -308,7 +308,7 @@ class EvalConfig:
     seed: int = 12345
     """Seed of the evaluation episodes."""
     checkpoint: str = "final"
-    """Checkpoint name under RUN/checkpoints (without .pt)."""
+    """Checkpoint name under RUN/checkpoints (without .ckpt)."""
     video: Path | None = None
     """Also write an MP4 of the first episode here, to watch what was learned."""
 

@@ -62,7 +62,7 @@ SEGMENT_CHUNK = 256
 @dataclass(frozen=True)
 class DiscriminatorConfig:
     """The discriminator (gan-50, gan-175): its sizes, regularisation, label form and fit
-    schedule (defaults: the torch discriminator's)."""
+    schedule (defaults: gapref 0.1's torch discriminator's, unchanged)."""
 
     hidden: Annotated[tuple[int, ...], tyro.conf.arg(name="discriminator_hidden")] = (64, 64)
     """Hidden layer sizes of its per-step MLP (the paper's: 64 64)."""
@@ -113,7 +113,7 @@ class DiscriminatorFit:
 class Discriminator:
     """C2: a per-segment preference classifier trained on the person's labels (eq. 1).
 
-    Build it from a :class:`DiscriminatorConfig` (``config=``) or from the torch model's
+    Build it from a :class:`DiscriminatorConfig` (``config=``) or from keyword
     arguments; an argument given overrides the config's field. ``seed`` makes the JAX key of
     the initialisation and of the dropout masks (each fit splits it; it is checkpointed).
     """

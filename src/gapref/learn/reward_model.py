@@ -115,10 +115,10 @@ class FitResult:
 class RewardModel:
     """Ensemble r̂(s, a) with Bradley-Terry training and buffer-wide normalisation.
 
-    Build it from a :class:`RewardModelConfig` (``config=``) or from the torch model's
-    positional arguments; an argument given overrides the config's field. ``seed`` makes the
-    JAX key of the members' initialisation; the fit's shuffles come from the ``rng`` it is
-    given.
+    Build it from a :class:`RewardModelConfig` (``config=``) or from the arguments gapref
+    0.1's torch model took; an argument given overrides the config's field. ``seed`` makes
+    the JAX key of the members' initialisation; the fit's shuffles come from the ``rng`` it
+    is given.
     """
 
     def __init__(

@@ -66,7 +66,7 @@ class ClipConfig:
     as long)."""
     clip_reflections: bool = False
     """Mirror the robot in the floor in the clips (with software OpenGL a clip then takes
-    ~1.6x as long)."""
+    ~1.5x as long)."""
 
 
 @dataclass(frozen=True)
