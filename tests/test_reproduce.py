@@ -181,6 +181,27 @@ def test_plot_needs_a_grid(tmp_path: Path) -> None:
         plot(tmp_path)
 
 
+def test_status_says_where_each_cell_stands_and_writes_nothing(
+    grid: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gapref.cli import main
+
+    before = sorted((p, p.stat().st_mtime_ns) for p in grid.rglob("*"))
+    argv = ["reproduce", "--envs", ENV, "--methods", "real-reward,gan-50", "--seeds", "3"]
+    assert main([*argv, "--steps", "20000", "--out", str(grid), "--status"]) == 0
+    out = capsys.readouterr().out
+    lines = {line.split()[1]: line for line in out.splitlines() if ENV in line}
+    # real-reward s0 and s1 and gan-50 s0 are done; gan-50 s1 stopped at 5000 steps with
+    # its last three evaluations at 7, 8 and 9; nobody started the two s2 cells.
+    assert "done" in lines[f"{ENV}/real-reward/s0"] and "40.0" in lines[f"{ENV}/real-reward/s0"]
+    assert lines[f"{ENV}/gan-50/s1"].split()[2:6] == ["│", "started", "│", "5,000"]
+    assert "8.0" in lines[f"{ENV}/gan-50/s1"]
+    assert "not started" in lines[f"{ENV}/gan-50/s2"]
+    assert "3 done, 1 started, 2 not started" in out
+    assert sorted((p, p.stat().st_mtime_ns) for p in grid.rglob("*")) == before
+    assert not (grid / "table.md").exists()
+
+
 def test_cell_state(grid: Path, tmp_path: Path) -> None:
     def state(run: Path) -> str:
         return cell_state(train_config(out=run))

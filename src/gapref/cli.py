@@ -164,8 +164,11 @@ def export(cfg: ExportConfig) -> int:
 
 
 def reproduce_grid(cfg: ReproduceConfig) -> int:
-    from gapref.experiments.reproduce import CellsFailed, reproduce
+    from gapref.experiments.reproduce import CellsFailed, reproduce, status
 
+    if cfg.status:
+        status(cfg)
+        return 0
     try:
         outputs = reproduce(cfg)
     except CellsFailed as err:

@@ -32,7 +32,7 @@ from gapref.config import (
     train_config,
     unknown_setting,
 )
-from gapref.experiments.aggregate import find_cells, write_outputs
+from gapref.experiments.aggregate import cell_summary, find_cells, write_outputs
 from gapref.experiments.backends import BACKENDS, cell_state
 from gapref.rundir import RunDir, read_config
 from gapref.validate import validate_train
@@ -60,6 +60,9 @@ class ReproduceConfig:
     """Address of the Ray cluster to join (default: start a local Ray)."""
     extra: tuple[str, ...] = ()
     """gapref train settings for every cell, as flag=value (e.g. eval_every=5000 num_envs=1)."""
+    status: bool = False
+    """Print where each cell stands (done with its final return, at step N, or not started)
+    and exit: nothing trains and nothing is written. Safe beside a running grid."""
 
 
 @dataclass(frozen=True)
@@ -226,6 +229,44 @@ def _view(total: int, done: int, running: Sequence[TrainConfig], failed: int) ->
         step = int(row["step"]) if row is not None and "step" in row else 0
         table.add_row(cell_name(cell), f"{step:,} / {cell.steps:,}")
     return Group(header, table)
+
+
+def status(cfg: ReproduceConfig, console: Console | None = None) -> dict[str, int]:
+    """Print the grid's cells as they stand, reading only their files; the count of each state.
+
+    Raises:
+        ConfigError: for a bad value in ``cfg``, as :func:`reproduce` would.
+    """
+    console = console or Console()
+    title = f"grid {cfg.out}, {cfg.steps:,} env steps a cell"
+    table = Table(title=title, title_justify="left", padding=(0, 1))
+    table.add_column("cell", no_wrap=True)
+    table.add_column("state", no_wrap=True)
+    for column in ("env step", "return (last 3 evals)", "wall hours"):
+        table.add_column(column, justify="right")
+    counts = {"done": 0, "partial": 0, "new": 0}
+    for cell in cells(cfg):
+        state = cell_state(cell)
+        counts[state] += 1
+        try:
+            summary = cell_summary(run_dir(cell)) if state != "new" else None
+        except (OSError, ValueError):  # started, nothing logged yet
+            summary = None
+        step = summary["steps_reached"] if summary else 0
+        final = summary["final_return"] if summary else None
+        table.add_row(
+            cell_name(cell),
+            {"done": "done", "partial": "started", "new": "not started"}[state],
+            f"{step:,}",
+            "—" if final is None else f"{final:.1f}",
+            f"{summary['wall_hours']:.2f}" if summary else "—",
+        )
+    console.print(table)
+    console.print(
+        f"{counts['done']} done, {counts['partial']} started, {counts['new']} not started; "
+        "the same command without --status trains what is left."
+    )
+    return counts
 
 
 def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path]:
