@@ -126,6 +126,12 @@ def test_ties_are_left_out_and_contradictions_flagged() -> None:
     flagged = {qid for qid, _, _ in disc.confident_contradictions(data, threshold=0.8)}
     assert len(flagged & {0, 1, 2, 3}) >= 2  # most of the flipped answers are caught
     assert len(flagged - {0, 1, 2, 3}) <= 2  # and few honest ones
+    # Judged by the folds that did not learn them instead: the ties are not judged.
+    q = fit.out_of_fold_q
+    assert q is not None and q.shape == (80,)
+    assert np.isnan(q[4:10]).all() and ((q[10:] > 0) & (q[10:] < 1)).all()
+    by_folds = {qid for qid, _, _ in disc.confident_contradictions(data, 0.8, q=q)}
+    assert len(by_folds & {0, 1, 2, 3}) >= 2 and len(by_folds - {0, 1, 2, 3}) <= 2
 
 
 def test_state_dict_round_trip_gives_identical_predictions() -> None:

@@ -108,6 +108,9 @@ class DiscriminatorFit:
     num_heldout: int
     epochs: int
     folds: int = 0
+    out_of_fold_q: np.ndarray | None = None
+    """``[len(data)]``: each decided pair's calibrated q from the fold that did not train on
+    it (NaN for ties); None without cross-validation."""
 
 
 class Discriminator:
@@ -244,6 +247,10 @@ class Discriminator:
         l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
         self.temperature = _calibrate(out_of_fold[order], p[order]) if k >= 2 else 1.0
         self.fitted = True
+        out_of_fold_q = None
+        if k >= 2:
+            out_of_fold_q = np.full(len(data), np.nan)
+            out_of_fold_q[order] = sigmoid(out_of_fold[order] / self.temperature)
         return DiscriminatorFit(
             train_accuracy=_accuracy(l1, l2, p, order),
             heldout_accuracy=(
@@ -256,6 +263,7 @@ class Discriminator:
             num_heldout=len(order) if k >= 2 else 0,
             epochs=final.epochs,
             folds=k if k >= 2 else 0,
+            out_of_fold_q=out_of_fold_q,
         )
 
     def _fit_fresh(
@@ -286,18 +294,21 @@ class Discriminator:
         )
 
     def confident_contradictions(
-        self, data: LabeledPairs, threshold: float = 0.9
+        self, data: LabeledPairs, threshold: float = 0.9, q: np.ndarray | None = None
     ) -> list[tuple[int, float, float]]:
         """Human labels the calibrated discriminator confidently contradicts.
 
         Returns ``(query_id, label, q)`` for decided labels where q ≥ ``threshold`` against a
         label of 0, or q ≤ 1 − ``threshold`` against a label of 1: likely mistakes (the paper's
-        "fatigue" remark).
+        "fatigue" remark). ``q`` ``[len(data)]``: the probabilities to judge by, e.g. a fit's
+        ``out_of_fold_q`` (NaN: not judged); by default this network's own, which has learned
+        the very labels it judges and so contradicts few of them.
         """
         if len(data) == 0:
             return []
-        l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
-        q = sigmoid((l1 - l2) / self.temperature)
+        if q is None:
+            l1, l2 = self.logits(data.obs1, data.act1), self.logits(data.obs2, data.act2)
+            q = sigmoid((l1 - l2) / self.temperature)
         bad = ((data.p == 0.0) & (q >= threshold)) | ((data.p == 1.0) & (q <= 1 - threshold))
         return [
             (int(data.query_ids[i]), float(data.p[i]), float(q[i])) for i in np.flatnonzero(bad)
