@@ -6,7 +6,7 @@ oracle-700 and human-345 ask the same queries on the same schedule; on Hopper th
 run hopped and its reward model ordered 0.98 of fresh pairs as the true return does, the
 simulated person's 0.80–0.84 (docs/results.md). This reads one finished run's preference
 store (read-only), splits the person's labeled pairs into ``--splits`` folds, and for each
-fold fits gapref's reward model (its defaults) on the other folds' pairs labeled five ways:
+fold fits gapref's reward model (its defaults) on the other folds' pairs, six ways:
 
 - ``person``: the person's answers as given (slips, "equal" answers, myopia);
 - ``oracle``: the true order of the same pairs (what oracle-700's teacher would answer);
@@ -14,7 +14,9 @@ fold fits gapref's reward model (its defaults) on the other folds' pairs labeled
   the true return set right ("equal" answers kept);
 - ``no equal``: the person's "equal" answers replaced by the true order (slips kept);
 - ``flags dropped``: the person's answers without those a discriminator fitted on them
-  flags at ``--flag-threshold`` (``--flagged-weight 0``).
+  flags at ``--flag-threshold`` (``--flagged-weight 0``);
+- ``noise-aware fit``: the person's answers as given, fitted with the likelihood that
+  assumes ``--label-noise`` of them random (``--reward-label-noise``, Christiano et al.).
 
 Each fit is scored on the held-out fold's pairs of unequal true return: the share its
 ensemble mean orders as the true return does. Mean ± std over folds.
@@ -32,7 +34,7 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.learn.discriminator import Discriminator
-from gapref.learn.reward_model import RewardModel
+from gapref.learn.reward_model import RewardModel, RewardModelConfig
 from gapref.rundir import RunDir
 from gapref.store import PreferenceStore
 from gapref.types import HUMAN_SOURCES, LabeledPairs
@@ -67,6 +69,8 @@ def take(data: LabeledPairs, idx: np.ndarray, p: np.ndarray | None = None) -> La
 def variants(
     data: LabeledPairs, diff: np.ndarray, train: np.ndarray, threshold: float, seed: int
 ) -> dict[str, LabeledPairs]:
+    """The five labelings of the pairs ``train`` (module docstring); the noise-aware fit
+    uses the first."""
     truth = np.where(diff > 0, 1.0, np.where(diff < 0, 0.0, 0.5)).astype(data.p.dtype)
     decided = data.p != 0.5
     no_slips = np.where(decided & (diff != 0), truth, data.p)
@@ -85,6 +89,13 @@ def variants(
     }
 
 
+def fit(labels: LabeledPairs, seed: int, label_noise: float = 0.0) -> RewardModel:
+    config = RewardModelConfig(label_noise=label_noise)
+    model = RewardModel(labels.obs1.shape[-1], labels.act1.shape[-1], seed=seed, config=config)
+    model.fit(labels, np.random.default_rng(seed))
+    return model
+
+
 def agreement(model: RewardModel, data: LabeledPairs, diff: np.ndarray) -> float:
     """Share of pairs (unequal true return) the ensemble mean orders as the true return."""
     keep = np.flatnonzero(diff != 0)
@@ -98,10 +109,13 @@ def main() -> None:
     parser.add_argument("run", type=Path, help="a finished run directory with a simulated person")
     parser.add_argument("--splits", type=int, default=5)
     parser.add_argument("--flag-threshold", type=float, default=0.7)
+    parser.add_argument("--label-noise", type=float, default=0.1)
     parser.add_argument("--name", default="label_noise", help="results file name")
     args = parser.parse_args()
     if args.splits < 2:
         parser.error(f"--splits {args.splits} is too few; it must be an integer >= 2")
+    if not 0 <= args.label_noise < 1:
+        parser.error(f"--label-noise {args.label_noise} must lie in [0, 1)")
     if not 0.5 <= args.flag_threshold <= 1:
         parser.error(f"--flag-threshold {args.flag_threshold} must lie in [0.5, 1]")
     data, diff = labeled_with_truth(args.run)
@@ -110,9 +124,12 @@ def main() -> None:
     sizes: dict[str, list[int]] = {}
     for k, held in enumerate(folds):
         train = np.sort(np.concatenate([f for j, f in enumerate(folds) if j != k]))
-        for name, labels in variants(data, diff, train, args.flag_threshold, seed=k).items():
-            model = RewardModel(data.obs1.shape[-1], data.act1.shape[-1], seed=k)
-            model.fit(labels, np.random.default_rng(k))
+        labelings = variants(data, diff, train, args.flag_threshold, seed=k)
+        models = {name: fit(labels, k) for name, labels in labelings.items()}
+        models["noise-aware fit"] = fit(labelings["person"], k, args.label_noise)
+        labelings["noise-aware fit"] = labelings["person"]
+        for name, model in models.items():
+            labels = labelings[name]
             scores.setdefault(name, []).append(agreement(model, take(data, held), diff[held]))
             sizes.setdefault(name, []).append(len(labels))
             print(f"fold {k} {name:>13}: {scores[name][-1]:.3f} ({len(labels)} pairs)")
@@ -127,7 +144,11 @@ def main() -> None:
     }
     for name, row in rows.items():
         print(f"{name:>13}: {row['mean']:.3f} ± {row['std']:.3f} on held-out pairs")
-    settings = {"splits": args.splits, "flag_threshold": args.flag_threshold}
+    settings = {
+        "splits": args.splits,
+        "flag_threshold": args.flag_threshold,
+        "label_noise": args.label_noise,
+    }
     print(f"saved {save(args.name, {'run': str(args.run), 'settings': settings, 'rows': rows})}")
 
 

@@ -37,6 +37,11 @@ from gapref.cli import main
         (["--pseudo-label-threshold", "0.3"], "--pseudo-label-threshold 0.3"),
         (["--pseudo-label-weight", "-1"], "--pseudo-label-weight -1.0"),
         (["--unlabeled-ratio", "0"], "--unlabeled-ratio 0"),
+        (
+            ["--reward-label-noise", "1"],
+            "--reward-label-noise 1.0 is not accepted; it must lie in [0, 1)",
+        ),
+        (["--reward-label-noise", "-0.1"], "--reward-label-noise -0.1 is not accepted"),
         # The router's drift test and reserve.
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),

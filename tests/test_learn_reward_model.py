@@ -15,6 +15,7 @@ os.environ.setdefault(
 import math  # noqa: E402
 import pickle  # noqa: E402
 from dataclasses import dataclass, replace  # noqa: E402
+from functools import partial  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -60,6 +61,25 @@ def test_bradley_terry_loss_matches_hand_computation() -> None:
     # Pair 1: -log σ(1); pair 2: -(0.5 log 0.5 + 0.5 log 0.5) = log 2.
     expected = (-math.log(1 / (1 + math.exp(-1))) + math.log(2)) / 2
     assert math.isclose(float(bt(r1, r2, p)), expected, rel_tol=1e-6)
+
+
+def test_a_noise_aware_likelihood_bounds_what_a_contradicting_label_costs() -> None:
+    noisy = jax.jit(partial(bradley_terry_loss, noise=0.1))
+    # P̂ = 0.9 σ(x) + 0.05: at x = 0 it is 1/2 whatever the label; at x = 1, -log(0.9 σ(1) + 0.05).
+    r1, r2, p = jnp.array([0.0, 1.0]), jnp.array([0.0, 0.0]), jnp.array([0.0, 1.0])
+    sig = 1 / (1 + math.exp(-1))
+    expected = (math.log(2) - math.log(0.9 * sig + 0.05)) / 2
+    assert math.isclose(float(noisy(r1, r2, p)), expected, rel_tol=1e-5)
+    # A label against an r̂ sure by a margin of 50: plain eq. 5 charges ~50, the noisy one at
+    # most -log(0.05), and its gradient there all but vanishes: one slip cannot drag r̂ far.
+    far, label = jnp.array([50.0]), jnp.array([0.0])
+    assert float(bt(far, jnp.zeros(1), label)) > 49.0
+    assert math.isclose(float(noisy(far, jnp.zeros(1), label)), -math.log(0.05), rel_tol=1e-4)
+    pull = jax.grad(lambda x: noisy(x, jnp.zeros(1), label))(far)
+    assert abs(float(pull[0])) < 1e-6
+    # ε = 0 is plain eq. 5.
+    zero = jax.jit(partial(bradley_terry_loss, noise=0.0))
+    assert math.isclose(float(zero(r1, r2, p)), float(bt(r1, r2, p)), rel_tol=1e-6)
 
 
 def test_bradley_terry_padding_and_weights_mean_what_they_say() -> None:

@@ -80,6 +80,7 @@ def _check_numbers(cfg: TrainConfig) -> None:
         "--teacher-eps-equal": (cfg.knobs.eps_equal, 0.0, 1.0, True, True),
         "--teacher-gamma": (cfg.knobs.gamma, 0.0, 1.0, False, True),
         "--pseudo-label-threshold": (reward.pseudo_threshold, 0.5, 1.0, True, True),
+        "--reward-label-noise": (reward.label_noise, 0.0, 1.0, True, False),
     }
     for flag, (value, low, high, low_in, high_in) in within.items():
         if value is None:

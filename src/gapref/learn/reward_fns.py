@@ -32,6 +32,7 @@ def bradley_terry_loss(
     p: jax.Array,
     weight: jax.Array | None = None,
     mask: jax.Array | None = None,
+    noise: float = 0.0,
 ) -> jax.Array:
     """Eq. 5: −[p log P̂(τ1 ≻ τ2) + (1 − p) log P̂(τ2 ≻ τ1)], averaged over all entries.
 
@@ -40,10 +41,22 @@ def bradley_terry_loss(
     (they scale each term; the mean still divides by the number of terms, as torch's weighted
     BCE does). ``p``, ``weight`` and ``mask`` broadcast against ``returns1``; ``mask`` (1.0
     real, 0.0 padding) drops padded entries from the mean.
+
+    ``noise`` ε: the share of answers assumed given at random, as Christiano et al. (2017)
+    assume of their contractors (ε = 0.1): P̂ = (1 − ε) σ(x) + ε/2 with x = R̂1 − R̂2, so a
+    label that contradicts a confident r̂ costs at most −log(ε/2) instead of growing without
+    bound, and a few slips cannot drag r̂ far. A static constant (0: plain eq. 5).
     """
     logits = returns1 - returns2
-    # -[p log σ(x) + (1-p) log σ(-x)], the stable form.
-    ce = optax.sigmoid_binary_cross_entropy(logits, jnp.broadcast_to(p, logits.shape))
+    target = jnp.broadcast_to(p, logits.shape)
+    if noise > 0.0:
+        floor, keep = math.log(noise / 2.0), math.log1p(-noise)
+        log_first = jnp.logaddexp(keep + jax.nn.log_sigmoid(logits), floor)
+        log_second = jnp.logaddexp(keep + jax.nn.log_sigmoid(-logits), floor)
+        ce = -(target * log_first + (1.0 - target) * log_second)
+    else:
+        # -[p log σ(x) + (1-p) log σ(-x)], the stable form.
+        ce = optax.sigmoid_binary_cross_entropy(logits, target)
     if weight is not None:
         ce = ce * weight
     if mask is None:
@@ -208,6 +221,8 @@ class RewardSpec:
     pseudo_threshold: float | None = None
     pseudo_weight: float = 1.0
     unlabeled_ratio: int = 4
+    label_noise: float = 0.0
+    """ε of :func:`bradley_terry_loss` on the labeled pairs."""
 
     @property
     def net(self) -> EnsembleMLP:
@@ -234,7 +249,9 @@ class RewardSpec:
         else:
             r1, r2 = self._cropped_returns(params, x1, x2, crop_key)
         # A sum of per-member means: each member's gradient is its own eq. 5.
-        loss = bradley_terry_loss(r1, r2, labeled.p[idx], labeled.w[idx], mask)
+        loss = bradley_terry_loss(
+            r1, r2, labeled.p[idx], labeled.w[idx], mask, noise=self.label_noise
+        )
         if isinstance(data, SemiSupervisedPairs):
             loss = loss + self.pseudo_weight * self._pseudo_label_loss(
                 params, data, idx.shape[-1] * self.unlabeled_ratio, unlabeled_key
@@ -282,7 +299,7 @@ class RewardSpec:
             data = data.labeled
         r1 = segment_returns_fn(params, data.x1[idx], self.act_dim)  # [n, W]
         r2 = segment_returns_fn(params, data.x2[idx], self.act_dim)
-        return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask)
+        return bradley_terry_loss(r1, r2, data.p[idx], data.w[idx], mask, noise=self.label_noise)
 
 
 @struct.dataclass

@@ -84,6 +84,10 @@ class RewardModelConfig:
     """Weight of the pseudo-labeled cross-entropy beside the labeled one (SURF's lambda)."""
     unlabeled_ratio: int = 4
     """Unlabeled pairs per labeled pair in a reward-model minibatch (SURF's mu)."""
+    label_noise: Annotated[float, tyro.conf.arg(name="reward_label_noise")] = 0.0
+    """Share of the labels the reward fit assumes were answered at random, in [0, 1):
+    P̂ = (1 - this) sigma(R1 - R2) + this/2 (Christiano et al. 2017 assume 0.1), so a few
+    slips cannot drag r̂ far. 0: plain Bradley-Terry (eq. 5)."""
 
 
 @dataclass(frozen=True)
@@ -148,6 +152,7 @@ class RewardModel:
             pseudo_threshold=config.pseudo_threshold,
             pseudo_weight=config.pseudo_weight,
             unlabeled_ratio=config.unlabeled_ratio,
+            label_noise=config.label_noise,
         )
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
