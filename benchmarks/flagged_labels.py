@@ -24,38 +24,20 @@ from pathlib import Path
 
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
+from label_noise import labeled_with_truth, take  # type: ignore[import-not-found]
 
 from gapref.learn.discriminator import Discriminator
-from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
-from gapref.types import HUMAN_SOURCES, LabeledPairs
+from gapref.types import LabeledPairs
 
 THRESHOLDS = (0.7, 0.8, 0.9)
 
 
 def person_labels(run_dir: Path) -> tuple[LabeledPairs, np.ndarray, int]:
-    """The person's decided labels, whether each is a mistake, and how many "equal" answers
-    the person gave."""
-    store_path = RunDir(run_dir).prefs
-    if not store_path.exists():
-        raise SystemExit(f"{run_dir} has no preference store ({store_path.name}); give a run dir.")
-    with PreferenceStore(store_path, readonly=True) as store:
-        data = store.labeled_pairs(HUMAN_SOURCES)
-        query = {
-            int(e["query_id"]): (int(e["seg1"]), int(e["seg2"])) for e in store.label_history()
-        }  # type: ignore[call-overload]
-        returns: dict[int, float] = {}
-        for ids in query.values():
-            for i in ids:
-                if i not in returns:
-                    returns[i] = store.segment(i).true_return
-    decided = np.flatnonzero(data.p != 0.5)
-    diff = np.array([returns[query[int(q)][0]] - returns[query[int(q)][1]] for q in data.query_ids])
-    keep = decided[diff[decided] != 0]
-    subset = LabeledPairs(
-        data.obs1[keep], data.act1[keep], data.obs2[keep], data.act2[keep], data.p[keep],
-        data.sources[keep], data.query_ids[keep],
-    )  # fmt: skip
+    """The person's decided labels (pairs of equal true return left out), whether each is a
+    mistake, and how many "equal" answers the person gave."""
+    data, diff = labeled_with_truth(run_dir)
+    keep = np.flatnonzero((data.p != 0.5) & (diff != 0))
+    subset = take(data, keep)
     mistakes = (subset.p > 0.5) != (diff[keep] > 0)
     return subset, mistakes, int(np.sum(data.p == 0.5))
 
