@@ -28,8 +28,8 @@ SEEDS_NEEDED = 3
 """Finished seeds a row needs before a target that reads it is judged."""
 GAN = "gan-50"
 """The row G's return and time targets are about: the discriminator with <= 100 person labels."""
-SHARE_TARGETS = ((GAN, 0.70), ("oracle-700", 0.85))
-"""(row, share of real-reward's final return it should reach)."""
+SHARE_TARGETS = {GAN: 0.70, "oracle-700": 0.85}
+"""Row: the share of real-reward's final return it should reach."""
 BEATS_TARGETS = ("human-345", "human-100", "surf")
 """Rows gan-50's final return should reach: 700 person labels, then the same person budget
 without a discriminator and with SURF's pseudo-labels."""
@@ -245,9 +245,13 @@ def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
         cells = summary["cells"][env]
         rows: list[list[str]] = []
         if GAN in cells:
-            rows.append(_share_row(cells, GAN, SHARE_TARGETS[0][1]))
+            rows.append(_share_row(cells, GAN, SHARE_TARGETS[GAN]))
             rows += [_beats_row(cells, GAN, other) for other in BEATS_TARGETS]
-        rows += [_share_row(cells, m, floor) for m, floor in SHARE_TARGETS[1:] if m in cells]
+        rows += [
+            _share_row(cells, m, floor)
+            for m, floor in SHARE_TARGETS.items()
+            if m != GAN and m in cells
+        ]
         for method, cell in cells.items():
             row = _gan_test_row(method, cell)
             if row is not None:

@@ -301,8 +301,9 @@ class Discriminator:
         Returns ``(query_id, label, q)`` for decided labels where q ≥ ``threshold`` against a
         label of 0, or q ≤ 1 − ``threshold`` against a label of 1: likely mistakes (the paper's
         "fatigue" remark). ``q`` ``[len(data)]``: the probabilities to judge by, e.g. a fit's
-        ``out_of_fold_q`` (NaN: not judged); by default this network's own, which has learned
-        the very labels it judges and so contradicts few of them.
+        ``out_of_fold_q`` (NaN: not judged); by default this network's own, fitted on the very
+        labels it judges (on Hopper it flagged more precisely than the folds' q:
+        ``benchmarks/flagged_labels.py``).
         """
         if len(data) == 0:
             return []
