@@ -33,6 +33,7 @@ from gapref.metrics import GAN_ORACLE_ACCURACY
 from gapref.rundir import read_metrics
 
 HELDOUT = "gan/heldout_accuracy"
+PROSPECTIVE = "gan/prospective_agreement"
 PERSON_LABELS = "feedback/labels_simulated_human"
 
 
@@ -46,14 +47,16 @@ def wilson_lower(accuracy: float, n: int, z: float) -> float:
     return (centre - spread) / denom
 
 
-def fits(run: Path) -> list[tuple[float, int, float]]:
-    """(cross-validated accuracy, person labels, GAN-test) of each fit ``run`` made."""
+def fits(run: Path) -> list[tuple[float, int, float, float]]:
+    """(cross-validated accuracy, person labels, GAN-test, prospective agreement: NaN in runs
+    older than it or before the first fit) of each fit ``run`` made."""
     out = []
     for row in read_metrics(run / "metrics.jsonl"):
         h, g, n = row.get(HELDOUT), row.get(GAN_ORACLE_ACCURACY), row.get(PERSON_LABELS)
         if h is None or g is None or n is None or not math.isfinite(h):
             continue
-        out.append((float(h), int(n), float(g)))
+        ahead = row.get(PROSPECTIVE)
+        out.append((float(h), int(n), float(g), float("nan") if ahead is None else float(ahead)))
     return out
 
 
@@ -85,7 +88,14 @@ def main() -> None:
         "bad": args.bad,
         "good": args.good,
         "fits": [
-            {"run": r, "heldout": a, "person_labels": k, "gan_test": t} for r, a, k, t in events
+            {
+                "run": r,
+                "heldout": a,
+                "person_labels": k,
+                "gan_test": t,
+                "prospective": None if math.isnan(f) else f,
+            }
+            for r, a, k, t, f in events
         ],
         "rules": table,
     }
@@ -93,7 +103,7 @@ def main() -> None:
 
 
 def replay(
-    events: list[tuple[str, float, int, float]], args: argparse.Namespace, trust: float
+    events: list[tuple[str, float, int, float, float]], args: argparse.Namespace, trust: float
 ) -> dict[str, dict[str, object]]:
     """Print and return each rule's trusts, bad trusts and good fits refused on ``events``."""
     h = np.array([e[1] for e in events])
@@ -130,6 +140,15 @@ def replay(
             f"  {name:32s} trusts {k:3d}, of them GAN-test < {args.bad}: {bad:2d}; "
             f"refused with GAN-test >= {args.good}: {lost:2d}; mean GAN-test trusted {mean}"
         )
+    # The person's new batch scored before the fit (runs since gan/prospective_agreement):
+    # the same share as the GAN-test, on the policy's recent states, but a few labels each.
+    f = np.array([e[4] for e in events])
+    known = np.isfinite(f)
+    if known.sum() >= 5:
+        ahead = np.corrcoef(f[known], g[known])[0, 1]
+        print(f"  prospective agreement: {known.sum()} fits, corr with GAN-test {ahead:.2f}")
+        table["prospective"] = {"fits": int(known.sum()), "corr_gan_test": float(ahead)}
+
     # The fit that first passed the router's bar, per run: tried every round on a few dozen
     # labels, a bar is passed by chance as well as by skill.
     first = {}

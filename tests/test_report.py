@@ -254,7 +254,11 @@ def make_gan_rows() -> list[dict[str, Any]]:
              "gan/oracle_accuracy": test, "gan/heldout_accuracy": None if test is None else 0.8,
              "gan/audit_agreement": audit, "gan/coverage": 0.0 if round_ == 1 else 0.9,
              "gan/trusted": round_ > 1, "gan/human_asked": asked, "gan/finetune": finetune,
-             "gan/flagged_human_labels": flagged}
+             "gan/flagged_human_labels": flagged,
+             # The person's batches, ordered by the discriminator before it fits on them:
+             # none to order before its first fit; 7 of the fine-tune's 10 in round 4.
+             "gan/prospective_agreement": 0.7 if asked and round_ > 1 else float("nan"),
+             "gan/prospective_labels": asked if round_ > 1 else 0}
         )  # fmt: skip
         if round_ > 1:  # the discriminator answers; the reward model is fitted from round 3
             rows[-1] |= {
@@ -296,6 +300,10 @@ def test_gan_report(tmp_path: Path) -> None:
     ) in section
     assert "| GAN-test (discriminator vs oracle), last | 0.880 (step 18,000) |" in section
     assert "| Audit agreement with the person, last | 0.800 (step 18,000) |" in section
+    assert (
+        "| The person's new batches ordered as the person did, by the discriminator before it "
+        "fitted on them | 0.700 (7 of 10, 1 batch) |"
+    ) in section
     # 200 answers right at 0.9, then 740 at 0.8.
     assert (
         "| Its answers right against the true return (the reward model's order of the same "

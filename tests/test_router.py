@@ -11,7 +11,7 @@ import pytest
 
 from gapref.config import train_config
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
-from gapref.feedback.gan import answer_diagnostics
+from gapref.feedback.gan import answer_diagnostics, prospective_agreement
 from gapref.feedback.router import simulate_audits
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -113,9 +113,13 @@ def test_router_unit_rules() -> None:
 def test_no_hand_over_before_trust(tmp_path: Path) -> None:
     # A person answering at random: the discriminator never earns trust.
     loop = make_loop(tmp_path, FlippingTeacher(noise=0.5), trust_accuracy=0.9)
-    for _ in range(3):
-        metrics = loop.run_round()
-        assert metrics["gan/trusted"] is False
+    rounds = [loop.run_round() for _ in range(3)]
+    assert not any(metrics["gan/trusted"] for metrics in rounds)
+    # The person's retries are scored before the discriminator fits on them: no discriminator
+    # before the first batch, then about a coin's agreement with a coin-tossing person.
+    assert np.isnan(rounds[0]["gan/prospective_agreement"])
+    assert rounds[0]["gan/prospective_labels"] == 0
+    assert all(1 <= m["gan/prospective_labels"] <= 5 for m in rounds[1:])
     counts = loop.store.label_counts()
     assert counts["discriminator"] == 0
     # 50 first, then a retry of 5 a round (the run's rounds are not known here, so the
@@ -172,6 +176,27 @@ def test_answer_diagnostics_single_out_the_answers_that_differ_from_the_reward_m
     assert all(np.isnan(v) for v in answer_diagnostics([], q[:0], Believer()).values())  # type: ignore[arg-type]
 
 
+def test_prospective_agreement_counts_the_decided_answers_only() -> None:
+    rng = np.random.default_rng(0)
+    pairs = [(toy_segment(rng, np.ones(3)), toy_segment(rng, np.ones(3))) for _ in range(5)]
+
+    class Fixed:
+        fitted = True
+
+        def label_probability(self, asked: list) -> np.ndarray:
+            where = [next(i for i, pair in enumerate(pairs) if pair is p) for p in asked]
+            return np.array([0.9, 0.8, 0.9, 0.1, 0.2])[where]
+
+    labels = [Label(p=p, source="simulated_human") for p in (1.0, 0.0, 0.5, None, 1.0)]
+    # Decided: 0 (agrees), 1 and 4 (disagree); "equal" and "can't compare" carry no order.
+    share, n = prospective_agreement(Fixed(), pairs, labels)  # type: ignore[arg-type]
+    assert n == 3 and share == pytest.approx(1 / 3)
+    assert prospective_agreement(Fixed(), pairs, [])[1] == 0  # type: ignore[arg-type]  # deferred
+    Fixed.fitted = False
+    unfitted = prospective_agreement(Fixed(), pairs, labels)  # type: ignore[arg-type]
+    assert np.isnan(unfitted[0]) and unfitted[1] == 0
+
+
 def test_audits_catch_a_change_of_mind_and_a_fine_tune_follows(tmp_path: Path) -> None:
     teacher = FlippingTeacher()
     loop = make_loop(tmp_path, teacher, audits_per_round=3, finetune_size=40, human_budget=400)
@@ -184,6 +209,10 @@ def test_audits_catch_a_change_of_mind_and_a_fine_tune_follows(tmp_path: Path) -
     # Fine-tuned on the person's new answers, the discriminator follows them: its GAN-test
     # against the original oracle falls well below chance.
     assert after[tuned[0]]["gan/oracle_accuracy"] < 0.5
+    # The fine-tune's batch, scored before the fit on it, shows the turn with no oracle: the
+    # discriminator still orders the pairs as the person used to.
+    assert after[tuned[0]]["gan/prospective_labels"] >= 30
+    assert after[tuned[0]]["gan/prospective_agreement"] < 0.3
 
 
 @pytest.mark.parametrize("form", ["pairwise", "literal"])

@@ -34,6 +34,10 @@ GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
 GAN_HUMAN_ASKED = "gan/human_asked"
 GAN_FINETUNE = "gan/finetune"
 GAN_FLAGGED = "gan/flagged_human_labels"
+# The person's new batch, ordered by the discriminator before it fits on it (no oracle
+# needed: feedback.gan.prospective_agreement), and how many answers that is over.
+GAN_PROSPECTIVE = "gan/prospective_agreement"
+GAN_PROSPECTIVE_LABELS = "gan/prospective_labels"
 # Evaluation only (the true return): are the discriminator's answers worth more than what the
 # reward model already believes? (feedback.gan.answer_diagnostics)
 GAN_ANSWERED_ACCURACY = "gan/answered_accuracy"

@@ -39,6 +39,8 @@ from gapref.metrics import (
     GAN_FLAGGED,
     GAN_ORACLE_ACCURACY,
     GAN_PREFIX,
+    GAN_PROSPECTIVE,
+    GAN_PROSPECTIVE_LABELS,
     GAN_REWARD_ON_ANSWERED,
     HUMAN_SECONDS,
     LABELS_TOTAL,
@@ -267,6 +269,11 @@ def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
             _last_value(rows, GAN_AUDIT_AGREEMENT, "no audits yet"),
         ),
         (
+            "The person's new batches ordered as the person did, by the discriminator before "
+            "it fitted on them",
+            _prospective_line(rows),
+        ),
+        (
             "Its answers right against the true return (the reward model's order of the same "
             "pairs before it learned from them)",
             _answers_line(discriminator_answers(rows)),
@@ -274,6 +281,22 @@ def _gan_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
         ("Fine-tunes", f"{sum(flag_set(row, GAN_FINETUNE) for row in rows)}"),
         ("Flagged human labels (likely mistakes)", f"{int(flagged[-1]) if len(flagged) else 0:,}"),
     ]
+
+
+def _prospective_line(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The prospective agreement pooled over the run's batches: what the discriminator makes
+    of the policy's recent states, as the person judges them (no oracle needed)."""
+    agreed = decided = batches = 0.0
+    for row in rows:
+        n, share = row.get(GAN_PROSPECTIVE_LABELS), row.get(GAN_PROSPECTIVE)
+        if n and share is not None and math.isfinite(share):
+            agreed, decided, batches = agreed + share * n, decided + n, batches + 1
+    if not decided:
+        return "not measured"
+    plural = "es" if batches != 1 else ""
+    return (
+        f"{agreed / decided:.3f} ({round(agreed)} of {int(decided)}, {int(batches)} batch{plural})"
+    )
 
 
 def _answers_line(answers: Mapping[str, float | None]) -> str:

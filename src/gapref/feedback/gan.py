@@ -22,14 +22,17 @@ from gapref.metrics import (
     GAN_FLAGGED,
     GAN_HUMAN_ASKED,
     GAN_ORACLE_ACCURACY,
+    GAN_PROSPECTIVE,
+    GAN_PROSPECTIVE_LABELS,
     GAN_REWARD_ON_ANSWERED,
 )
 from gapref.rundir import RunDir
 from gapref.segments import Pair
-from gapref.types import HUMAN_SOURCES, oracle_agreement
+from gapref.types import HUMAN_SOURCES, Label, oracle_agreement
 
 if TYPE_CHECKING:
     from gapref.feedback.round import FeedbackLoop
+    from gapref.learn.discriminator import Discriminator
     from gapref.learn.reward_model import RewardModel
 
 _NO_ANSWERS: dict[str, float] = {
@@ -47,12 +50,14 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
     assert disc is not None and router is not None
     human_before, finetune, coverage = router.human_used, False, float("nan")
     heldout, answers = float("nan"), dict(_NO_ANSWERS)
+    prospective: tuple[float, int] = (float("nan"), 0)
 
     # The person trains the discriminator until it is trusted (C1, eq. 1).
     if not router.trusted:
         n = router.human_batch_size(first=not disc.fitted, round_index=loop.round_index)
         if n > 0:
-            loop.ask_teacher(loop.select_pairs(n))
+            batch = loop.select_pairs(n)
+            prospective = prospective_agreement(disc, batch, loop.ask_teacher(batch))
             heldout = fit_discriminator(loop)
 
     # The discriminator answers in the person's place (C2); audits watch it.
@@ -71,7 +76,8 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         if router.record_audits(human_p, q[routing.audits]):
             # Agreement fell: a fresh human batch fine-tunes the discriminator.
             fresh_batch = router.human_batch_size(first=False)
-            loop.ask_teacher(loop.select_pairs(fresh_batch))
+            batch = loop.select_pairs(fresh_batch)
+            prospective = prospective_agreement(disc, batch, loop.ask_teacher(batch))
             router.finetuned()
             # Fine-tune on the recent answers (the fresh batch and the audits that raised
             # the alarm): if the person changed their mind, older labels say otherwise.
@@ -86,6 +92,8 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
     return {
         GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
         "gan/heldout_accuracy": heldout,
+        GAN_PROSPECTIVE: prospective[0],
+        GAN_PROSPECTIVE_LABELS: prospective[1],
         GAN_AUDIT_AGREEMENT: router.agreement,
         "gan/drift_statistic": router.drift.statistic,
         "gan/coverage": coverage,
@@ -96,6 +104,25 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         "gan/temperature": disc.temperature,
         **answers,
     }, fresh
+
+
+def prospective_agreement(
+    disc: Discriminator, pairs: list[Pair], labels: list[Label]
+) -> tuple[float, int]:
+    """The share of the person's new answers ``labels`` to ``pairs`` that the discriminator,
+    before it fits on them, orders as the person did, and how many decided answers ("equal"
+    and "can't compare" carry no order) that share is over. Unlike the cross-validated
+    accuracy, these pairs come from the policy's recent states, the ones it will be asked
+    about, and unlike the GAN-test it needs no oracle. ``(nan, 0)`` before its first fit or
+    when no answer is decided."""
+    if not disc.fitted or not labels:
+        return float("nan"), 0
+    p = np.array([np.nan if label.p is None else label.p for label in labels])
+    decided = np.flatnonzero(np.isfinite(p) & (p != 0.5))
+    if len(decided) == 0:
+        return float("nan"), 0
+    q = disc.label_probability([pairs[i] for i in decided])
+    return float(np.mean((q > 0.5) == (p[decided] > 0.5))), len(decided)
 
 
 def answer_diagnostics(
