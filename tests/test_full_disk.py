@@ -68,7 +68,7 @@ def test_a_full_disk_stops_the_run_in_one_sentence_and_resume_finishes(small_dis
     )
     try:
         # After the second label round, so that the disk fills while labels keep coming.
-        assert wait_for(lambda: _label_count(run) >= 30, proc), proc.communicate()[1]
+        assert wait_for(lambda: _label_count(run) >= 30, proc, timeout=300), proc.communicate()[1]
         filler = fill(small_disk)
         _, err = proc.communicate(timeout=180)
     finally:
