@@ -88,7 +88,7 @@ def test_a_full_disk_stops_the_run_in_one_sentence_and_resume_finishes(small_dis
         [sys.executable, "-m", "gapref.cli", "train", "--resume", str(run), "--no-progress"],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,  # generous: beside a running grid 300 s was too few
     )
     assert done.returncode == 0, done.stderr
     after = label_rows(run)
