@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from gapref.experiments.markdown import markdown_table
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
-from gapref.experiments.report import discriminator_answers, label_counts, markdown_table
+from gapref.experiments.report import discriminator_answers, label_counts
 from gapref.experiments.targets import (
     gan_test_after_trust,
     targets_lines,

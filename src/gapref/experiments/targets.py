@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from gapref.experiments.report import markdown_table
+from gapref.experiments.markdown import markdown_table
 from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY
 
 GAN_TEST_FLOOR = 0.7
