@@ -29,12 +29,11 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.feedback.router import RouterConfig
-from gapref.metrics import GAN_ORACLE_ACCURACY
+from gapref.metrics import GAN_ORACLE_ACCURACY, GAN_PROSPECTIVE, labels_key
 from gapref.rundir import read_metrics
 
 HELDOUT = "gan/heldout_accuracy"
-PROSPECTIVE = "gan/prospective_agreement"
-PERSON_LABELS = "feedback/labels_simulated_human"
+PERSON_LABELS = labels_key("simulated_human")
 
 
 def wilson_lower(accuracy: float, n: int, z: float) -> float:
@@ -55,7 +54,7 @@ def fits(run: Path) -> list[tuple[float, int, float, float]]:
         h, g, n = row.get(HELDOUT), row.get(GAN_ORACLE_ACCURACY), row.get(PERSON_LABELS)
         if h is None or g is None or n is None or not math.isfinite(h):
             continue
-        ahead = row.get(PROSPECTIVE)
+        ahead = row.get(GAN_PROSPECTIVE)
         out.append((float(h), int(n), float(g), float("nan") if ahead is None else float(ahead)))
     return out
 

@@ -72,8 +72,7 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         loop.ask_discriminator(answered, answered_q)
         loop.ask_teacher([pairs[i] for i in routing.human])
         audits = loop.ask_teacher([pairs[i] for i in routing.audits])
-        human_p = np.array([np.nan if a.p is None else a.p for a in audits])
-        if router.record_audits(human_p, q[routing.audits]):
+        if router.record_audits(answer_probabilities(audits), q[routing.audits]):
             # Agreement fell: a fresh human batch fine-tunes the discriminator.
             fresh_batch = router.human_batch_size(first=False)
             batch = loop.select_pairs(fresh_batch)
@@ -106,6 +105,11 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
     }, fresh
 
 
+def answer_probabilities(labels: list[Label]) -> np.ndarray:
+    """The person's answers as P(first preferred) ``[N]``, NaN for "can't compare"."""
+    return np.array([np.nan if label.p is None else label.p for label in labels])
+
+
 def prospective_agreement(
     disc: Discriminator, pairs: list[Pair], labels: list[Label]
 ) -> tuple[float, int]:
@@ -117,7 +121,7 @@ def prospective_agreement(
     when no answer is decided."""
     if not disc.fitted or not labels:
         return float("nan"), 0
-    p = np.array([np.nan if label.p is None else label.p for label in labels])
+    p = answer_probabilities(labels)
     decided = np.flatnonzero(np.isfinite(p) & (p != 0.5))
     if len(decided) == 0:
         return float("nan"), 0
