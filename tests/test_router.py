@@ -110,6 +110,22 @@ def test_router_unit_rules() -> None:
     assert len(spent.human) == 0 and len(spent.audits) == 0
 
 
+def test_audits_where_the_discriminator_and_the_reward_model_disagree() -> None:
+    router = LabelerRouter(RouterConfig(audits_per_round=3, audit_pairs="disagreement"), 0, 100)
+    router.trusted = True
+    q = np.array([0.99, 0.75, 0.2, 0.95, 0.05, 0.6])
+    reward_first = np.array([True, False, True, True, True, False])
+    # Answers 1 (0.75) and 2 (0.2) and 4 (0.05) order their pairs otherwise than the reward
+    # model: all three are audited, though 0 and 3 are more confident than 1 and 2.
+    assert list(router.route(q, reward_first).audits) == [1, 2, 4]
+    # Two disagreements: the third audit is the most confident of the rest (0.99).
+    assert list(router.route(q, reward_first | (q > 0.7)).audits) == [0, 2, 4]
+    # No reward model yet (None): the most confident, as the default rule.
+    assert list(router.route(q).audits) == [0, 3, 4]
+    default = LabelerRouter(RouterConfig(audits_per_round=3), 0, 100)
+    assert list(default.route(q, reward_first).audits) == [0, 3, 4]
+
+
 def test_no_hand_over_before_trust(tmp_path: Path) -> None:
     # A person answering at random: the discriminator never earns trust.
     loop = make_loop(tmp_path, FlippingTeacher(noise=0.5), trust_accuracy=0.9)

@@ -16,6 +16,7 @@ from gapref.config import (
     names_of,
     run_dir,
 )
+from gapref.feedback.router import AUDIT_PAIRS
 from gapref.learn.discriminator import LABEL_FORMS
 from gapref.presets import (
     ACTOR_OBJECTIVES,
@@ -41,7 +42,8 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
 
 
 def _check_names(cfg: TrainConfig) -> None:
-    """The named choices: method, teacher, learner objective, discriminator label, selector."""
+    """The named choices: method, teacher, learner objective, discriminator label, selector,
+    audits."""
     fb = cfg.feedback
     check_preset_names(cfg.method, cfg.nets, cfg.learner)
     if METHODS[cfg.method].get("teacher", True) is None and fb.teacher is not None:
@@ -54,6 +56,7 @@ def _check_names(cfg: TrainConfig) -> None:
         "--actor-objective": (cfg.sac.actor_objective, ACTOR_OBJECTIVES),
         "--discriminator-label": (cfg.discriminator.label_form, LABEL_FORMS),
         "--query-selection": (fb.query_selection, tuple(SELECTORS)),
+        "--audit-pairs": (cfg.router.audit_pairs, AUDIT_PAIRS),
     }
     for flag, (chosen, accepted) in choices.items():
         if chosen is not None and chosen not in accepted:

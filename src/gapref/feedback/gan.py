@@ -65,7 +65,10 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         wanted = min(loop.config.labels_per_round, loop.config.label_budget - loop.labels_used)
         pairs = loop.select_pairs(wanted)
         q = disc.label_probability(pairs)
-        routing = router.route(q)
+        reward_first = None
+        if router.config.audit_pairs == "disagreement" and loop.reward_model.fitted:
+            reward_first = loop.reward_model.pair_probabilities(pairs).mean(0) > 0.5
+        routing = router.route(q, reward_first)
         coverage = len(routing.machine) / max(len(pairs), 1)
         answered, answered_q = [pairs[i] for i in routing.machine], q[routing.machine]
         answers = answer_diagnostics(answered, answered_q, loop.reward_model)

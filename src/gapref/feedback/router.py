@@ -51,6 +51,11 @@ class RouterConfig:
     audits_per_round: int = 4
     """Pairs a round answered by both the discriminator and the person, to audit it (its most
     confident answers)."""
+    audit_pairs: str = "confident"
+    """Which of its answers the person audits: confident (its most confident) or
+    disagreement (first those it orders otherwise than the reward model does, the only
+    answers that change what the reward model learns, where the person's label teaches the
+    reward model too; most confident first, then the most confident of the rest)."""
     audit_window: int = 10
     """Audits over which the person's agreement with the discriminator is reported
     (gan/audit_agreement)."""
@@ -67,6 +72,10 @@ class RouterConfig:
     """Human labels asked for a fine-tune after a drift alarm."""
     retry_size: int = 5
     """Human labels a round before trust, after the first batch (human-100's pace); 0: none."""
+
+
+#: The accepted --audit-pairs.
+AUDIT_PAIRS = ("confident", "disagreement")
 
 
 class DriftDetector:
@@ -188,8 +197,13 @@ class LabelerRouter:
         )
         return self.trusted
 
-    def route(self, q: np.ndarray) -> Routing:
-        """Split pairs with discriminator probabilities ``q`` ``[N]`` among the labelers."""
+    def route(self, q: np.ndarray, reward_first: np.ndarray | None = None) -> Routing:
+        """Split pairs with discriminator probabilities ``q`` ``[N]`` among the labelers.
+
+        ``reward_first`` ``[N]`` (bool): where the reward model prefers the first segment;
+        with ``audit_pairs="disagreement"`` the audits go first where the discriminator says
+        otherwise (without it, or before the reward model's first fit, to the most
+        confident)."""
         c = self.config.confidence
         confident = (q >= c) | (q <= 1 - c)
         machine = np.flatnonzero(confident)
@@ -202,6 +216,11 @@ class LabelerRouter:
         n_audits = min(len(machine), self.config.audits_per_round, self.human_left)
         n_human = min(len(unsure), self.config.unsure_to_human, self.human_left - n_audits)
         by_confidence = machine[np.argsort(-np.abs(q[machine] - 0.5), kind="stable")]
+        if self.config.audit_pairs == "disagreement" and reward_first is not None:
+            # Where its answer would change the reward model's order, first (a stable sort
+            # keeps the confidence order within each group).
+            agrees = (q[by_confidence] > 0.5) == reward_first[by_confidence]
+            by_confidence = by_confidence[np.argsort(agrees, kind="stable")]
         audits = by_confidence[:n_audits]
         return Routing(
             machine=machine,
