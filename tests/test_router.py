@@ -12,7 +12,7 @@ import pytest
 from gapref.config import train_config
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.feedback.gan import answer_diagnostics, prospective_agreement
-from gapref.feedback.router import simulate_audits
+from gapref.feedback.router import Routing, simulate_audits
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
 from gapref.replay import ReplayBuffer
@@ -162,6 +162,38 @@ def test_hand_over_after_trust(tmp_path: Path) -> None:
     assert np.isnan(first["gan/reward_model_on_answered"])
     assert second["gan/answered_accuracy"] >= 0.8
     assert 0.0 <= second["gan/disagreement"] <= 1.0
+
+
+def test_disagreement_audits_go_where_the_reward_model_orders_otherwise(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    loop = make_loop(tmp_path, FlippingTeacher(noise=0.2), audit_pairs="disagreement")
+    router = loop.router
+    assert router is not None
+    routed: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = []
+    route = router.route
+
+    def spy(q: np.ndarray, reward_first: np.ndarray | None = None) -> Routing:
+        routing = route(q, reward_first)
+        routed.append((q, reward_first, routing.audits))
+        return routing
+
+    monkeypatch.setattr(router, "route", spy)
+    for _ in range(3):
+        loop.run_round()
+    assert routed[0][1] is None  # the first round routes before the reward model's first fit
+    later = [r for r in routed if r[1] is not None]
+    assert later, "no round routed with the reward model's order"
+    audited_disagreements = 0
+    for q, reward_first, audits in later:
+        assert reward_first is not None and reward_first.shape == q.shape
+        confident = np.flatnonzero(np.abs(q - 0.5) >= 0.2)
+        differ = set(confident[(q[confident] > 0.5) != reward_first[confident]].tolist())
+        chosen = set(audits.tolist())
+        # Every disagreement is audited before any agreeing answer is.
+        assert chosen <= differ or differ <= chosen, (chosen, differ)
+        audited_disagreements += len(chosen & differ)
+    assert audited_disagreements > 0  # the rule had disagreements to choose
 
 
 def test_answer_diagnostics_single_out_the_answers_that_differ_from_the_reward_model() -> None:
