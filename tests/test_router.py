@@ -207,21 +207,14 @@ def test_answer_diagnostics_single_out_the_answers_that_differ_from_the_reward_m
     says = truth.copy()
     says[20:30] = ~truth[20:30]
 
-    class Believer:
-        fitted = True
-
-        def pair_probabilities(self, _pairs: list) -> np.ndarray:
-            return np.where(believes, 0.8, 0.2)[None]
-
     q = np.where(says, 0.9, 0.1)
-    out = answer_diagnostics(pairs, q, Believer())  # type: ignore[arg-type]
+    out = answer_diagnostics(pairs, q, believes)
     assert out["gan/answered_accuracy"] == 0.75 and out["gan/reward_model_on_answered"] == 0.75
     # They differ on 20 pairs: the discriminator is right on 10 of them.
     assert out["gan/disagreement"] == 0.5 and out["gan/disagreement_accuracy"] == 0.5
-    Believer.fitted = False
-    unfitted = answer_diagnostics(pairs, q, Believer())  # type: ignore[arg-type]
+    unfitted = answer_diagnostics(pairs, q, None)  # no reward model fitted yet
     assert unfitted["gan/answered_accuracy"] == 0.75 and np.isnan(unfitted["gan/disagreement"])
-    assert all(np.isnan(v) for v in answer_diagnostics([], q[:0], Believer()).values())  # type: ignore[arg-type]
+    assert all(np.isnan(v) for v in answer_diagnostics([], q[:0], believes[:0]).values())
 
 
 def test_prospective_agreement_counts_the_decided_answers_only() -> None:

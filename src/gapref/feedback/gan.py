@@ -33,7 +33,6 @@ from gapref.types import HUMAN_SOURCES, Label, oracle_agreement
 if TYPE_CHECKING:
     from gapref.feedback.round import FeedbackLoop
     from gapref.learn.discriminator import Discriminator
-    from gapref.learn.reward_model import RewardModel
 
 _NO_ANSWERS: dict[str, float] = {
     GAN_ANSWERED_ACCURACY: float("nan"),
@@ -65,13 +64,17 @@ def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[P
         wanted = min(loop.config.labels_per_round, loop.config.label_budget - loop.labels_used)
         pairs = loop.select_pairs(wanted)
         q = disc.label_probability(pairs)
+        # The reward model's order of the round's pairs, before it learns from the answers:
+        # for --audit-pairs disagreement and the answers' diagnostics.
         reward_first = None
-        if router.config.audit_pairs == "disagreement" and loop.reward_model.fitted:
+        if loop.reward_model.fitted:
             reward_first = loop.reward_model.pair_probabilities(pairs).mean(0) > 0.5
         routing = router.route(q, reward_first)
         coverage = len(routing.machine) / max(len(pairs), 1)
         answered, answered_q = [pairs[i] for i in routing.machine], q[routing.machine]
-        answers = answer_diagnostics(answered, answered_q, loop.reward_model)
+        answers = answer_diagnostics(
+            answered, answered_q, None if reward_first is None else reward_first[routing.machine]
+        )
         loop.ask_discriminator(answered, answered_q)
         loop.ask_teacher([pairs[i] for i in routing.human])
         audits = loop.ask_teacher([pairs[i] for i in routing.audits])
@@ -133,10 +136,12 @@ def prospective_agreement(
 
 
 def answer_diagnostics(
-    pairs: list[Pair], q: np.ndarray, reward_model: RewardModel
+    pairs: list[Pair], q: np.ndarray, believes_first: np.ndarray | None
 ) -> dict[str, float]:
     """Evaluation only (the true return; nothing here feeds training): what the
-    discriminator's answers ``q`` ``[N]`` to ``pairs`` can teach the reward model.
+    discriminator's answers ``q`` ``[N]`` to ``pairs`` can teach the reward model, whose
+    order of the same pairs before it learns from them is ``believes_first`` ``[N]`` (bool:
+    it prefers the first segment; None before its first fit).
 
     ``gan/answered_accuracy``: the share of its answers that order the pair as the true
     return does (the GAN-test counts every fresh pair; this, the ones it labeled).
@@ -152,9 +157,8 @@ def answer_diagnostics(
         return dict(_NO_ANSWERS)
     says_first = q > 0.5
     out = _NO_ANSWERS | {GAN_ANSWERED_ACCURACY: oracle_agreement(pairs, says_first)}
-    if not reward_model.fitted:
+    if believes_first is None:
         return out
-    believes_first = reward_model.pair_probabilities(pairs).mean(0) > 0.5
     differ = np.flatnonzero(says_first != believes_first)
     out[GAN_REWARD_ON_ANSWERED] = oracle_agreement(pairs, believes_first)
     out[GAN_DISAGREEMENT] = len(differ) / len(pairs)
