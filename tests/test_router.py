@@ -187,7 +187,8 @@ def test_disagreement_audits_go_where_the_reward_model_orders_otherwise(
     audited_disagreements = 0
     for q, reward_first, audits in later:
         assert reward_first is not None and reward_first.shape == q.shape
-        confident = np.flatnonzero(np.abs(q - 0.5) >= 0.2)
+        c = router.config.confidence
+        confident = np.flatnonzero((q >= c) | (q <= 1 - c))
         differ = set(confident[(q[confident] > 0.5) != reward_first[confident]].tolist())
         chosen = set(audits.tolist())
         # Every disagreement is audited before any agreeing answer is.
