@@ -99,6 +99,9 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
     assert targets_lines(alone) == []
     alone["cells"]["Hopper-v5"]["gan-50"] = cell(5.0, run(None, None, 0, 0.6))
     assert "| gan-50 | — | — | 0.60 |" in "\n".join(targets_lines(alone))
+    # A row with seeds still running says so: its share is not yet the row's.
+    summary["cells"]["Hopper-v5"]["gan-50"]["unfinished"] = [1]
+    assert "| gan-50 | 75.0% (1 unfinished) | 1000, 87 |" in "\n".join(targets_lines(summary))
 
 
 def test_the_answers_are_weighed_by_how_many_each_round_gave() -> None:

@@ -105,10 +105,11 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             answers = [r.get("answers") or {} for r in runs]
             lengths = [r["final_length"] for r in runs if r.get("final_length") is not None]
             fitted = fitted or bool(taught)
+            unfinished = len(cell.get("unfinished", []))
             rows.append(
                 [
                     method,
-                    _percent(share),
+                    _percent(share) + (f" ({unfinished} unfinished)" if unfinished else ""),
                     ", ".join(f"{steps:.0f}" for steps in lengths) or "—",
                     f"{sum(taught) / len(taught):.2f}" if taught else "—",
                     _percent(sum(saved) / len(saved)) if saved else "—",
