@@ -105,7 +105,10 @@ class SACConfig:
 
 def paper_config(**overrides: Any) -> SACConfig:
     """The paper's network sizes (actor 64 64, critics 64), other fields as given or default."""
-    sizes = {"actor_hidden": PAPER_ACTOR_HIDDEN, "critic_hidden": PAPER_CRITIC_HIDDEN}
+    sizes: dict[str, Any] = {
+        "actor_hidden": PAPER_ACTOR_HIDDEN,
+        "critic_hidden": PAPER_CRITIC_HIDDEN,
+    }
     return SACConfig(**(sizes | overrides))
 
 
