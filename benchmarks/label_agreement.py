@@ -22,28 +22,9 @@ from pathlib import Path
 
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
-
-from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
+from label_noise import labeled_with_truth  # type: ignore[import-not-found]
 
 TEACHER_SOURCES = ("human", "simulated_human", "oracle")
-
-
-def teacher_labels(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """The run's teacher answers (p, label order) and each pair's true-return difference."""
-    store_path = RunDir(run_dir).prefs
-    if not store_path.exists():
-        raise SystemExit(f"{run_dir} has no preference store ({store_path.name}); give a run dir.")
-    with PreferenceStore(store_path, readonly=True) as store:
-        data = store.labeled_pairs(TEACHER_SOURCES)
-        pairs = {
-            int(e["query_id"]): (int(e["seg1"]), int(e["seg2"])) for e in store.label_history()
-        }  # type: ignore[call-overload]
-        returns: dict[int, float] = {}
-        for seg in {s for q in data.query_ids for s in pairs[int(q)]}:
-            returns[seg] = store.segment(seg).true_return
-    diff = np.array([returns[pairs[int(q)][0]] - returns[pairs[int(q)][1]] for q in data.query_ids])
-    return data.p.astype(np.float64), diff
 
 
 def describe(p: np.ndarray, diff: np.ndarray, parts: int) -> list[dict[str, float | int]]:
@@ -73,7 +54,8 @@ def main() -> None:
         parser.error(f"--parts {args.parts} is too few; it must be an integer >= 1")
     results: dict[str, object] = {}
     for run in args.runs:
-        p, diff = teacher_labels(run)
+        data, diff = labeled_with_truth(run, TEACHER_SOURCES)
+        p = data.p.astype(np.float64)
         if len(p) < args.parts:
             raise SystemExit(f"{run} has {len(p)} teacher labels, fewer than --parts {args.parts}")
         rows = describe(p, diff, args.parts)

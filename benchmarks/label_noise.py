@@ -28,6 +28,7 @@ ensemble mean orders as the true return does. Mean ± std over folds.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -40,13 +41,16 @@ from gapref.store import PreferenceStore
 from gapref.types import HUMAN_SOURCES, LabeledPairs
 
 
-def labeled_with_truth(run_dir: Path) -> tuple[LabeledPairs, np.ndarray]:
-    """The person's labeled pairs and each pair's true-return difference (first − second)."""
+def labeled_with_truth(
+    run_dir: Path, sources: Iterable[str] = HUMAN_SOURCES
+) -> tuple[LabeledPairs, np.ndarray]:
+    """The labeled pairs of ``sources`` (the person's by default) and each pair's true-return
+    difference (first − second)."""
     store_path = RunDir(run_dir).prefs
     if not store_path.exists():
         raise SystemExit(f"{run_dir} has no preference store ({store_path.name}); give a run dir.")
     with PreferenceStore(store_path, readonly=True) as store:
-        data = store.labeled_pairs(HUMAN_SOURCES)
+        data = store.labeled_pairs(sources)
         query = {
             int(e["query_id"]): (int(e["seg1"]), int(e["seg2"])) for e in store.label_history()
         }  # type: ignore[call-overload]
