@@ -59,9 +59,8 @@ def main() -> None:
         if len(p) < args.parts:
             raise SystemExit(f"{run} has {len(p)} teacher labels, fewer than --parts {args.parts}")
         rows = describe(p, diff, args.parts)
-        decided = (p != 0.5) & (diff != 0)
-        overall = float(np.mean((p[decided] > 0.5) == (diff[decided] > 0)))
-        results[str(run)] = {"labels": int(len(p)), "agrees": round(overall, 3), "parts": rows}
+        overall = describe(p, diff, 1)[0]["agrees"]
+        results[str(run)] = {"labels": int(len(p)), "agrees": overall, "parts": rows}
         print(
             f"{run}: {len(p)} labels, agree {overall:.3f}; by part: "
             + ", ".join(f"{r['agrees']:.2f} (equal {r['equal']:.2f})" for r in rows)
