@@ -24,7 +24,12 @@ def machine() -> dict[str, object]:
 
 
 def save(name: str, payload: dict[str, object]) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    """Write ``payload`` with the machine's facts to ``results/<name>.json``.
+
+    ``name`` may name a folder under ``results/`` (``g100k-noise/label_agreement``); the
+    folders are made, so a measurement that ran for an hour is not lost at its last line.
+    """
     path = RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload | {"machine": machine()}, indent=2) + "\n")
     return path
