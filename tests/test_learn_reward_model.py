@@ -332,3 +332,24 @@ def test_pseudo_labels_need_unlabeled_pairs_of_the_segments_shape() -> None:
     wrong = np.zeros((8, 5, 4), np.float32)  # segments of 5 steps; the labels have another H
     with pytest.raises(ValueError, match="unlabeled pairs need two"):
         model.fit(data, rng, max_epochs=2, unlabeled=(wrong, wrong))
+
+
+@pytest.mark.parametrize("input_norm", [True, False])
+def test_clean_labels_teach_the_order_of_whole_episode_segments(input_norm: bool) -> None:
+    # Episodes as long as a segment, each with its own target, the reward carried by
+    # features 50x smaller than the velocities beside them: Reacher-v5 as the default segment
+    # cuts it. Raw inputs ordered ~0.75 of fresh pairs here (and Reacher's own 0.76).
+    rng = np.random.default_rng(0)
+    buffer = toy.toy_reacher_buffer(rng, episodes=600)
+    train = list(zip(*[iter(buffer.sample_segments(2 * 175, 20, rng))] * 2, strict=True))
+    fresh = list(zip(*[iter(buffer.sample_segments(2 * 500, 20, rng))] * 2, strict=True))
+    assert all(s.length == 20 for pair in train for s in pair)
+    config = RewardModelConfig(input_norm=input_norm)
+    model = RewardModel(6, 2, seed=0, config=config)
+    model.fit(toy.labeled(train, rng), rng)
+    accuracy = model.oracle_accuracy(fresh)
+    print("ACC", input_norm, accuracy)
+    if input_norm:
+        assert accuracy >= 0.9, accuracy
+    else:
+        assert accuracy < 0.85, accuracy  # the failure standardisation mends

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gapref.replay import ReplayBuffer
 from gapref.teachers import OracleTeacher
 from gapref.types import LabeledPairs, Segment
 
@@ -34,3 +35,28 @@ def labeled(
         sources=np.array([source] * len(pairs)),
         query_ids=np.arange(len(pairs)),
     )
+
+
+def toy_reacher_buffer(rng: np.random.Generator, episodes: int, h: int = 20) -> ReplayBuffer:
+    """A replay buffer of a Reacher-like toy whose episodes last exactly one ``h``-step
+    segment, so that every segment is a whole episode from its reset.
+
+    Each episode has its own random target; the fingertip moves by the action. Observations:
+    the target ``[2]`` and the fingertip-target vector ``[2]`` (both std ~0.1, as Reacher's),
+    and two joint velocities ``[2]`` ~8x the action plus noise (std ~8, as Reacher's). The true
+    reward is minus the fingertip's distance to the target, which only the small features
+    carry."""
+    buffer = ReplayBuffer(episodes * h, 1, 6, 2, 1)
+    for _ in range(episodes):
+        target = rng.uniform(-0.2, 0.2, 2)
+        tip = rng.uniform(-0.2, 0.2, 2)
+        for t in range(h):
+            act = rng.uniform(-1, 1, 2).astype(np.float32)
+            vel = 8.0 * act + rng.normal(0, 3, 2)
+            obs = np.concatenate([target, tip - target, vel]).astype(np.float32)
+            tip = tip + 0.02 * act
+            reward = -float(np.linalg.norm(tip - target))
+            next_obs = np.concatenate([target, tip - target, vel]).astype(np.float32)
+            buffer.add(obs[None], act[None], np.array([reward]), np.array([False]),
+                       next_obs[None], np.zeros((1, 1)), np.array([t]))  # fmt: skip
+    return buffer

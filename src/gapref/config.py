@@ -271,6 +271,8 @@ def resume_config(run: Path) -> TrainConfig:
         values[key] = value
     if "learner" not in data:
         values["learner"] = "sac"  # saved before --learner existed: it trained with SAC
+    if "reward_input_norm" not in data:
+        values["reward_input_norm"] = False  # saved before it existed: raw reward inputs
     values["out"] = run
     values["resume"] = None
     try:

@@ -98,6 +98,10 @@ def ensemble_of(params: Params) -> EnsembleMLP:
 def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
     """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
     for all members) or ``[n, B, O + A]`` (a batch per member)."""
+    if "input_shift" in params:
+        # Standardised inputs (RewardModel.set_input_scale); constants of the fit, not learned.
+        shift = jax.lax.stop_gradient(params["input_shift"])
+        x = (x - shift) * jax.lax.stop_gradient(params["input_inv_scale"])
     out = cast(jax.Array, ensemble_of(params).apply({"params": params["params"]}, x))
     return out[..., 0]
 
@@ -223,6 +227,7 @@ class RewardSpec:
     unlabeled_ratio: int = 4
     label_noise: float = 0.0
     """ε of :func:`bradley_terry_loss` on the labeled pairs."""
+    input_norm: bool = False
 
     @property
     def net(self) -> EnsembleMLP:
@@ -320,6 +325,11 @@ def init_params(spec: RewardSpec, key: jax.Array) -> tuple[Params, optax.OptStat
     reward 0, and zero Adam moments."""
     params = init_torch_uniform(spec.net, key, jnp.zeros((1, spec.in_dim), jnp.float32))
     params = {**params, "absorbing": jnp.zeros((spec.ensemble_size,), jnp.float32)}
+    if spec.input_norm:
+        params |= {
+            "input_shift": jnp.zeros((spec.in_dim,), jnp.float32),
+            "input_inv_scale": jnp.ones((spec.in_dim,), jnp.float32),
+        }
     return params, spec.optimizer().init(params)
 
 

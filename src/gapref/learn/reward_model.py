@@ -49,6 +49,9 @@ from gapref.learn.reward_fns import (
 from gapref.metrics import VAL_ACCURACY
 from gapref.types import LabeledPairs, Segment, oracle_agreement
 
+CONSTANT_FEATURE = 1e-6
+"""Standard deviation under which an input feature counts as constant (not rescaled)."""
+
 SEGMENT_CHUNK = 256
 """Segments per chunk when predicting segment returns (padding below it goes by buckets)."""
 
@@ -88,6 +91,12 @@ class RewardModelConfig:
     """Share of the labels the reward fit assumes were answered at random, in [0, 1):
     P̂ = (1 - this) sigma(R1 - R2) + this/2 (Christiano et al. 2017 assume 0.1), so a few
     slips cannot drag r̂ far. 0: plain Bradley-Terry (eq. 5)."""
+    input_norm: Annotated[bool, tyro.conf.arg(name="reward_input_norm")] = True
+    """Standardise each input (observation and action entry) by its mean and standard
+    deviation over the labeled segments, set again at every fit. Without it the largest raw
+    features drown the rest: Reacher's joint velocities (std ~8) next to the fingertip-target
+    vector its reward reads (std ~0.15) left 175 clean labels ordering 0.76 of fresh pairs
+    (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as gapref 0.2."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +162,7 @@ class RewardModel:
             pseudo_weight=config.pseudo_weight,
             unlabeled_ratio=config.unlabeled_ratio,
             label_noise=config.label_noise,
+            input_norm=config.input_norm,
         )
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
@@ -243,6 +253,8 @@ class RewardModel:
         order = rng.permutation(n)
         n_val = int(round(val_fraction * n)) if n >= 10 else 0
         val_idx, train_idx = order[:n_val], order[n_val:]
+        if cfg.input_norm:
+            self.params = {**self.params, **input_scale(data)}
         labeled = PairData.from_labeled(data, weights)
         pairs: PairData | SemiSupervisedPairs = labeled
         key = jax.random.key(0)  # unused without SURF: the members have no dropout
@@ -327,6 +339,25 @@ class RewardModel:
 
 
 # --- Helpers ------------------------------------------------------------------------------
+
+
+def input_scale(data: LabeledPairs) -> dict[str, jax.Array]:
+    """The input standardisation of a fit (``input_norm``): ``input_shift`` and
+    ``input_inv_scale`` ``[O + A]``, the mean and 1/std of each feature over every step of
+    the labeled segments. A feature that does not vary there (std under
+    :data:`CONSTANT_FEATURE`) is shifted only, so that it cannot blow up where it later does."""
+    x = np.concatenate(
+        [
+            np.concatenate([data.obs1, data.act1], -1).reshape(-1, data.obs1.shape[-1] + data.act1.shape[-1]),
+            np.concatenate([data.obs2, data.act2], -1).reshape(-1, data.obs2.shape[-1] + data.act2.shape[-1]),
+        ]
+    ).astype(np.float64)
+    std = x.std(0)
+    inv = np.where(std > CONSTANT_FEATURE, 1.0 / np.maximum(std, CONSTANT_FEATURE), 1.0)
+    return {
+        "input_shift": jnp.asarray(x.mean(0), jnp.float32),
+        "input_inv_scale": jnp.asarray(inv, jnp.float32),
+    }
 
 
 def _stack(pairs: list[tuple[Segment, Segment]], which: int, key: str) -> np.ndarray:
