@@ -348,7 +348,6 @@ def test_clean_labels_teach_the_order_of_whole_episode_segments(input_norm: bool
     model = RewardModel(6, 2, seed=0, config=config)
     model.fit(toy.labeled(train, rng), rng)
     accuracy = model.oracle_accuracy(fresh)
-    print("ACC", input_norm, accuracy)
     if input_norm:
         assert accuracy >= 0.9, accuracy
     else:
