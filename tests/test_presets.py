@@ -100,6 +100,10 @@ def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None
     assert segment_length_of(train_config(method="human-175").feedback, 0.008) == 50
     given = train_config(method="human-175", teacher="web", segment_length=60).feedback
     assert segment_length_of(given, 0.008) == 60
+    # Never longer than the env's episodes: Reacher-v5's last 50 steps (dt 0.02 -> 75).
+    assert segment_length_of(web, 0.02, time_limit=50) == 50
+    assert segment_length_of(train_config(method="human-175").feedback, 0.02, 30) == 30
+    assert segment_length_of(given, 0.02, time_limit=50) == 60  # what a person asks for
     cfg = train_config(method="human-175", out=tmp_path / "run", steps=6000, num_envs=1)
     parts = build(cfg, Console(quiet=True), resume=False)
     try:

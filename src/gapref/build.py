@@ -73,7 +73,8 @@ def build(
     envs = make_vec_env(cfg.env, cfg.num_envs)
     eval_env = make_env(cfg.env)
     dt = float(eval_env.unwrapped.dt)  # type: ignore[attr-defined]
-    cfg = override(cfg, segment_length=segment_length_of(cfg.feedback, dt))
+    time_limit = eval_env.spec.max_episode_steps if eval_env.spec else None
+    cfg = override(cfg, segment_length=segment_length_of(cfg.feedback, dt, time_limit))
     if not resume:
         # Every setting, presets resolved: a resumed run keeps them whatever a later default says.
         rundir.write_config(to_json(cfg))

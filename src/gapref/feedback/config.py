@@ -86,11 +86,15 @@ WEB_SEGMENT_SECONDS = 1.5
 SCRIPTED_SEGMENT_STEPS = 50
 
 
-def segment_length_of(config: FeedbackConfig, dt: float) -> int:
+def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None = None) -> int:
     """The segment length a run uses: ``segment_length``, else 50 steps, or ~1.5 s of
-    simulated time (``dt`` seconds a step) for a person on the labeling page."""
+    simulated time (``dt`` seconds a step) for a person on the labeling page, and never more
+    than the env's ``time_limit`` (its episodes' most steps): a segment never spans two
+    episodes, so a longer one could only be cut from an episode that fell."""
     if config.segment_length is not None:
         return config.segment_length
     if config.teacher == "web":
-        return max(1, round(WEB_SEGMENT_SECONDS / dt))
-    return SCRIPTED_SEGMENT_STEPS
+        length = max(1, round(WEB_SEGMENT_SECONDS / dt))
+    else:
+        length = SCRIPTED_SEGMENT_STEPS
+    return length if time_limit is None else min(length, time_limit)

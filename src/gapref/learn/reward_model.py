@@ -346,12 +346,8 @@ def input_scale(data: LabeledPairs) -> dict[str, jax.Array]:
     ``input_inv_scale`` ``[O + A]``, the mean and 1/std of each feature over every step of
     the labeled segments. A feature that does not vary there (std under
     :data:`CONSTANT_FEATURE`) is shifted only, so that it cannot blow up where it later does."""
-    x = np.concatenate(
-        [
-            np.concatenate([data.obs1, data.act1], -1).reshape(-1, data.obs1.shape[-1] + data.act1.shape[-1]),
-            np.concatenate([data.obs2, data.act2], -1).reshape(-1, data.obs2.shape[-1] + data.act2.shape[-1]),
-        ]
-    ).astype(np.float64)
+    steps = [np.concatenate([data.obs1, data.act1], -1), np.concatenate([data.obs2, data.act2], -1)]
+    x = np.concatenate([s.reshape(-1, s.shape[-1]) for s in steps]).astype(np.float64)
     std = x.std(0)
     inv = np.where(std > CONSTANT_FEATURE, 1.0 / np.maximum(std, CONSTANT_FEATURE), 1.0)
     return {

@@ -1,0 +1,116 @@
+"""Normalised scores of a grid's cells: (R - R_0) / (R_real - R_0), per env and method.
+
+R is a cell's final evaluation, R_real real-reward's at the same seed and steps, and R_0 the
+untrained policy's evaluation: the actor each cell starts from (its seed's initialisation),
+evaluated as the trainer evaluates at step 0 (the same episodes and env seeds), before any
+learning. On tasks where doing nothing scores well (Reacher: about -12, uniform random actions
+-45) only a score against R_0 says whether preferences taught anything.
+
+    python benchmarks/normalised_score.py results/clean20k [--envs Reacher-v5,...]
+        [--name clean20k/normalised_score]
+
+Writes a markdown table to stdout and the numbers to ``results/<name>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import jax
+import numpy as np
+from _common import save  # type: ignore[import-not-found]
+
+from gapref.config import resume_config
+from gapref.envs import make_env
+from gapref.evaluation import evaluate
+from gapref.learn.agent import SAC
+from gapref.metrics import EVAL_MEAN
+from gapref.rundir import read_metrics
+
+REFERENCE = "real-reward"
+
+
+def final_return(cell: Path) -> float | None:
+    """The last evaluation of a finished cell (None while it runs or never ran)."""
+    metrics = cell / "metrics.jsonl"
+    if not metrics.is_file():
+        return None
+    rows = read_metrics(metrics)
+    if not any(row.get("done") for row in rows):
+        return None
+    evals = [row[EVAL_MEAN] for row in rows if EVAL_MEAN in row]
+    return float(evals[-1]) if evals else None
+
+
+def untrained_return(cell: Path) -> float:
+    """R_0 of a cell: its seed's initial actor, evaluated as the trainer does at step 0."""
+    cfg = resume_config(cell)
+    env = make_env(cfg.env)
+    obs_dim = int(np.prod(env.observation_space.shape or ()))
+    low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
+    sac = SAC(obs_dim, low, high, cfg.sac, jax.random.key(cfg.seed))
+    return evaluate(sac, env, cfg.eval_episodes, seed=10_000)[EVAL_MEAN]
+
+
+def score_env(env_dir: Path) -> dict[str, object]:
+    seeds = sorted(p.name for p in (env_dir / REFERENCE).glob("s*") if final_return(p) is not None)
+    r0 = {s: untrained_return(env_dir / REFERENCE / s) for s in seeds}
+    real = {s: final_return(env_dir / REFERENCE / s) for s in seeds}
+    rows: dict[str, object] = {}
+    for method_dir in sorted(p for p in env_dir.iterdir() if p.is_dir()):
+        finals = {s: final_return(method_dir / s) for s in seeds}
+        done = [s for s in seeds if finals[s] is not None]
+        if not done:
+            continue
+        per_seed = [
+            (finals[s] - r0[s]) / (real[s] - r0[s])  # type: ignore[operator]
+            for s in done
+        ]
+        rows[method_dir.name] = {
+            "seeds": done,
+            "final": [round(finals[s], 2) for s in done],  # type: ignore[arg-type]
+            "final_mean": round(float(np.mean([finals[s] for s in done])), 2),
+            "score_per_seed": [round(x, 3) for x in per_seed],
+            "score_mean": round(float(np.mean(per_seed)), 3),
+            "score_std": round(float(np.std(per_seed)), 3),
+        }
+    return {"untrained": {s: round(r0[s], 2) for s in seeds}, "methods": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("grid", type=Path, help="a gapref reproduce --out directory")
+    parser.add_argument("--envs", default=None, help="comma-separated env ids (default: all)")
+    parser.add_argument(
+        "--name", default=None, help="results file (default: <grid>/normalised_score)"
+    )
+    args = parser.parse_args()
+    if not args.grid.is_dir():
+        raise SystemExit(f"{args.grid} is not a directory; pass a gapref reproduce --out folder")
+    envs = (
+        args.envs.split(",")
+        if args.envs
+        else sorted(p.name for p in args.grid.iterdir() if (p / REFERENCE).is_dir())
+    )
+    results: dict[str, object] = {}
+    print("| env | method | final (mean) | score (R - R_0) / (R_real - R_0) | per seed |")
+    print("| --- | --- | --- | --- | --- |")
+    for env in envs:
+        if not (args.grid / env / REFERENCE).is_dir():
+            raise SystemExit(f"{args.grid / env} has no {REFERENCE} cells to score against")
+        results[env] = out = score_env(args.grid / env)
+        r0 = out["untrained"]
+        print(f"| {env} | untrained (R_0) | {np.mean(list(r0.values())):.1f} | 0 | |")  # type: ignore[union-attr]
+        for method, row in out["methods"].items():  # type: ignore[union-attr]
+            print(
+                f"| {env} | {method} | {row['final_mean']:.1f} | "
+                f"{row['score_mean']:.2f} ± {row['score_std']:.2f} | "
+                f"{', '.join(f'{x:.2f}' for x in row['score_per_seed'])} |"
+            )
+    path = save(args.name or f"{args.grid.name}/normalised_score", results)
+    print(f"\nwritten: {path}")
+
+
+if __name__ == "__main__":
+    main()
