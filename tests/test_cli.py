@@ -28,6 +28,7 @@ from gapref.cli import main
         (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper"),
         (["--critic-hidden", "64", "0"], "--critic-hidden [64, 0]"),
         (["--threads", "0"], "--threads 0"),
+        (["--feedback-episodes", "0"], "--feedback-episodes 0 is not accepted"),
         # Below the random warm-up a run would train nothing and ask no label.
         (["--steps", "4000"], "--steps 4000 is not above --learning-starts 5000"),
         # PEBBLE's pre-training and SURF's fit (issue G).

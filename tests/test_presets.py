@@ -114,6 +114,41 @@ def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None
         parts.envs.close()
 
 
+def test_rounds_come_every_hundred_episodes_on_short_episode_envs(tmp_path: Path) -> None:
+    """The paper's "every 100 episodes": on Reacher-v5 (50-step episodes) synthetic-175's
+    rounds come every 5,000 steps instead of 20,000, which would leave a 20k-step run one
+    round; the preset envs' 1,000-step episodes keep --feedback-every. The run saves what it
+    resolved, and a run saved before the setting existed resumes on its old schedule."""
+    from rich.console import Console
+
+    from gapref.build import build
+    from gapref.config import resume_config
+    from gapref.feedback.config import feedback_every_of
+
+    s175 = train_config(method="synthetic-175").feedback
+    assert feedback_every_of(s175, 50) == 5_000
+    assert feedback_every_of(s175, 1_000) == 20_000
+    assert feedback_every_of(train_config(method="human-345").feedback, 50) == 1_000
+    off = train_config(method="synthetic-175", feedback_episodes=None).feedback
+    assert feedback_every_of(off, 50) == 20_000
+    cfg = train_config(env="Reacher-v5", out=tmp_path / "run", steps=6000, num_envs=1)
+    parts = build(cfg, Console(quiet=True), resume=False)
+    try:
+        saved = json.loads((tmp_path / "run" / "config.json").read_text())
+        assert saved["feedback_every"] == 5_000 == parts.cfg.feedback.feedback_every
+        assert saved["segment_length"] == 50
+    finally:
+        parts.store.close()
+        parts.envs.close()
+    for key in ("feedback_episodes", "reward_input_norm"):
+        del saved[key]
+    saved["feedback_every"] = 20_000
+    (tmp_path / "run" / "config.json").write_text(json.dumps(saved))
+    old = resume_config(tmp_path / "run")
+    assert old.feedback.feedback_episodes is None and old.reward.input_norm is False
+    assert feedback_every_of(old.feedback, 50) == 20_000
+
+
 def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
     """A non-default value in each component is saved flat in config.json and read back
     into its component by resume_config, the clips' and the page's too."""

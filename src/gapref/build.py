@@ -19,7 +19,7 @@ from gapref import checkpoint
 from gapref.config import TrainConfig, override, run_dir, task_of, to_json
 from gapref.envs import make_env, make_vec_env, sim_state
 from gapref.feedback import FeedbackLoop, LabelerRouter
-from gapref.feedback.config import segment_length_of
+from gapref.feedback.config import feedback_every_of, segment_length_of
 from gapref.learn.agent import SAC
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -74,7 +74,11 @@ def build(
     eval_env = make_env(cfg.env)
     dt = float(eval_env.unwrapped.dt)  # type: ignore[attr-defined]
     time_limit = eval_env.spec.max_episode_steps if eval_env.spec else None
-    cfg = override(cfg, segment_length=segment_length_of(cfg.feedback, dt, time_limit))
+    cfg = override(
+        cfg,
+        segment_length=segment_length_of(cfg.feedback, dt, time_limit),
+        feedback_every=feedback_every_of(cfg.feedback, time_limit),
+    )
     if not resume:
         # Every setting, presets resolved: a resumed run keeps them whatever a later default says.
         rundir.write_config(to_json(cfg))

@@ -271,8 +271,11 @@ def resume_config(run: Path) -> TrainConfig:
         values[key] = value
     if "learner" not in data:
         values["learner"] = "sac"  # saved before --learner existed: it trained with SAC
+    # Saved before these existed: raw reward inputs, rounds by --feedback-every alone.
     if "reward_input_norm" not in data:
-        values["reward_input_norm"] = False  # saved before it existed: raw reward inputs
+        values["reward_input_norm"] = False
+    if "feedback_episodes" not in data:
+        values["feedback_episodes"] = None
     values["out"] = run
     values["resume"] = None
     try:

@@ -160,6 +160,7 @@ def _check_numbers(cfg: TrainConfig) -> None:
         "--query-window": fb.query_window,
         "--threads": cfg.threads,
         "--feedback-every": fb.feedback_every,
+        "--feedback-episodes": 1 if fb.feedback_episodes is None else fb.feedback_episodes,
         "--finetune-size": router.finetune_size,
         "--audit-window": router.audit_window,
         "--checkpoint-every": cfg.checkpoint_every,

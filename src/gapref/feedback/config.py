@@ -25,7 +25,12 @@ class FeedbackConfig:
     labels_per_round: int = 175
     """Labels asked in every later round."""
     feedback_every: int = 20_000
-    """Env steps between feedback rounds."""
+    """Env steps between feedback rounds (at most --feedback-episodes episodes apart)."""
+    feedback_episodes: int | None = 100
+    """Rounds come at least once every this many episodes of the env's time limit: the
+    paper's "every 100 episodes" on an env whose episodes are short (Reacher-v5's 50 steps:
+    every 5,000 steps), where --feedback-every alone would leave a short run one round. None:
+    --feedback-every alone. No effect on the preset envs (1,000-step episodes)."""
     label_budget: int = 1750
     """Most labels asked over the whole run (the discriminator's included)."""
     query_selection: str = "uniform"
@@ -84,6 +89,14 @@ class FeedbackConfig:
 WEB_SEGMENT_SECONDS = 1.5
 #: Steps per segment by default for scripted teachers.
 SCRIPTED_SEGMENT_STEPS = 50
+
+
+def feedback_every_of(config: FeedbackConfig, time_limit: int | None) -> int:
+    """Env steps between a run's rounds: ``feedback_every``, or ``feedback_episodes``
+    episodes of ``time_limit`` steps where that is sooner."""
+    if config.feedback_episodes is None or time_limit is None:
+        return config.feedback_every
+    return max(1, min(config.feedback_every, config.feedback_episodes * time_limit))
 
 
 def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None = None) -> int:
