@@ -123,7 +123,8 @@ def main() -> None:
             f"{', '.join(f'{a:.2f} / {b:.2f}' for a, b in zip(raw, std, strict=True))} |",
             flush=True,
         )
-    print(f"\nwritten: {save(args.name, results)}")
+        path = save(args.name, results)  # after each env: a stopped run keeps what it measured
+    print(f"\nwritten: {path}")
 
 
 if __name__ == "__main__":
