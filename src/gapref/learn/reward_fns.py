@@ -99,7 +99,7 @@ def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
     """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
     for all members) or ``[n, B, O + A]`` (a batch per member)."""
     if "input_shift" in params:
-        # Standardised inputs (RewardModel.set_input_scale); constants of the fit, not learned.
+        # Standardised inputs (reward_model.input_scale): constants of the fit, never learned.
         shift = jax.lax.stop_gradient(params["input_shift"])
         x = (x - shift) * jax.lax.stop_gradient(params["input_inv_scale"])
     out = cast(jax.Array, ensemble_of(params).apply({"params": params["params"]}, x))
@@ -228,6 +228,8 @@ class RewardSpec:
     label_noise: float = 0.0
     """ε of :func:`bradley_terry_loss` on the labeled pairs."""
     input_norm: bool = False
+    """Whether the parameters carry an input standardisation (``input_shift``,
+    ``input_inv_scale``), which :func:`member_rewards_fn` applies."""
 
     @property
     def net(self) -> EnsembleMLP:

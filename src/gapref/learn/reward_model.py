@@ -96,7 +96,7 @@ class RewardModelConfig:
     deviation over the labeled segments, set again at every fit. Without it the largest raw
     features drown the rest: Reacher's joint velocities (std ~8) next to the fingertip-target
     vector its reward reads (std ~0.15) left 175 clean labels ordering 0.76 of fresh pairs
-    (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as gapref 0.2."""
+    (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as before."""
 
 
 @dataclass(frozen=True)
