@@ -6,7 +6,7 @@ A trusted, calibrated discriminator answers 50 pairs a round with confidence c u
 gapref's own (:func:`~gapref.feedback.router.simulate_audits`). For each rule and threshold,
 over --runs seeded runs: how often a person who flips preference, and a fall of agreement to
 1/2 at every confidence, is caught within 3 rounds, and how often 20 rounds without drift
-raise 2 or more false alarms (issue G's three targets).
+raise 2 or more false alarms (the three targets).
 
     python benchmarks/audit_rules.py [--runs 400] [--audits 4] [--low 0.7]
 """

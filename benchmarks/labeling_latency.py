@@ -15,7 +15,7 @@ Figures (from the page's own clock: a ``playing`` event of both clips):
 - ``first_pair_seconds``: from a round's queries existing to its first pair playing;
 - ``wait_seconds``: from an answer to the next pair playing (median and 95th percentile).
 
-Targets (issue H): first pair ≤ 1 s, p95 wait ≤ 0.2 s. The last line is
+Targets: first pair ≤ 1 s, p95 wait ≤ 0.2 s. The last line is
 ``p95_wait_seconds=<s>``.
 
     python benchmarks/labeling_latency.py [--queries 12] [--rounds 2] [--answer-every 3]

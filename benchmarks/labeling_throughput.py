@@ -13,7 +13,7 @@ default segment of 188 steps on both sides), one after the other:
 
 The figure is the trainer's env steps per second over the steps after the first round
 (``metrics.jsonl``'s ``rollout/steps_per_second``, one row per 1000 steps), the web run's
-against the baseline's; the target (issue H) is ≥ 0.8. The last line is
+against the baseline's; the target is ≥ 0.8. The last line is
 ``labeling_over_baseline=<ratio>``.
 
     python benchmarks/labeling_throughput.py [--steps 8000] [--answer-every 3]

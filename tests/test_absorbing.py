@@ -1,4 +1,4 @@
-"""Termination as an absorbing state (DESIGN.md, issue G): a learned reward must not make
+"""Termination as an absorbing state (DESIGN.md): a learned reward must not make
 falling free.
 
 A toy task stands in for Hopper: the true reward is +1 per step alive and nothing after a

@@ -31,7 +31,7 @@ from gapref.cli import main
         (["--feedback-episodes", "0"], "--feedback-episodes 0 is not accepted"),
         # Below the random warm-up a run would train nothing and ask no label.
         (["--steps", "4000"], "--steps 4000 is not above --learning-starts 5000"),
-        # PEBBLE's pre-training and SURF's fit (issue G).
+        # PEBBLE's pre-training and SURF's fit.
         (["--pretrain-steps", "-1"], "--pretrain-steps -1"),
         (["--method", "pebble", "--steps", "9000"], "--steps 9000 is not above --learning-st"),
         (["--temporal-crop", "0"], "--temporal-crop 0.0 is not accepted"),
@@ -50,13 +50,13 @@ from gapref.cli import main
         (["--audit-reserve", "1.2"], "--audit-reserve 1.2"),
         (["--retry-size", "-1"], "--retry-size -1 is not accepted; it must be 0 or more"),
         (["--discriminator-folds", "1"], "--discriminator-folds 1 is not accepted"),
-        # The labeling page (issue H).
+        # The labeling page.
         (["--second-opinions", "1.5"], "--second-opinions 1.5 is not accepted"),
         (["--second-opinions", "0.2"], "--second-opinions 0.2 asks people on the labeling page"),
         (["--teacher", "web", "--clip-fps", "0"], "--clip-fps 0.0 is not accepted"),
         (["--clip-fps", "20"], "--clip-fps, --clip-shadows and --clip-reflections shape the"),
         (["--clip-reflections"], "they need --teacher web"),
-        # The learner (issue F).
+        # The learner.
         (["--learner", "td3"], "--learner 'td3' is unknown; accepted: crossq, sac"),
         (["--lr", "0"], "--lr 0.0 is not accepted"),
         (["--critic-lr", "-1e-3"], "--critic-lr -0.001 is not accepted"),

@@ -1,4 +1,4 @@
-"""Issue K: a disk that fills during a run stops it in one sentence; every label is kept.
+"""a disk that fills during a run stops it in one sentence; every label is kept.
 
 The run trains on a small tmpfs of its own; once it has labels, a filler file takes the rest of
 the space. The run must stop with a non-zero exit and one sentence naming the path and the

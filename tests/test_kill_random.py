@@ -1,4 +1,4 @@
-"""Issue K: `kill -9` a real run at seeded random moments in every phase; nothing stored is lost.
+"""`kill -9` a real run at seeded random moments in every phase; nothing stored is lost.
 
 One run is killed again and again, each time in a phase picked in turn (SAC updates, a label
 round, the reward fit that follows it, a checkpoint write) after a seeded random delay, and

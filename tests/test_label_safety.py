@@ -1,4 +1,4 @@
-"""Issue K: nothing a person labels is lost, whoever opens the store and whenever a process dies.
+"""nothing a person labels is lost, whoever opens the store and whenever a process dies.
 
 Real processes throughout: a `gapref train --teacher web` whose page runs in its own thread,
 a `gapref label` page in a second process, outside readers (Python's sqlite3, the sqlite3

@@ -1,5 +1,5 @@
 """The presets as partial configs: each method resolves to the settings it had before the
-component configs (issue J), every preset names real settings, and a flag given wins."""
+component configs , every preset names real settings, and a flag given wins."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ BEFORE = json.loads((Path(__file__).parent / "data" / "presets_495d250.json").re
 
 
 GONE = object()
-#: Deliberate changes since then (issue G), by (method, component, field): the new value, or
+#: Deliberate changes since then , by (method, component, field): the new value, or
 #: GONE for a field that is gone (the discriminator's hold-out gave way to cross-validation).
 CHANGED: dict[tuple[str, str, str], object] = {
     ("gan-50", "feedback", "labels_per_round"): 200,
@@ -174,7 +174,7 @@ def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
 
 
 def test_the_oracle_700_row_is_human_345_without_the_mistakes() -> None:
-    """Issue G's "an oracle with 700 labels": the same schedule and budget as human-345, only
+    """"An oracle with 700 labels": the same schedule and budget as human-345, only
     the teacher differs (the oracle makes no mistakes; the simulated human 10%)."""
     oracle, human = train_config(method="oracle-700"), train_config(method="human-345")
     assert oracle.feedback.teacher == "oracle" and human.feedback.teacher == "simulated_human"

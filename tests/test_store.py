@@ -299,7 +299,7 @@ for uri in (f"file:{path}?mode=ro", f"file:{path}?mode=rw"):
 def test_an_outside_reader_beside_two_stores_of_one_process_loses_no_label(
     tmp_path: Path, rng: np.random.Generator
 ) -> None:
-    # Issue K: the trainer and its page's thread each held the store; an outside reader's close
+    # The trainer and its page's thread each held the store; an outside reader's close
     # then checkpointed and unlinked the WAL that the trainer went on committing into.
     path = tmp_path / "prefs.sqlite"
     with PreferenceStore(path) as store:

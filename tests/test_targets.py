@@ -1,4 +1,4 @@
-"""G's aims read off a grid's runs: the GAN-test after trust, and the person's time saved."""
+"""The GAN-assisted method's aims read off a grid: the GAN-test after trust, the time saved."""
 
 from __future__ import annotations
 

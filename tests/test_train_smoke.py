@@ -160,7 +160,7 @@ _TIMING = ("rollout/steps_per_second", "time")
 
 
 def test_the_smoke_run_logs_what_it_logged_before_the_redesign(smoke_run: Path) -> None:
-    """Same flags and seed, same run (issue J): every row has the keys it had; steps, label
+    """Same flags and seed, same run : every row has the keys it had; steps, label
     counts and rounds are equal; the rows of the random warm-up (before --learning-starts)
     agree to float tolerance. Later floats pass through JAX's CPU kernels, whose summation
     order differs between CPUs, so only their presence and finiteness are pinned there."""

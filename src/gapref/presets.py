@@ -75,7 +75,7 @@ METHODS: dict[str, Preset] = {
         "feedback_every": 1_000,
         "label_budget": 700,
     },
-    # Issue G's "an oracle with 700 labels": human-345's schedule and budget, answered by the
+    # "An oracle with 700 labels": human-345's schedule and budget, answered by the
     # oracle (the higher true return, no mistakes): what 700 labels can teach at best.
     "oracle-700": {
         "teacher": "oracle",
@@ -110,7 +110,7 @@ METHODS: dict[str, Preset] = {
     # discriminator, which then labels up to 200 (175) pairs a round, those it is confident
     # of; sparse audits and fine-tunes after that, within a human budget of 100 (250) labels.
     # gan-50's 200 a round: its answers cost no person's time, and at 50 a round its share of
-    # the labels could not pass 82% over a 100k run (issue G asks for 95%).
+    # the labels could not pass 82% over a 100k run (the aim is 95%).
     "gan-50": {
         "teacher": "simulated_human",
         "labels_initial": 50,

@@ -5,7 +5,7 @@ newer gapref), journals in WAL with ``synchronous=FULL`` so that a committed lab
 power cut, runs each write as one ``BEGIN IMMEDIATE`` transaction (whole or not at all), and
 turns SQLite's full-disk and I/O errors into the OSError the rest of gapref answers with
 "free space, then --resume". :class:`gapref.store.PreferenceStore` is the only user; the
-module docstring there says why nothing else may open the file (issue K).
+module docstring there says why nothing else may open the file.
 """
 
 from __future__ import annotations

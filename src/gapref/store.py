@@ -6,7 +6,7 @@ SQL. A person's labels are the most precious data of a run, so every label is co
 its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer` returns, and no
 label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
 
-Safe with other readers and writers (issue K). SQLite's locks are POSIX advisory locks, which
+Safe with other readers and writers. SQLite's locks are POSIX advisory locks, which
 belong to the process and are all dropped when *any* descriptor of the file is closed in it
 ("How To Corrupt An SQLite Database File", section 2.2). A process that lost its locks looks
 absent to others: an outside ``sqlite3 prefs.sqlite`` then checkpoints and unlinks the WAL on

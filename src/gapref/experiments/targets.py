@@ -1,4 +1,4 @@
-"""What a grid says about the preference methods' aims (issue G), beside Table 1.
+"""What a grid says about the preference methods' aims, beside Table 1.
 
 For each env: every method's final return as a share of real-reward's (when the grid has
 real-reward) and its reward model's agreement with the true return (what the labels taught
@@ -6,7 +6,7 @@ it, whoever gave them); for the GAN-assisted methods, the share of labels the di
 gave (the person's time saved against labeling every query, at the same seconds a label),
 the lowest GAN-test after trust, and the rounds where it fell below :data:`GAN_TEST_FLOOR`
 with no fine-tune in that round or the :data:`FINETUNE_WITHIN` after it. Then, per env,
-G's targets themselves (:func:`verdict_lines`): each with its figure and whether it is met,
+the targets themselves (:func:`verdict_lines`): each with its figure and whether it is met,
 open (a compared row has fewer than :data:`SEEDS_NEEDED` finished seeds) or, for a
 comparison of two rows, inside the seeds' noise.
 """
@@ -27,7 +27,7 @@ _TRUSTED = "gan/trusted"
 SEEDS_NEEDED = 3
 """Finished seeds a row needs before a target that reads it is judged."""
 GAN = "gan-50"
-"""The row G's return and time targets are about: the discriminator with <= 100 person labels."""
+"""The row the return and time targets are about: the discriminator with <= 100 person labels."""
 SHARE_TARGETS = {GAN: 0.70, "oracle-700": 0.85}
 """Row: the share of real-reward's final return it should reach."""
 BEATS_TARGETS = ("human-345", "human-100", "surf")
@@ -150,7 +150,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         "reward model orders (under 0.5: they teach it the wrong order), each round weighted "
         "by its answers."
     )
-    return ["## Against the reference (issue G)", "", intro, "", *lines]
+    return ["## Against the reference", "", intro, "", *lines]
 
 
 def _finals(cell: Mapping[str, Any] | None) -> list[float] | str:
@@ -239,7 +239,7 @@ def _time_saved_row(cell: Mapping[str, Any]) -> list[str]:
 
 
 def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
-    """The "G's targets" section of ``table.md``: per env that ran gan-50 or oracle-700, each
+    """The "Targets" section of ``table.md``: per env that ran gan-50 or oracle-700, each
     target's figure and verdict; [] when no env did."""
     lines: list[str] = []
     for env in summary["envs"]:
@@ -264,8 +264,8 @@ def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
     if not lines:
         return []
     intro = (
-        f"Issue G's targets at the grid's steps, each judged once the rows it reads have "
-        f"{SEEDS_NEEDED} finished seeds: returns are the final return's mean ± std over seeds; "
+        "The GAN-assisted method's targets at the grid's steps, each judged once the rows it "
+        f"reads have {SEEDS_NEEDED} finished seeds: returns are the final return's mean ± std over seeds; "
         "a comparison of two rows is separated only when their seeds' ranges do not meet."
     )
-    return ["## G's targets", "", intro, "", *lines]
+    return ["## Targets", "", intro, "", *lines]
