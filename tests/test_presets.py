@@ -174,7 +174,7 @@ def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
 
 
 def test_the_oracle_700_row_is_human_345_without_the_mistakes() -> None:
-    """"An oracle with 700 labels": the same schedule and budget as human-345, only
+    """ "An oracle with 700 labels": the same schedule and budget as human-345, only
     the teacher differs (the oracle makes no mistakes; the simulated human 10%)."""
     oracle, human = train_config(method="oracle-700"), train_config(method="human-345")
     assert oracle.feedback.teacher == "oracle" and human.feedback.teacher == "simulated_human"

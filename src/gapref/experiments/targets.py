@@ -265,7 +265,8 @@ def verdict_lines(summary: Mapping[str, Any]) -> list[str]:
         return []
     intro = (
         "The GAN-assisted method's targets at the grid's steps, each judged once the rows it "
-        f"reads have {SEEDS_NEEDED} finished seeds: returns are the final return's mean ± std over seeds; "
-        "a comparison of two rows is separated only when their seeds' ranges do not meet."
+        f"reads have {SEEDS_NEEDED} finished seeds: returns are the final return's mean ± std "
+        "over seeds; a comparison of two rows is separated only when their seeds' ranges do not "
+        "meet."
     )
     return ["## Targets", "", intro, "", *lines]
