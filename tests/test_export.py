@@ -169,3 +169,31 @@ def test_second_opinions_are_exported_beside_the_labels(
         (str(q2), "0.5", "bob", "False"),
     ]
     assert table[1]["label_id"] == "" and table[1]["seconds"] == "4.0"
+
+
+HEAVY = ("jax", "jaxlib", "flax", "optax", "mujoco", "gymnasium")
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        "from gapref.cli import main\n"
+        "try:\n    main(['export', '--help'])\nexcept SystemExit:\n    pass",
+        "import gapref.web.app",
+    ],
+    ids=["gapref export --help", "the labeling page's server"],
+)
+def test_exporting_and_serving_labels_import_no_learner(code: str) -> None:
+    """Exporting labels or serving the page needs neither JAX nor MuJoCo: a fresh interpreter
+    that runs only them has loaded none of those packages."""
+    probe = textwrap.dedent(
+        f"""
+        import sys
+        {textwrap.indent(code, "        ").strip()}
+        print(sorted({{m.split(".")[0] for m in sys.modules}} & {set(HEAVY)!r}))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip().splitlines()[-1] == "[]", out

@@ -9,27 +9,20 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Annotated, Any, Union
+from typing import TYPE_CHECKING, Annotated, Any, Union
 
 import numpy as np
 import tyro
 
 from gapref.checkpoint import CheckpointError, check_not_torch_era, torch_era_error
-from gapref.config import (
-    ConfigError,
-    EvalConfig,
-    ExportConfig,
-    LabelConfig,
-    TrainConfig,
-    resume_config,
-    run_dir,
-    task_of,
-    train_config,
-)
-from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
+from gapref.errors import ConfigError
+from gapref.export import ExportConfig
 from gapref.learn import configure_jax
 from gapref.rundir import PREFS, RunDir
-from gapref.validate import check_page, validate_train
+
+if TYPE_CHECKING:
+    from gapref.config import EvalConfig, LabelConfig, TrainConfig
+    from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -39,6 +32,7 @@ def _fail(message: str, code: int = 2) -> int:
 
 def train(cfg: TrainConfig, resume: bool = False) -> int:
     configure_jax(cfg.threads)  # before JAX is imported
+    from gapref.config import run_dir
     from gapref.metrics import NumericalError
     from gapref.store import StoreError
     from gapref.train import run  # heavy imports (JAX, MuJoCo) only once the flags are good
@@ -128,9 +122,12 @@ def evaluate(cfg: EvalConfig) -> int:
 def label(cfg: LabelConfig) -> int:
     if not RunDir(cfg.run).prefs.is_file():
         return _fail(f"{cfg.run} holds no {PREFS}; pass the directory of a gapref train run.")
+    from gapref.config import resume_config, task_of
+    from gapref.validate import check_page
+    from gapref.web.app import serve
+
     page = cfg.page
     check_page(page)
-    from gapref.web.app import serve
 
     task = page.task or task_of(resume_config(cfg.run))
     serve(
@@ -194,6 +191,8 @@ def plot_grid(cfg: PlotConfig) -> int:
 def _train_defaults(argv: list[str]) -> TrainConfig:
     """The defaults of ``gapref train``: the presets its --nets, --learner and --method name
     (the flags given after them win, as tyro parses them over these)."""
+    from gapref.config import train_config
+
     if not argv or argv[0] != "train":
         return train_config()
     chooser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
@@ -206,6 +205,26 @@ def _train_defaults(argv: list[str]) -> TrainConfig:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["export"]:  # a light command: no learner, no JAX, no env is imported
+        cfg = tyro.cli(
+            ExportConfig,
+            args=argv[1:],
+            prog="gapref export",
+            description=(ExportConfig.__doc__ or "").split("\n\n")[0],
+        )
+        try:
+            return export(cfg)
+        except ConfigError as err:
+            return _fail(str(err))
+    return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
+    """Every command but the light ones, parsed as one tyro union of subcommands."""
+    from gapref.config import EvalConfig, LabelConfig, TrainConfig, resume_config
+    from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
+    from gapref.validate import validate_train
+
     try:
         defaults = _train_defaults(argv)
     except ConfigError as err:

@@ -24,6 +24,7 @@ from typing import Annotated, Any, NamedTuple, get_type_hints
 
 import tyro
 
+from gapref.errors import ConfigError
 from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.router import RouterConfig
 from gapref.learn.discriminator import DiscriminatorConfig
@@ -32,11 +33,6 @@ from gapref.learn.sac import SACConfig
 from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS
 from gapref.rundir import RunDir
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
-
-
-class ConfigError(ValueError):
-    """A value a user gave is not accepted; the message is one sentence saying which and why."""
-
 
 TEACHER_NAMES = tuple(TEACHERS)
 
@@ -316,17 +312,3 @@ class EvalConfig:
     """Checkpoint name under RUN/checkpoints (without .ckpt)."""
     video: Path | None = None
     """Also write an MP4 of the first episode here, to watch what was learned."""
-
-
-@dataclass(frozen=True)
-class ExportConfig:
-    """Copy a run's labels to a file, safe while the run trains (no need to open the store)."""
-
-    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directory of a gapref train run (finished or still training)."""
-    out: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")]
-    """File to write: every label with its query, segments' ids, source, seconds, labeler, time."""
-    format: str = "auto"
-    """jsonl (JSON Lines), csv, or auto: from OUT's suffix (.jsonl or .csv)."""
-    overwrite: bool = False
-    """Replace OUT if it exists (it is replaced whole, never half-written)."""

@@ -14,8 +14,11 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
-from gapref.config import ConfigError
+import tyro
+
+from gapref.errors import ConfigError
 from gapref.rundir import PREFS, RunDir
 from gapref.store import PreferenceStore
 from gapref.types import HISTORY_COLUMNS
@@ -24,6 +27,20 @@ FORMATS = ("jsonl", "csv")
 #: The columns of an export: a label's history columns, and whether it is a second opinion.
 EXPORT_COLUMNS = (*HISTORY_COLUMNS, "second_opinion")
 _SUFFIXES = {".jsonl": "jsonl", ".csv": "csv"}
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Copy a run's labels to a file, safe while the run trains (no need to open the store)."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory of a gapref train run (finished or still training)."""
+    out: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")]
+    """File to write: every label with its query, segments' ids, source, seconds, labeler, time."""
+    format: str = "auto"
+    """jsonl (JSON Lines), csv, or auto: from OUT's suffix (.jsonl or .csv)."""
+    overwrite: bool = False
+    """Replace OUT if it exists (it is replaced whole, never half-written)."""
 
 
 @dataclass(frozen=True)

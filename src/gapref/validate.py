@@ -3,7 +3,6 @@ and what is accepted (a :class:`~gapref.config.ConfigError`), never a traceback.
 
 from __future__ import annotations
 
-import ipaddress
 import math
 
 import gymnasium as gym
@@ -26,6 +25,7 @@ from gapref.presets import (
 from gapref.rundir import RunDir
 from gapref.segments import SELECTORS
 from gapref.teachers import ClipConfig, PageConfig
+from gapref.web.hosts import check_host
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -246,16 +246,6 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         )
 
 
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` names this machine only: ``localhost`` or a loopback IP address."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # any other hostname may resolve to another machine
-
-
 def check_page(page: PageConfig) -> None:
     """ConfigError (one sentence) for a labeling page setting out of range."""
     check_host(page.host, page.port, page.allow_remote)
@@ -263,15 +253,4 @@ def check_page(page: PageConfig) -> None:
         raise ConfigError(
             f"--second-opinions {page.second_opinions} is not accepted; it must lie in [0, 1] "
             "(the share of answered queries shown to a second person)."
-        )
-
-
-def check_host(host: str, port: int, allow_remote: bool) -> None:
-    """ConfigError unless the labeling page's address is loopback or explicitly allowed."""
-    if not 0 < port < 65536:
-        raise ConfigError(f"--port {port} is not accepted; use a port from 1 to 65535.")
-    if not is_loopback(host) and not allow_remote:
-        raise ConfigError(
-            f"--host {host} is not a loopback address; pass --allow-remote to serve the labeling "
-            f"page to other machines (every call still needs the run's token)."
         )

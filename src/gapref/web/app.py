@@ -38,8 +38,8 @@ from gapref.rundir import RunDir
 from gapref.second_opinions import SecondOpinionRefused, shown_twice
 from gapref.store import PreferenceStore, UndoRefused
 from gapref.types import MAX_LABELER_CHARS, Label
-from gapref.validate import check_host
 from gapref.web.bodies import SQLITE_MAX_INT, AnswerBody, UndoBody, validation_sentence
+from gapref.web.hosts import check_host
 from gapref.web.leases import Leases, labeler_summary
 
 STATIC_DIR = Path(__file__).parent / "static"
