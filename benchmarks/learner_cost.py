@@ -26,11 +26,12 @@ from _common import save  # type: ignore[import-not-found]  # noqa: E402
 from gapref.learn import agent as A  # noqa: E402
 from gapref.learn import buffers as B  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
+from gapref.learn import spec as SP  # noqa: E402
 
 OBS, ACT, ROWS, UPDATES = 11, 3, 10_000, 6
 LEARNERS = {
-    "sac": S.SACConfig(),
-    "crossq": S.SACConfig(crossq=True, policy_delay=3, adam_b1=0.5, lr=1e-3),
+    "sac": SP.SACConfig(),
+    "crossq": SP.SACConfig(crossq=True, policy_delay=3, adam_b1=0.5, lr=1e-3),
 }
 
 
@@ -51,7 +52,7 @@ def main() -> None:
     )
     states = {}
     for name, config in LEARNERS.items():
-        state = S.init_state(S.SACSpec.from_box(OBS, low, high, config), jax.random.key(0))
+        state = S.init_state(SP.SACSpec.from_box(OBS, low, high, config), jax.random.key(0))
         state, _ = A.update_many(state, replay, jax.random.key(1), UPDATES)  # compile
         states[name] = jax.block_until_ready(state)
     seconds: dict[str, list[float]] = {name: [] for name in LEARNERS}

@@ -72,7 +72,7 @@ class GaprefFused:
 
         from gapref.learn import agent as A
         from gapref.learn import buffers as B
-        from gapref.learn import sac as S
+        from gapref.learn import spec as SP
 
         self.envs = gym.vector.SyncVectorEnv(
             [lambda: gym.make(ENV_ID) for _ in range(num_envs)],
@@ -83,7 +83,7 @@ class GaprefFused:
         obs_dim = _flat_size(self.envs.single_observation_space)
         box = self.envs.single_action_space
         assert isinstance(box, gym.spaces.Box)
-        config = S.SACConfig(
+        config = SP.SACConfig(
             actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
         )
         self.agent = A.SAC(obs_dim, box.low, box.high, config, jax.random.key(seed))
@@ -130,6 +130,7 @@ class GaprefUnfused:
         from gapref.learn import agent as A
         from gapref.learn import buffers as B
         from gapref.learn import sac as S
+        from gapref.learn import spec as SP
 
         self.A, self.B = A, B
         self.env = gym.make(ENV_ID)
@@ -138,10 +139,10 @@ class GaprefUnfused:
         box = self.env.action_space
         assert isinstance(box, gym.spaces.Box)
         obs_dim, act_dim = _flat_size(self.env.observation_space), _flat_size(box)
-        config = S.SACConfig(
+        config = SP.SACConfig(
             actor_hidden=(hidden, hidden), critic_hidden=(hidden, hidden), batch_size=BATCH_SIZE
         )
-        self.spec = S.SACSpec.from_box(obs_dim, box.low, box.high, config)
+        self.spec = SP.SACSpec.from_box(obs_dim, box.low, box.high, config)
         self.key, init_key = jax.random.split(jax.random.key(seed))
         self.state = S.init_state(self.spec, init_key)
         self.replay = B.replay_init(1_000_000, obs_dim, act_dim)

@@ -28,6 +28,7 @@ from gapref.learn import agent as A  # noqa: E402
 from gapref.learn import buffers as B  # noqa: E402
 from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
+from gapref.learn import spec as SP  # noqa: E402
 from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.replay import ReplayBuffer  # noqa: E402
 from gapref.types import LabeledPairs  # noqa: E402
@@ -39,7 +40,7 @@ OBS, ACT = 2, 2
 ALIVE = -0.5
 """r̂ of an alive step in the below-average half of a zero-mean r̂ (gapref normalises r̂ to
 zero mean over the buffer, so about half of the states a policy visits score below 0)."""
-CONFIG = S.SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), batch_size=128, lr=1e-3)
+CONFIG = SP.SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), batch_size=128, lr=1e-3)
 
 
 class Trip:
@@ -113,7 +114,7 @@ def _train(absorbing_reward: float, seed: int, steps: int = 4000) -> tuple[float
     rng = np.random.default_rng(seed)
     n = 4
     env = Trip(n, rng)
-    spec = S.SACSpec.from_box(OBS, LOW, HIGH, CONFIG)
+    spec = SP.SACSpec.from_box(OBS, LOW, HIGH, CONFIG)
     state = S.init_state(spec, jax.random.key(seed))
     replay = B.replay_init(steps, OBS, ACT)
     key = jax.random.key(seed + 1)
@@ -133,7 +134,7 @@ def _train(absorbing_reward: float, seed: int, steps: int = 4000) -> tuple[float
     return lengths[0], lengths[1]
 
 
-def _episode_length(spec: S.SACSpec, state: S.SACState, seed: int, stochastic: bool) -> float:
+def _episode_length(spec: SP.SACSpec, state: S.SACState, seed: int, stochastic: bool) -> float:
     env = Trip(32, np.random.default_rng(seed + 2))
     alive = np.ones(32, bool)
     length = np.zeros(32)
@@ -195,7 +196,7 @@ def test_a_fall_costs_through_the_absorbing_state_and_is_free_without_it() -> No
 
 
 def test_a_terminal_row_bootstraps_through_the_absorbing_value_and_no_other_row_does() -> None:
-    spec = S.SACSpec.from_box(OBS, LOW, HIGH, CONFIG)
+    spec = SP.SACSpec.from_box(OBS, LOW, HIGH, CONFIG)
     state = S.init_state(spec, jax.random.key(0))
     rng = np.random.default_rng(0)
     obs = jnp.asarray(rng.normal(size=(4, OBS)), jnp.float32)

@@ -25,11 +25,12 @@ from gapref.learn import agent as A  # noqa: E402
 from gapref.learn import buffers as B  # noqa: E402
 from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
+from gapref.learn import spec as SP  # noqa: E402
 from gapref.learn.nets import BatchRenorm  # noqa: E402
 
 OBS, ACT = 3, 2
 LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])
-CROSSQ = S.SACConfig(
+CROSSQ = SP.SACConfig(
     actor_hidden=(32, 32),
     critic_hidden=(32, 32),
     batch_size=64,
@@ -43,8 +44,8 @@ K = 5
 """Gradient steps per update_many call: actor steps at 0 and 3 with a delay of 3."""
 
 
-def _spec() -> S.SACSpec:
-    return S.SACSpec.from_box(OBS, LOW, HIGH, CROSSQ)
+def _spec() -> SP.SACSpec:
+    return SP.SACSpec.from_box(OBS, LOW, HIGH, CROSSQ)
 
 
 def _copy(tree: S.SACState) -> S.SACState:
@@ -184,7 +185,7 @@ def test_a_crossq_checkpoint_resumes_exactly_and_a_sac_one_without_stats_loads(
         OBS,
         LOW,
         HIGH,
-        S.SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)),
+        SP.SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)),
         jax.random.key(0),
     )
     old = sac.state_dict()

@@ -9,7 +9,7 @@ import pytest
 from gapref.envs import make_env
 from gapref.evaluation import evaluate
 from gapref.learn.agent import SAC
-from gapref.learn.sac import SACConfig
+from gapref.learn.spec import SACConfig
 from gapref.metrics import EVAL_LENGTH, EVAL_MEAN
 
 

@@ -22,9 +22,11 @@ import pytest  # noqa: E402
 from gapref.learn import agent as A  # noqa: E402
 from gapref.learn import buffers as B  # noqa: E402
 from gapref.learn import losses as L  # noqa: E402
+from gapref.learn import nets as N  # noqa: E402
 from gapref.learn import pebble as PB  # noqa: E402
 from gapref.learn import policy as P  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
+from gapref.learn import spec as SP  # noqa: E402
 from gapref.learn.nets import MLP, EnsembleMLP  # noqa: E402
 
 OBS, ACT = 3, 2
@@ -32,13 +34,13 @@ LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])
 # One config for every test, so that each jitted function compiles once per test process
 # (compiling, not running, is what a CPU test of a JAX learner spends its time on). lr 3e-3,
 # as the torch learner's bandit test: see test_sac_finds_the_optimum_of_a_bandit.
-SMALL = S.SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, lr=3e-3)
+SMALL = SP.SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, lr=3e-3)
 K = 3
 """Gradient steps per update_many call in these tests (a static argument: one value)."""
 
 
-def _spec(config: S.SACConfig = SMALL) -> S.SACSpec:
-    return S.SACSpec.from_box(OBS, LOW, HIGH, config)
+def _spec(config: SP.SACConfig = SMALL) -> SP.SACSpec:
+    return SP.SACSpec.from_box(OBS, LOW, HIGH, config)
 
 
 def _copy(tree: S.SACState) -> S.SACState:
@@ -321,7 +323,7 @@ def test_log_prob_matches_torch_tanh_transformed_normal() -> None:
 
 def test_an_unbounded_action_space_is_refused_in_one_sentence() -> None:
     with pytest.raises(ValueError, match="bounded box"):
-        S.SACSpec.from_box(OBS, np.array([-np.inf, 0.0]), np.array([np.inf, 1.0]), SMALL)
+        SP.SACSpec.from_box(OBS, np.array([-np.inf, 0.0]), np.array([np.inf, 1.0]), SMALL)
 
 
 def test_log_std_is_soft_clamped() -> None:
@@ -329,7 +331,7 @@ def test_log_std_is_soft_clamped() -> None:
     params = S.init_state(spec, jax.random.key(0)).actor_params
     obs = 1e4 * jax.random.normal(jax.random.key(1), (64, OBS))
     log_std = np.asarray(P.pre_tanh_gaussian(spec, params, obs)[1])
-    assert (log_std >= P.LOG_STD_MIN).all() and (log_std <= P.LOG_STD_MAX).all()
+    assert (log_std >= N.LOG_STD_MIN).all() and (log_std <= N.LOG_STD_MAX).all()
 
 
 # --- (f) the device replay buffer ----------------------------------------------------------

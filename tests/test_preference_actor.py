@@ -10,7 +10,8 @@ import optax
 from gapref.learn.buffers import PreferenceBatch
 from gapref.learn.losses import preference_actor_loss, q_values
 from gapref.learn.policy import action_log_prob, deterministic_action
-from gapref.learn.sac import SACConfig, SACSpec, init_state
+from gapref.learn.sac import init_state
+from gapref.learn.spec import SACConfig, SACSpec
 
 PREFERRED, NON_PREFERRED = -0.5, 0.8
 SPEC = SACSpec.from_box(

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gapref.config import ConfigError, settings, to_flat, train_config
-from gapref.learn.sac import SACConfig
+from gapref.learn.spec import SACConfig
 from gapref.presets import LEARNERS, METHODS, NETS
 
 #: What every method resolved to at 495d250, by ``method/nets`` (tests/data).

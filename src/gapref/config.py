@@ -29,7 +29,7 @@ from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.router import RouterConfig
 from gapref.learn.discriminator import DiscriminatorConfig
 from gapref.learn.reward_model import RewardModelConfig
-from gapref.learn.sac import SACConfig
+from gapref.learn.spec import SACConfig
 from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS
 from gapref.rundir import RunDir
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs

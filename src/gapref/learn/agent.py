@@ -27,7 +27,8 @@ from gapref.learn.buffers import (
 from gapref.learn.nets import Metrics, Params
 from gapref.learn.pebble import KNN_REFERENCE, state_entropy_reward
 from gapref.learn.policy import deterministic_action, sample_action
-from gapref.learn.sac import SACConfig, SACSpec, SACState, _update_parts, init_state
+from gapref.learn.sac import SACState, _update_parts, init_state
+from gapref.learn.spec import SACConfig, SACSpec
 
 
 def step_keys(key: jax.Array, i: int | jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -6,7 +6,7 @@ the critic losses move the critics, the actor losses the actor, the temperature 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, cast
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -14,9 +14,7 @@ import jax.numpy as jnp
 from gapref.learn.buffers import Batch, PreferenceBatch
 from gapref.learn.nets import Metrics, Params
 from gapref.learn.policy import action_log_prob, sample_action
-
-if TYPE_CHECKING:
-    from gapref.learn.sac import SACSpec
+from gapref.learn.spec import SACSpec
 
 
 def q_values(spec: SACSpec, critic_params: Params, obs: jax.Array, act: jax.Array) -> jax.Array:

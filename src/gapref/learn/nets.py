@@ -184,3 +184,25 @@ Params = Any
 """A flax parameter pytree (``{"params": ...}``)."""
 Metrics = dict[str, jax.Array]
 """Scalar (0-d) metrics of an update, still on the device: read them when logging only."""
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+"""Soft bounds of the pre-tanh Gaussian's log-std (as CleanRL and the torch learner)."""
+
+
+class Actor(nn.Module):
+    """Trunk of the tanh-squashed diagonal Gaussian policy: obs ``[B, O]`` -> mean, log-std.
+
+    Both outputs are ``[B, A]`` and belong to the Gaussian *before* the tanh; the squashing
+    and the rescaling to the action box happen in :func:`sample_action` and friends.
+    """
+
+    hidden: tuple[int, ...]
+    act_dim: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        mean, log_std = jnp.split(MLP(self.hidden, 2 * self.act_dim)(obs), 2, axis=-1)
+        # Soft clamp (as CleanRL): keeps gradients alive at the bounds.
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(log_std) + 1.0)
+        return mean, log_std

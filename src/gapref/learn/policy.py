@@ -7,44 +7,18 @@ tanh and scaled into the env's box, and their log-density carries the change of 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, cast
+from typing import cast
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gapref.learn.nets import MLP, Params
-
-if TYPE_CHECKING:
-    from gapref.learn.sac import SACSpec
-
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-"""Soft bounds of the pre-tanh Gaussian's log-std (as CleanRL and the torch learner)."""
-
+from gapref.learn.nets import Params
+from gapref.learn.spec import SACSpec
 
 _LOG2 = math.log(2.0)
 
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-class Actor(nn.Module):
-    """Trunk of the tanh-squashed diagonal Gaussian policy: obs ``[B, O]`` -> mean, log-std.
-
-    Both outputs are ``[B, A]`` and belong to the Gaussian *before* the tanh; the squashing
-    and the rescaling to the action box happen in :func:`sample_action` and friends.
-    """
-
-    hidden: tuple[int, ...]
-    act_dim: int
-
-    @nn.compact
-    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        mean, log_std = jnp.split(MLP(self.hidden, 2 * self.act_dim)(obs), 2, axis=-1)
-        # Soft clamp (as CleanRL): keeps gradients alive at the bounds.
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(log_std) + 1.0)
-        return mean, log_std
 
 
 def pre_tanh_gaussian(
