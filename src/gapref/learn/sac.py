@@ -37,7 +37,9 @@ from gapref.learn.losses import (
     preference_actor_loss,
 )
 from gapref.learn.nets import Metrics, Params
-from gapref.learn.spec import SACSpec
+
+# SACConfig too: checkpoints written before learn/spec.py existed pickle it as this module's.
+from gapref.learn.spec import SACConfig, SACSpec  # noqa: F401
 
 
 class SACState(struct.PyTreeNode):
