@@ -4,15 +4,22 @@ Before trust the person's batches train the discriminator (eq. 1); once the rout
 it answers the round's confident queries in the person's place, the person audits some of
 its answers, and a drift alarm brings a fresh human batch that fine-tunes it (the paper's
 word; each fit starts from a fresh network, :meth:`Discriminator.fit`). Every fit also
-flags the person's labels the discriminator confidently contradicts (``flagged_labels.json``).
+flags the person's labels the discriminator confidently contradicts.
+
+:class:`GanAssistant` is what the round (:mod:`gapref.feedback.round`) asks of this side: how
+many pairs the person should label now, who answers a batch of pairs, whether audits call for
+a fine-tune, a fit on the person's labels; it reads no store and asks no teacher itself, so
+the round stays one walk, top to bottom, in ``FeedbackLoop.run_round``.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from gapref.feedback.router import LabelerRouter
+from gapref.learn.discriminator import Discriminator
 from gapref.metrics import (
     GAN_ANSWERED_ACCURACY,
     GAN_AUDIT_AGREEMENT,
@@ -26,13 +33,8 @@ from gapref.metrics import (
     GAN_PROSPECTIVE_LABELS,
     GAN_REWARD_ON_ANSWERED,
 )
-from gapref.rundir import RunDir
 from gapref.segments import Pair
-from gapref.types import HUMAN_SOURCES, Label, oracle_agreement
-
-if TYPE_CHECKING:
-    from gapref.feedback.round import FeedbackLoop
-    from gapref.learn.discriminator import Discriminator
+from gapref.types import Label, LabeledPairs, oracle_agreement
 
 _NO_ANSWERS: dict[str, float] = {
     GAN_ANSWERED_ACCURACY: float("nan"),
@@ -42,73 +44,136 @@ _NO_ANSWERS: dict[str, float] = {
 }
 
 
-def gan_round(loop: FeedbackLoop) -> tuple[dict[str, float | int | bool], list[Pair]]:
-    """Who answers this round (module docstring); its metrics and the fresh pairs of its
-    GAN-test."""
-    disc, router = loop.discriminator, loop.router
-    assert disc is not None and router is not None
-    human_before, finetune, coverage = router.human_used, False, float("nan")
-    heldout, answers = float("nan"), dict(_NO_ANSWERS)
+@dataclass
+class Routed:
+    """Who answers a trusted round's pairs: the discriminator's confident answers ``q``
+    to ``machine``, the unsure pairs ``human`` for the person, and ``audits``, some of the
+    discriminator's answered pairs that the person answers as well."""
+
+    machine: list[Pair]
+    q: np.ndarray
+    human: list[Pair]
+    audits: list[Pair]
+    audit_q: np.ndarray
+
+
+@dataclass
+class _RoundNotes:
+    """What one round did on this side, for its metrics row."""
+
+    human_before: int = 0
+    heldout: float = float("nan")
     prospective: tuple[float, int] = (float("nan"), 0)
+    coverage: float = float("nan")
+    finetune: bool = False
+    answers: dict[str, float] = field(default_factory=lambda: dict(_NO_ANSWERS))
 
-    # The person trains the discriminator until it is trusted (C1, eq. 1).
-    if not router.trusted:
-        n = router.human_batch_size(first=not disc.fitted, round_index=loop.round_index)
-        if n > 0:
-            batch = loop.select_pairs(n)
-            prospective = prospective_agreement(disc, batch, loop.ask_teacher(batch))
-            heldout = fit_discriminator(loop)
 
-    # The discriminator answers in the person's place (C2); audits watch it.
-    if router.trusted:
-        wanted = min(loop.config.labels_per_round, loop.config.label_budget - loop.labels_used)
-        pairs = loop.select_pairs(wanted)
-        q = disc.label_probability(pairs)
-        # The reward model's order of the round's pairs, before it learns from the answers:
-        # for --audit-pairs disagreement and the answers' diagnostics.
-        reward_first = None
-        if loop.reward_model.fitted:
-            reward_first = loop.reward_model.pair_probabilities(pairs).mean(0) > 0.5
-        routing = router.route(q, reward_first)
-        coverage = len(routing.machine) / max(len(pairs), 1)
-        answered, answered_q = [pairs[i] for i in routing.machine], q[routing.machine]
-        answers = answer_diagnostics(
-            answered, answered_q, None if reward_first is None else reward_first[routing.machine]
+@dataclass
+class GanAssistant:
+    """The discriminator and its router, as a feedback round uses them.
+
+    ``flagged``: query ids of the person's labels the last fit confidently contradicts (they
+    are weighted by ``--flagged-weight`` in the reward fit).
+    """
+
+    discriminator: Discriminator
+    router: LabelerRouter
+    flag_threshold: float
+    rng: np.random.Generator
+    flagged: tuple[int, ...] = ()
+    _notes: _RoundNotes = field(default_factory=_RoundNotes)
+
+    @property
+    def trusted(self) -> bool:
+        return self.router.trusted
+
+    def start_round(self) -> None:
+        self._notes = _RoundNotes(human_before=self.router.human_used)
+
+    def person_batch(self, round_index: int) -> int:
+        """Pairs the person labels now to train the discriminator: before trust only (C1)."""
+        if self.router.trusted:
+            return 0
+        disc = self.discriminator
+        return self.router.human_batch_size(first=not disc.fitted, round_index=round_index)
+
+    def heard_person(self, pairs: list[Pair], labels: list[Label]) -> None:
+        """The person answered a batch meant for the discriminator: score it before the fit."""
+        self._notes.prospective = prospective_agreement(self.discriminator, pairs, labels)
+
+    def route(self, pairs: list[Pair], reward_first: np.ndarray | None) -> Routed:
+        """Split a trusted round's ``pairs`` among the labelers (C2). ``reward_first``
+        ``[N]`` (bool): where the reward model, before it learns from the answers, prefers
+        the first segment (None before its first fit): for ``--audit-pairs disagreement`` and
+        the answers' diagnostics."""
+        q = self.discriminator.label_probability(pairs)
+        routing = self.router.route(q, reward_first)
+        self._notes.coverage = len(routing.machine) / max(len(pairs), 1)
+        machine = [pairs[i] for i in routing.machine]
+        self._notes.answers = answer_diagnostics(
+            machine,
+            q[routing.machine],
+            None if reward_first is None else reward_first[routing.machine],
         )
-        loop.ask_discriminator(answered, answered_q)
-        loop.ask_teacher([pairs[i] for i in routing.human])
-        audits = loop.ask_teacher([pairs[i] for i in routing.audits])
-        if router.record_audits(answer_probabilities(audits), q[routing.audits]):
-            # Agreement fell: a fresh human batch fine-tunes the discriminator.
-            fresh_batch = router.human_batch_size(first=False)
-            batch = loop.select_pairs(fresh_batch)
-            prospective = prospective_agreement(disc, batch, loop.ask_teacher(batch))
-            router.finetuned()
-            # Fine-tune on the recent answers (the fresh batch and the audits that raised
-            # the alarm): if the person changed their mind, older labels say otherwise.
-            heldout = fit_discriminator(loop, recent=fresh_batch + router.config.audit_window)
-            if not router.trusted:
-                # The recent answers alone do not make a trustworthy discriminator (too
-                # few, or the alarm was noise): fit on every human answer instead.
-                heldout = fit_discriminator(loop)
-            finetune = True
+        return Routed(
+            machine=machine,
+            q=q[routing.machine],
+            human=[pairs[i] for i in routing.human],
+            audits=[pairs[i] for i in routing.audits],
+            audit_q=q[routing.audits],
+        )
 
-    fresh = loop.fresh_pairs()
-    return {
-        GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
-        "gan/heldout_accuracy": heldout,
-        GAN_PROSPECTIVE: prospective[0],
-        GAN_PROSPECTIVE_LABELS: prospective[1],
-        GAN_AUDIT_AGREEMENT: router.agreement,
-        "gan/drift_statistic": router.drift.statistic,
-        "gan/coverage": coverage,
-        "gan/trusted": router.trusted,
-        GAN_HUMAN_ASKED: router.human_used - human_before,
-        GAN_FINETUNE: finetune,
-        GAN_FLAGGED: len(loop.flagged),
-        "gan/temperature": disc.temperature,
-        **answers,
-    }, fresh
+    def audited(self, routed: Routed, audits: list[Label]) -> int | None:
+        """Record the person's audits; the size of the fresh human batch that fine-tunes the
+        discriminator when agreement fell, else None."""
+        if not self.router.record_audits(answer_probabilities(audits), routed.audit_q):
+            return None
+        return self.router.human_batch_size(first=False)
+
+    def finetuned(self) -> None:
+        """A fine-tune's batch was asked: the router measures agreement afresh."""
+        self.router.finetuned()
+        self._notes.finetune = True
+
+    def fit(self, human: LabeledPairs, recent: int | None = None) -> list[dict[str, object]] | None:
+        """Fit on the person's labels ``human`` (the ``recent`` newest only, for a
+        fine-tune) and judge trust. Returns the person's labels the fit confidently
+        contradicts, as rows for ``flagged_labels.json``; None when there were too few
+        decided labels to fit on (nothing changes)."""
+        train = human if recent is None else human.newest(recent)
+        if int(np.sum(train.p != 0.5)) < 2:
+            self._notes.heldout = float("nan")
+            return None
+        fit = self.discriminator.fit(train, self.rng)
+        self.router.record_fit(fit.heldout_accuracy)
+        self._notes.heldout = fit.heldout_accuracy
+        contradicted = self.discriminator.confident_contradictions(human, self.flag_threshold)
+        self.flagged = tuple(query_id for query_id, _, _ in contradicted)
+        sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))
+        return [
+            {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
+            for qid, p, q in contradicted
+        ]
+
+    def metrics(self, fresh: list[Pair]) -> dict[str, float | int | bool]:
+        """The round's metrics row; ``fresh``: pairs for the GAN-test (the oracle reads them)."""
+        disc, router, notes = self.discriminator, self.router, self._notes
+        return {
+            GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
+            "gan/heldout_accuracy": notes.heldout,
+            GAN_PROSPECTIVE: notes.prospective[0],
+            GAN_PROSPECTIVE_LABELS: notes.prospective[1],
+            GAN_AUDIT_AGREEMENT: router.agreement,
+            "gan/drift_statistic": router.drift.statistic,
+            "gan/coverage": notes.coverage,
+            "gan/trusted": router.trusted,
+            GAN_HUMAN_ASKED: router.human_used - notes.human_before,
+            GAN_FINETUNE: notes.finetune,
+            GAN_FLAGGED: len(self.flagged),
+            "gan/temperature": disc.temperature,
+            **notes.answers,
+        }
 
 
 def answer_probabilities(labels: list[Label]) -> np.ndarray:
@@ -167,27 +232,3 @@ def answer_diagnostics(
             [pairs[i] for i in differ], says_first[differ]
         )
     return out
-
-
-def fit_discriminator(loop: FeedbackLoop, recent: int | None = None) -> float:
-    """Fit on the human labels (the ``recent`` newest only, for a fine-tune); judge trust;
-    flag the person's labels it confidently contradicts."""
-    disc, router = loop.discriminator, loop.router
-    assert disc is not None and router is not None
-    human = loop.store.labeled_pairs(HUMAN_SOURCES)
-    train = human if recent is None else human.newest(recent)
-    if int(np.sum(train.p != 0.5)) < 2:
-        return float("nan")
-    fit = disc.fit(train, loop.rng)
-    router.record_fit(fit.heldout_accuracy)
-    contradicted = disc.confident_contradictions(human, loop.config.flag_threshold)
-    loop.flagged = tuple(query_id for query_id, _, _ in contradicted)
-    if loop.run_dir is not None:
-        sources = dict(zip(human.query_ids.tolist(), human.sources.tolist(), strict=True))
-        RunDir(loop.run_dir).write_flagged_labels(
-            [
-                {"query_id": qid, "label": p, "discriminator": q, "source": sources[qid]}
-                for qid, p, q in contradicted
-            ]
-        )
-    return fit.heldout_accuracy

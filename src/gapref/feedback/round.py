@@ -1,16 +1,17 @@
 """One feedback round, as the paper's Algorithm 1 runs it: select queries, ask the teacher
 (or, once trusted, the discriminator: :mod:`gapref.feedback.gan`), store every answer as it
-is given, refit the reward model on all of them and relabel the replay buffer."""
+is given, refit the reward model on all of them and relabel the replay buffer. The whole
+round reads top to bottom in :meth:`FeedbackLoop.run_round`."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from gapref.feedback.config import FeedbackConfig
-from gapref.feedback.gan import fit_discriminator, gan_round
+from gapref.feedback.gan import GanAssistant
 from gapref.feedback.router import LabelerRouter
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
@@ -24,6 +25,7 @@ from gapref.metrics import (
     labels_key,
 )
 from gapref.replay import ReplayBuffer
+from gapref.rundir import RunDir
 from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.store import PreferenceStore
 from gapref.teachers.base import DeferringTeacher, Teacher
@@ -35,7 +37,9 @@ class FeedbackLoop:
     """Runs a feedback round: select queries, route them, store every answer, refit.
 
     Collaborators are passed in; the loop owns only the round counter and the labels used.
-    ``discriminator`` and ``router`` are None for methods without GAN assistance.
+    ``discriminator`` and ``router`` are None for methods without GAN assistance; with them,
+    the loop asks its :class:`~gapref.feedback.gan.GanAssistant` (``gan``) what that side
+    decides.
     """
 
     config: FeedbackConfig
@@ -51,8 +55,15 @@ class FeedbackLoop:
     run_dir: Path | None = None
     labels_used: int = 0
     round_index: int = 0
-    flagged: tuple[int, ...] = ()
     refit_pending: bool = False
+    gan: GanAssistant | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if self.discriminator is not None:
+            assert self.router is not None, "a discriminator answers through its router"
+            self.gan = GanAssistant(
+                self.discriminator, self.router, self.config.flag_threshold, self.rng
+            )
 
     @property
     def segment_length(self) -> int:
@@ -65,7 +76,7 @@ class FeedbackLoop:
         return {
             "round_index": self.round_index,
             "labels_used": self.labels_used,
-            "flagged": list(self.flagged),
+            "flagged": list(self.gan.flagged) if self.gan else [],
             "reward_model": self.reward_model.state_dict(),
             "discriminator": self.discriminator.state_dict() if self.discriminator else None,
             "router": self.router.state_dict() if self.router else None,
@@ -74,7 +85,8 @@ class FeedbackLoop:
     def load_state_dict(self, state: dict[str, object]) -> None:
         self.round_index = int(state["round_index"])  # type: ignore[call-overload]
         self.labels_used = int(state["labels_used"])  # type: ignore[call-overload]
-        self.flagged = tuple(state["flagged"])  # type: ignore[arg-type]
+        if self.gan is not None:
+            self.gan.flagged = tuple(state["flagged"])  # type: ignore[arg-type]
         self.reward_model.load_state_dict(state["reward_model"])  # type: ignore[arg-type]
         if self.discriminator is not None:
             self.discriminator.load_state_dict(state["discriminator"])  # type: ignore[arg-type]
@@ -107,8 +119,7 @@ class FeedbackLoop:
                 # No experience yet to fit against: fit once learning starts.
                 self.refit_pending = True
                 return {}
-            if self.discriminator is not None:
-                fit_discriminator(self)
+            self._fit_discriminator()
             if stored:
                 return self.fit_reward_model() | self.label_metrics()
         return {}
@@ -130,10 +141,23 @@ class FeedbackLoop:
             n,
             self.segment_length,
             self.rng,
-            self.config.query_window // self.buffer.n_envs,
+            self._window,
             scorer,
             self.config.candidates_per_query,
         )
+
+    @property
+    def _window(self) -> int:
+        """The query window in vector steps: the recent experience pairs come from."""
+        return self.config.query_window // self.buffer.n_envs
+
+    def _recent_pairs(self, n: int) -> list[Pair]:
+        """``n`` pairs drawn uniformly from the query window (none chosen by the selector)."""
+        return sample_pairs(self.buffer, n, self.segment_length, self.rng, self._window)
+
+    def _within_budget(self, n: int) -> int:
+        """``n`` queries, or the labels the run's budget has left if fewer."""
+        return min(n, self.config.label_budget - self.labels_used)
 
     def _store_queries(self, pairs: list[Pair], target: str) -> list[int]:
         seg_ids = self.store.add_segments([s for pair in pairs for s in pair])
@@ -188,41 +212,76 @@ class FeedbackLoop:
     # --- the round -----------------------------------------------------------------------
     def run_round(self) -> dict[str, float | int | bool]:
         """One round; returns its metrics (labels by source, fits, GAN-test, audits)."""
-        metrics: dict[str, float | int | bool] = {}
         if self.refit_pending:
             # Resumed without a checkpoint: train on the labels already stored, ask nothing.
             self.refit_pending = False
-            if self.discriminator is not None:
-                fit_discriminator(self)
+            self._fit_discriminator()
             return self.fit_reward_model() | {LABELS_TOTAL: self.labels_used}
-        fresh: list[Pair] | None = None
         if self.deferred:
             self.wait_for_person()  # behind by a whole round: the person catches up first
-        if self.discriminator is None:
-            first = self.round_index == 0
+        first = self.round_index == 0
+        metrics: dict[str, float | int | bool] = {}
+        fresh: list[Pair] | None = None
+        if self.gan is None:
             wanted = self.config.labels_initial if first else self.config.labels_per_round
-            wanted = min(wanted, self.config.label_budget - self.labels_used)
-            self.ask_teacher(self.select_pairs(wanted))
+            self.ask_teacher(self.select_pairs(self._within_budget(wanted)))
             if self.deferred and first:
                 self.wait_for_person()  # before the first answers there is nothing to fit
         else:
+            gan = self.gan
+            gan.start_round()
+            # The person trains the discriminator until it is trusted (C1, eq. 1).
+            n = gan.person_batch(self.round_index)
+            if n > 0:
+                batch = self.select_pairs(n)
+                gan.heard_person(batch, self.ask_teacher(batch))
+                self._fit_discriminator()
+            # The discriminator answers in the person's place (C2); audits watch it.
+            if gan.trusted:
+                pairs = self.select_pairs(self._within_budget(self.config.labels_per_round))
+                routed = gan.route(pairs, self._reward_order(pairs))
+                self.ask_discriminator(routed.machine, routed.q)
+                self.ask_teacher(routed.human)
+                finetune = gan.audited(routed, self.ask_teacher(routed.audits))
+                if finetune is not None:
+                    # Agreement fell: a fresh human batch fine-tunes the discriminator.
+                    batch = self.select_pairs(finetune)
+                    gan.heard_person(batch, self.ask_teacher(batch))
+                    gan.finetuned()
+                    # Fine-tune on the recent answers (the fresh batch and the audits that
+                    # raised the alarm): if the person changed their mind, older labels say
+                    # otherwise.
+                    self._fit_discriminator(recent=finetune + gan.router.config.audit_window)
+                    if not gan.trusted:
+                        # The recent answers alone do not make a trustworthy discriminator
+                        # (too few, or the alarm was noise): fit on every human answer.
+                        self._fit_discriminator()
             # The GAN-test's fresh pairs serve the reward model's oracle accuracy too.
-            gan_metrics, fresh = gan_round(self)
-            metrics |= gan_metrics
+            fresh = self.fresh_pairs()
+            metrics |= gan.metrics(fresh)
         metrics |= self.fit_reward_model(fresh)
         metrics |= {FEEDBACK_ROUND: self.round_index + 1, **self.label_metrics()}
         self.round_index += 1
         return metrics
 
+    def _reward_order(self, pairs: list[Pair]) -> np.ndarray | None:
+        """Where the reward model as it stands prefers each pair's first segment ``[N]``
+        (bool); None before its first fit."""
+        if not self.reward_model.fitted:
+            return None
+        return self.reward_model.pair_probabilities(pairs).mean(0) > 0.5
+
+    def _fit_discriminator(self, recent: int | None = None) -> None:
+        """Fit the discriminator (if any) on the person's labels; keep what it flags."""
+        if self.gan is None:
+            return
+        flagged = self.gan.fit(self.store.labeled_pairs(HUMAN_SOURCES), recent)
+        if flagged is not None and self.run_dir is not None:
+            RunDir(self.run_dir).write_flagged_labels(flagged)
+
     def fresh_pairs(self) -> list[Pair]:
         """200 fresh pairs of recent segments, to measure accuracy against the oracle only."""
-        return sample_pairs(
-            self.buffer,
-            200,
-            self.segment_length,
-            self.rng,
-            self.config.query_window // self.buffer.n_envs,
-        )
+        return self._recent_pairs(200)
 
     def label_metrics(self) -> dict[str, float | int]:
         """Labels used, labels by source and the human seconds spent, for the metrics row."""
@@ -240,13 +299,7 @@ class FeedbackLoop:
         if self.reward_model.config.pseudo_threshold is None:
             return None
         n = int(np.clip(self.reward_model.config.unlabeled_ratio * labeled, 256, 4096))
-        pairs = sample_pairs(
-            self.buffer,
-            n,
-            self.segment_length,
-            self.rng,
-            self.config.query_window // self.buffer.n_envs,
-        )
+        pairs = self._recent_pairs(n)
 
         def side(k: int) -> np.ndarray:
             return np.stack([np.concatenate([p[k].obs, p[k].act], -1) for p in pairs])
@@ -263,7 +316,8 @@ class FeedbackLoop:
         # The literal eq. 6 is two cross-entropies: twice the soft-label one (docs/method.md).
         literal = self.discriminator is not None and self.discriminator.label_form == "literal"
         weights[machine] = self.config.gan_loss_weight * (2.0 if literal else 1.0)
-        weights[np.isin(data.query_ids, self.flagged)] = self.config.flagged_weight
+        flagged = self.gan.flagged if self.gan is not None else ()
+        weights[np.isin(data.query_ids, flagged)] = self.config.flagged_weight
         fit = self.reward_model.fit(
             data, self.rng, weights=weights, unlabeled=self.unlabeled_pool(len(data))
         )
