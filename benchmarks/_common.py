@@ -26,7 +26,7 @@ def machine() -> dict[str, object]:
 def save(name: str, payload: dict[str, object]) -> Path:
     """Write ``payload`` with the machine's facts to ``results/<name>.json``.
 
-    ``name`` may name a folder under ``results/`` (``g100k-noise/label_agreement``); the
+    ``name`` may name a folder under ``results/`` (``grid100k-noise/label_agreement``); the
     folders are made, so a measurement that ran for an hour is not lost at its last line.
     """
     path = RESULTS / f"{name}.json"

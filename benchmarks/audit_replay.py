@@ -4,7 +4,7 @@ discriminator's stored answers beside other rules.
 ``audit_rules.py`` compares audit rules on a simulated discriminator whose drift strikes
 every confidence alike. In the Hopper runs it did not: the discriminator's most confident
 answers stayed mostly right while the rest fell to ~0.66, on states the person's labels did
-not cover (docs/results.md). This replays each round of finished GAN-assisted runs from
+not cover (docs/experiments/discriminator.md). This replays each round of finished GAN-assisted runs from
 their preference stores (read-only): the discriminator's answers with their confidence, and
 the true return of both segments. Each rule picks ``--audits`` of a round's answers, a
 simulated person answers them from the true return with ``--mistakes`` slips, and gapref's
@@ -23,7 +23,7 @@ and the alarms per round in rounds whose answers were right at least 0.8 of the 
 real runs' fine-tunes stay in the replay: after the run's own alarms its answers changed, so
 this says which rule sees the drift that happened, not what a run would do under it.
 
-    python benchmarks/audit_replay.py results/g100k-pretrain/Hopper-v5/gan-50/s{0,1,2} \\
+    python benchmarks/audit_replay.py results/grid100k-pretrain/Hopper-v5/gan-50/s{0,1,2} \\
         [--audits 4] [--draws 400] [--name audit_replay]
 """
 

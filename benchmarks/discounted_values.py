@@ -18,8 +18,8 @@ each r̂, Spearman's correlation of its values of the policies with the true rew
 the rank it gives its own run's policy (1: the learner found the best of these behaviours
 under the reward it was given).
 
-    python benchmarks/discounted_values.py results/g100k/Hopper-v5/pebble/s0 \
-        results/g100k/Hopper-v5/human-100/s2 results/g100k/Hopper-v5/real-reward/s0 \
+    python benchmarks/discounted_values.py results/grid100k/Hopper-v5/pebble/s0 \
+        results/grid100k/Hopper-v5/human-100/s2 results/grid100k/Hopper-v5/real-reward/s0 \
         [--episodes 5] [--name discounted_values]
 """
 

@@ -10,7 +10,7 @@ return, and how often the person preferred it. Runs from before the
 ``gan/answered_accuracy`` metric have no other record of how right the discriminator's
 answers were; newer runs log it each round beside the reward model's view of the same pairs.
 
-    python benchmarks/discriminator_answers.py results/g100k/Hopper-v5/gan-50/s0 [...] \
+    python benchmarks/discriminator_answers.py results/grid100k/Hopper-v5/gan-50/s0 [...] \
         [--name discriminator_answers]
 """
 

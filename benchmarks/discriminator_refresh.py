@@ -17,8 +17,8 @@ true return), the share it is sure of (q >= 0.7 or <= 0.3) and how right those a
 ``--ceiling`` also fits a discriminator on 100 labels of a round's own segments and scores it
 on the round's other segments: how well these pairs can be ordered at all.
 
-    python benchmarks/discriminator_refresh.py results/g100k/Hopper-v5/gan-50/s0 [...] \
-        [--seeds 3] [--ceiling 4,7] [--name g100k/discriminator_refresh_Hopper-v5]
+    python benchmarks/discriminator_refresh.py results/grid100k/Hopper-v5/gan-50/s0 [...] \
+        [--seeds 3] [--ceiling 4,7] [--name grid100k/discriminator_refresh_Hopper-v5]
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ the pair against the true return (pairs of equal return left out). Per way and t
 flags, precision (the share of flags that are mistakes), recall (the share of mistakes
 flagged) and the person's error rate among the labels left once the flagged are dropped.
 
-    python benchmarks/flagged_labels.py results/g100k/Hopper-v5/human-345/s2 [...] \\
+    python benchmarks/flagged_labels.py results/grid100k/Hopper-v5/human-345/s2 [...] \\
         [--fits 3] [--name flagged_labels]
 """
 

@@ -11,8 +11,8 @@ discriminator's) into ``--parts`` consecutive parts in label order and reports p
 - ``median_gap``: the median |true return difference| of the part's pairs (how hard the
   pairs were: the policy's segments grow apart or together as it learns).
 
-    python benchmarks/label_agreement.py results/g100k/HalfCheetah-v5/human-345/s0 \\
-        results/g100k/HalfCheetah-v5/oracle-700/s0 [--parts 4] [--name label_agreement]
+    python benchmarks/label_agreement.py results/grid100k/HalfCheetah-v5/human-345/s0 \\
+        results/grid100k/HalfCheetah-v5/oracle-700/s0 [--parts 4] [--name label_agreement]
 """
 
 from __future__ import annotations

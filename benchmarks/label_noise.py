@@ -4,7 +4,7 @@ pairs against the true return.
 
 oracle-700 and human-345 ask the same queries on the same schedule; on Hopper the oracle's
 run hopped and its reward model ordered 0.98 of fresh pairs as the true return does, the
-simulated person's 0.80–0.84 (docs/results.md). This reads one finished run's preference
+simulated person's 0.80–0.84 (docs/experiments/noise.md). This reads one finished run's preference
 store (read-only), splits the person's labeled pairs into ``--splits`` folds, and for each
 fold fits gapref's reward model (its defaults) on the other folds' pairs, six ways:
 
@@ -21,7 +21,7 @@ fold fits gapref's reward model (its defaults) on the other folds' pairs, six wa
 Each fit is scored on the held-out fold's pairs of unequal true return: the share its
 ensemble mean orders as the true return does. Mean ± std over folds.
 
-    python benchmarks/label_noise.py results/g100k/Hopper-v5/human-345/s2 [--splits 5] \\
+    python benchmarks/label_noise.py results/grid100k/Hopper-v5/human-345/s2 [--splits 5] \\
         [--flag-threshold 0.7] [--name label_noise]
 """
 

@@ -16,7 +16,7 @@ The replay is per fit, not per run: after a run's own trust there are no further
 judge until a fine-tune, so it says how well each rule's signal tells a good fit from a bad
 one, not what a run under it would have done.
 
-    python benchmarks/trust_replay.py results/g100k/*/gan-*/s* [--bad 0.6] [--good 0.7]
+    python benchmarks/trust_replay.py results/grid100k/*/gan-*/s* [--bad 0.6] [--good 0.7]
 """
 
 from __future__ import annotations

@@ -69,8 +69,8 @@ class TrainConfig:
     learner: str = DEFAULT_LEARNER
     """The actor-critic: crossq (batch-renormalised critics, no targets, an actor step every
     3rd critic step; Bhatt et al. 2024) or sac (twin critics, target networks: the paper's).
-    Default: crossq, which learns several times faster per env step (docs/results.md), and
-    sac with --nets paper, the paper as written."""
+    Default: crossq, which learns several times faster per env step
+    (docs/experiments/learner.md), and sac with --nets paper, the paper as written."""
 
     feedback: Annotated[FeedbackConfig, _Flat] = FeedbackConfig()
     knobs: Annotated[TeacherKnobs, _Flat] = TeacherKnobs()
@@ -99,7 +99,7 @@ class TrainConfig:
     """Env steps between rows of metrics.jsonl."""
     threads: int = 1
     """CPU threads of the JAX (XLA) learner in this process; small nets run fastest on one
-    (docs/results.md), and a grid worker always uses one."""
+    (docs/experiments/speed.md), and a grid worker always uses one."""
     progress: bool = True
     """Show a progress bar."""
 

@@ -135,8 +135,9 @@ METHODS: dict[str, Preset] = {
 
 
 #: Network sizes. The defaults (each component's config) are the usual SAC's (CleanRL, SB3,
-#: Tianshou, SBX: 256 256) with PEBBLE/SURF-sized reward models, what learns best per env
-#: step (docs/results.md has the measurement); the discriminator keeps the paper's size, as
+#: Tianshou, SBX: 256 256) with PEBBLE/SURF-sized reward models. On Hopper SAC at 256 256
+#: learned no better per env step than at the paper's 64 64; CrossQ, run at 256 256, is what
+#: learns fastest (docs/experiments/learner.md). The discriminator keeps the paper's size, as
 #: it is trained on 50-250 labels only.
 NETS: dict[str, Preset] = {
     "default": {},

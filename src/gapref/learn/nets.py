@@ -11,8 +11,9 @@ to learn better for SAC on MuJoCo (SB3, CleanRL and this repo's torch learner us
 default; SBX and CleanRL's JAX port the flax one), and one seed each on Hopper-v5 (2x64,
 40k steps, deterministic return over 5 episodes) gave 268 for the torch default and 226 for
 lecun/zero: no evidence either way. We keep the torch default so that the JAX port starts
-from the same distribution as the torch SAC whose learning curves are in ``docs/results.md``:
-a difference between the two is then the port's, not the init's.
+from the same distribution as the torch SAC whose learning curves are in
+``docs/experiments/torch-learner.md``: a difference between the two is then the port's, not
+the init's.
 """
 
 from __future__ import annotations
