@@ -4,12 +4,13 @@ discriminator's stored answers beside other rules.
 ``audit_rules.py`` compares audit rules on a simulated discriminator whose drift strikes
 every confidence alike. In the Hopper runs it did not: the discriminator's most confident
 answers stayed mostly right while the rest fell to ~0.66, on states the person's labels did
-not cover (docs/experiments/discriminator.md). This replays each round of finished GAN-assisted runs from
-their preference stores (read-only): the discriminator's answers with their confidence, and
-the true return of both segments. Each rule picks ``--audits`` of a round's answers, a
-simulated person answers them from the true return with ``--mistakes`` slips, and gapref's
-own drift test (:class:`~gapref.feedback.router.DriftDetector`, at ``--threshold``) is fed
-the audits, over ``--draws`` seeded draws of the person's slips (and of the random rule).
+not cover (docs/experiments/discriminator.md). This replays each round of finished
+GAN-assisted runs from their preference stores (read-only): the discriminator's answers with
+their confidence, and the true return of both segments. Each rule picks ``--audits`` of a
+round's answers, a simulated person answers them from the true return with ``--mistakes``
+slips, and gapref's own drift test (:class:`~gapref.feedback.router.DriftDetector`, at
+``--threshold``) is fed the audits, over ``--draws`` seeded draws of the person's slips (and
+of the random rule).
 
 Rules: ``most_confident`` (the router's), ``least_sure``, ``random``, and ``novel``: the
 answers whose segments lie farthest from every state the person had labeled before that
