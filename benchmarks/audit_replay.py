@@ -37,10 +37,10 @@ from pathlib import Path
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
+from gapref.data.store import PreferenceStore
 from gapref.experiments.targets import FINETUNE_WITHIN, GAN_TEST_FLOOR
 from gapref.feedback.router import DriftDetector, RouterConfig
 from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
 from gapref.types import HUMAN_SOURCES
 
 HEALTHY = 0.8

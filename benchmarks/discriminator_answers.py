@@ -5,7 +5,7 @@ person's labels and the discriminator's answers against the true return of the t
 (pairs of equal return, "equal" and "can't compare" answers left out). Also counts the
 person's labels on pairs where one segment ends in a fall and the other does not (a fallen
 segment is padded by holding its last state with the zero action,
-:meth:`gapref.replay.ReplayBuffer._segment`): how often the fallen one had the higher true
+:meth:`gapref.data.replay.ReplayBuffer._segment`): how often the fallen one had the higher true
 return, and how often the person preferred it. Runs from before the
 ``gan/answered_accuracy`` metric have no other record of how right the discriminator's
 answers were; newer runs log it each round beside the reward model's view of the same pairs.
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
+from gapref.data.store import PreferenceStore
 from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
 from gapref.types import HUMAN_SOURCES, Segment
 
 

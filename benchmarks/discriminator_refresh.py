@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
+from gapref.data.store import PreferenceStore
 from gapref.learn.discriminator import Discriminator
 from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
 from gapref.teachers.oracle import SimulatedHuman
 from gapref.types import Label, LabeledPairs, Segment, oracle_agreement
 

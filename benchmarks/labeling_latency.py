@@ -37,9 +37,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from _common import save  # type: ignore[import-not-found]  # noqa: E402
 from clip_render import rollout_segment  # type: ignore[import-not-found]  # noqa: E402
 
+from gapref.data.store import PreferenceStore  # noqa: E402
 from gapref.envs import make_env  # noqa: E402
 from gapref.feedback.config import FeedbackConfig, segment_length_of  # noqa: E402
-from gapref.store import PreferenceStore  # noqa: E402
 from gapref.teachers.web import WebTeacher  # noqa: E402
 from gapref.web.app import run_in_thread, stop  # noqa: E402
 

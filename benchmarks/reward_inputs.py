@@ -21,9 +21,9 @@ import warnings
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
+from gapref.data.replay import ReplayBuffer
 from gapref.envs import make_vec_env, vec_sim_states
 from gapref.learn.reward_model import RewardModel, RewardModelConfig
-from gapref.replay import ReplayBuffer
 from gapref.teachers.oracle import OracleTeacher
 from gapref.types import LabeledPairs, Segment
 

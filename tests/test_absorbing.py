@@ -24,13 +24,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gapref.data.replay import ReplayBuffer  # noqa: E402
 from gapref.learn import agent as A  # noqa: E402
 from gapref.learn import buffers as B  # noqa: E402
 from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn import spec as SP  # noqa: E402
 from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
-from gapref.replay import ReplayBuffer  # noqa: E402
 from gapref.types import LabeledPairs  # noqa: E402
 
 HORIZON = 60

@@ -15,7 +15,7 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.types import Segment
 
 CHROMIUM = Path("/usr/bin/chromium")

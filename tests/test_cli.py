@@ -135,7 +135,7 @@ def test_a_torch_era_run_is_named_as_such(
 def test_label_refuses_a_second_opinion_share_out_of_range(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from gapref.store import PreferenceStore
+    from gapref.data.store import PreferenceStore
 
     run = tmp_path / "run"
     PreferenceStore(run / "prefs.sqlite").close()

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from gapref.config import train_config
+from gapref.data.segments import UniformSelector
+from gapref.data.store import PreferenceStore
 from gapref.feedback import FeedbackLoop
 from gapref.learn.reward_model import RewardModel
-from gapref.segments import UniformSelector
-from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher
 from gapref.teachers.base import DeferringTeacher
 from gapref.types import Label, Segment
@@ -148,7 +148,7 @@ def test_the_renderer_ends_when_the_trainer_is_killed(tmp_path: Path) -> None:
 import time, numpy as np
 from pathlib import Path
 from gapref.envs import make_env, sim_state
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.teachers import WebTeacher
 from gapref.types import Segment
 env = make_env("Hopper-v5"); env.reset(seed=0)

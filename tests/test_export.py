@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from gapref.cli import main
+from gapref.data.store import PreferenceStore
 from gapref.export import EXPORT_COLUMNS
-from gapref.store import PreferenceStore
 from gapref.types import Label, Segment
 
 
@@ -69,7 +69,7 @@ def test_jsonl_and_csv_hold_every_label_with_its_history(
 
 WRITER = """
 import sys
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.types import Label
 store = PreferenceStore(sys.argv[1])
 for i, q in enumerate(range(1, int(sys.argv[2]) + 1)):

@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gapref.config import ConfigError, override, train_config
+from gapref.data.store import PreferenceStore
 from gapref.presets import METHODS
-from gapref.store import PreferenceStore
 from gapref.types import LABEL_SOURCES, Label, Segment
 from gapref.validate import validate_train
 

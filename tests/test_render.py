@@ -191,7 +191,7 @@ def test_the_web_teachers_clips_follow_its_clip_settings(segment: Segment, tmp_p
     every 10th step, and play in real time."""
     import time
 
-    from gapref.store import PreferenceStore
+    from gapref.data.store import PreferenceStore
     from gapref.teachers import ClipConfig, WebTeacher
 
     with PreferenceStore(tmp_path / "prefs.sqlite") as store:

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from gapref.data.replay import NoSegmentsError, ReplayBuffer
 from gapref.learn.buffers import replay_add, sample_batch
-from gapref.replay import NoSegmentsError, ReplayBuffer
 
 
 def filled_buffer(episode_lengths: list[int], terminal: bool, capacity: int = 500) -> ReplayBuffer:

@@ -394,7 +394,7 @@ def test_read_flagged_labels_names_the_bad_entry(tmp_path: Path) -> None:
 def test_the_report_has_a_row_per_person_who_labeled(tmp_path: Path) -> None:
     """Answers kept and undone, median seconds and share per name; machine and simulated
     labels are not people's."""
-    from gapref.store import PreferenceStore
+    from gapref.data.store import PreferenceStore
     from gapref.types import Label, Segment
 
     run_dir = write_run(tmp_path / "run", make_rows())
@@ -420,7 +420,7 @@ def test_the_report_has_a_row_per_person_who_labeled(tmp_path: Path) -> None:
 def test_the_report_sets_each_second_look_against_the_first_answer(tmp_path: Path) -> None:
     """Agreement per person over the pairs two people answered; undone second looks and
     "can't compare" answers do not count."""
-    from gapref.store import PreferenceStore
+    from gapref.data.store import PreferenceStore
     from gapref.types import Label, Segment
 
     run_dir = write_run(tmp_path / "run", make_rows())

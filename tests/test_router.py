@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from gapref.config import train_config
+from gapref.data.replay import ReplayBuffer
+from gapref.data.segments import UniformSelector
+from gapref.data.store import PreferenceStore
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.feedback.gan import answer_diagnostics, prospective_agreement
 from gapref.feedback.router import Routing, simulate_audits
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
-from gapref.replay import ReplayBuffer
-from gapref.segments import UniformSelector
-from gapref.store import PreferenceStore
 from gapref.teachers import OracleTeacher, ScriptedTeacher
 from gapref.types import Label, Segment
 from toy import toy_segment

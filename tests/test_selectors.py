@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gapref.replay import ReplayBuffer
-from gapref.segments import SELECTORS, Pair, select_queries
+from gapref.data.replay import ReplayBuffer
+from gapref.data.segments import SELECTORS, Pair, select_queries
 from gapref.types import Segment
 
 

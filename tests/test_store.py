@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gapref.store import PreferenceStore, Query, StoreError
+from gapref.data.store import PreferenceStore, Query, StoreError
 from gapref.types import Label, Segment
 
 H, OBS, ACT, STATE = 5, 3, 2, 4  # segment length and sizes
@@ -272,7 +272,7 @@ def test_label_survives_a_crash(tmp_path: Path, rng: np.random.Generator) -> Non
         _, _, q = add_pair(store, rng)
     child = textwrap.dedent(f"""
         import os
-        from gapref.store import PreferenceStore
+        from gapref.data.store import PreferenceStore
         from gapref.types import Label
         store = PreferenceStore({str(path)!r})
         assert store.answer({q}, Label(p=0.0, source="human", seconds=1.5, labeler="ann"))
@@ -307,7 +307,7 @@ def test_an_outside_reader_beside_two_stores_of_one_process_loses_no_label(
         queries = store.add_queries([(seg1, seg2)] * 6, round=0)
     child = textwrap.dedent(f"""
         import os, subprocess, sys
-        from gapref.store import PreferenceStore
+        from gapref.data.store import PreferenceStore
         from gapref.types import Label
         trainer = PreferenceStore({str(path)!r})
         page = PreferenceStore({str(path)!r})  # the labeling page's thread, same process

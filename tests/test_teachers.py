@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.teachers import (
     TEACHERS,
     OracleTeacher,

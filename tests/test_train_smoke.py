@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from gapref.cli import main
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 
 SMOKE = [
     "--env",

@@ -9,9 +9,9 @@ from types import ModuleType
 
 import pytest
 
+from gapref.data.store import PreferenceStore
 from gapref.metrics import EVAL_MEAN, FEEDBACK_ROUND
 from gapref.rundir import read_metrics
-from gapref.store import PreferenceStore
 
 ROOT = Path(__file__).parent.parent
 EXAMPLE = ROOT / "examples" / "train_from_python.py"

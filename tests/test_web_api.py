@@ -13,7 +13,7 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.types import Label, Segment
 from gapref.web.app import create_app, run_in_thread, serve, stop
 
@@ -414,7 +414,7 @@ def test_each_person_is_shown_their_own_count_and_pace(client: TestClient) -> No
 
 
 def test_shown_twice_picks_about_its_share_of_ids_and_the_same_ones_each_time() -> None:
-    from gapref.second_opinions import shown_twice
+    from gapref.data.second_opinions import shown_twice
 
     ids = range(1, 2001)
     picked = [q for q in ids if shown_twice(q, 0.2)]

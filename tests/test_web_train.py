@@ -11,7 +11,7 @@ from pathlib import Path
 
 import httpx
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from procs import free_port
 
 

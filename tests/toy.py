@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gapref.replay import ReplayBuffer
+from gapref.data.replay import ReplayBuffer
 from gapref.teachers import OracleTeacher
 from gapref.types import LabeledPairs, Segment
 

@@ -17,16 +17,16 @@ from rich.console import Console
 
 from gapref import checkpoint
 from gapref.config import TrainConfig, override, run_dir, task_of, to_json
+from gapref.data.replay import ReplayBuffer
+from gapref.data.segments import SELECTORS
+from gapref.data.store import PreferenceStore
 from gapref.envs import make_env, make_vec_env, sim_state
 from gapref.feedback import FeedbackLoop, LabelerRouter
 from gapref.feedback.config import feedback_every_of, segment_length_of
 from gapref.learn.agent import SAC
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
-from gapref.replay import ReplayBuffer
 from gapref.rundir import RunDir
-from gapref.segments import SELECTORS
-from gapref.store import PreferenceStore
 from gapref.teachers import TeacherContext, make_teacher
 
 
@@ -154,7 +154,7 @@ def start_labeling_page(
 ) -> tuple[Any, threading.Thread]:
     """Serve the labeling page beside training, in a thread; prints its URL.
 
-    The page's thread uses the trainer's own store: one store per process (gapref.store).
+    The page's thread uses the trainer's own store: one store per process (gapref.data.store).
     """
     from gapref.web.app import page_url, run_in_thread  # FastAPI only for web runs
 

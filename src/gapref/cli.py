@@ -33,8 +33,8 @@ def _fail(message: str, code: int = 2) -> int:
 def train(cfg: TrainConfig, resume: bool = False) -> int:
     configure_jax(cfg.threads)  # before JAX is imported
     from gapref.config import run_dir
+    from gapref.data.store import StoreError
     from gapref.metrics import NumericalError
-    from gapref.store import StoreError
     from gapref.train import run  # heavy imports (JAX, MuJoCo) only once the flags are good
 
     out = run_dir(cfg)
@@ -142,8 +142,8 @@ def label(cfg: LabelConfig) -> int:
 
 
 def export(cfg: ExportConfig) -> int:
+    from gapref.data.store import StoreError
     from gapref.export import check_export, export_labels
-    from gapref.store import StoreError
 
     fmt = check_export(cfg.run, cfg.out, cfg.format, cfg.overwrite)
     try:

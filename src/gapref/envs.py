@@ -2,7 +2,7 @@
 
 The true reward that ``step`` returns goes into the replay buffer's ``true_reward`` column,
 which only the oracle teacher and evaluation read; the learner trains on the reward model's
-output (see :mod:`gapref.replay`).
+output (see :mod:`gapref.data.replay`).
 """
 
 from __future__ import annotations

@@ -18,9 +18,9 @@ from typing import Annotated
 
 import tyro
 
+from gapref.data.store import PreferenceStore
 from gapref.errors import ConfigError
 from gapref.rundir import PREFS, RunDir
-from gapref.store import PreferenceStore
 from gapref.types import HISTORY_COLUMNS
 
 FORMATS = ("jsonl", "csv")

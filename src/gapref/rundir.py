@@ -6,7 +6,7 @@
       config.json          every setting of the run (flat, by flag name; presets resolved)
       metrics.jsonl        one JSON object per log step, each with ``step`` and ``time``
       status.json          what training is doing, for the labeling page (replaced atomically)
-      prefs.sqlite         every query and label (only :mod:`gapref.store` opens it)
+      prefs.sqlite         every query and label (only :mod:`gapref.data.store` opens it)
       checkpoints/         latest.ckpt, previous.ckpt, final.ckpt (:mod:`gapref.checkpoint`)
       clips/               the queried segments as MP4 (web labeling only)
       tb/                  TensorBoard events

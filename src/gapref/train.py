@@ -32,6 +32,7 @@ from gapref.config import (
     TrainConfig,
     run_dir,
 )
+from gapref.data.replay import labeled_states
 from gapref.envs import vec_sim_states
 from gapref.evaluation import evaluate
 from gapref.learn.buffers import LabeledStates
@@ -44,7 +45,6 @@ from gapref.metrics import (
     MetricsLogger,
     check_finite,
 )
-from gapref.replay import labeled_states
 from gapref.rundir import RunDir
 
 

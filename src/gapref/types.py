@@ -55,6 +55,10 @@ class Segment:
         return float(self.true_reward.sum())
 
 
+Pair = tuple[Segment, Segment]
+"""Two segments a teacher compares: (first, second)."""
+
+
 @dataclass(frozen=True)
 class Label:
     """One answer to a query "is the first segment better than the second?".

@@ -15,6 +15,7 @@ from gapref.config import (
     names_of,
     run_dir,
 )
+from gapref.data.segments import SELECTORS
 from gapref.feedback.router import AUDIT_PAIRS
 from gapref.learn.discriminator import LABEL_FORMS
 from gapref.presets import (
@@ -23,7 +24,6 @@ from gapref.presets import (
     METHODS,
 )
 from gapref.rundir import RunDir
-from gapref.segments import SELECTORS
 from gapref.teachers import ClipConfig, PageConfig
 from gapref.web.hosts import check_host
 

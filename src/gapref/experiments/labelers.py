@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from gapref.data.store import PreferenceStore
 from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
 
 
 def percent(part: float, whole: float) -> str:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gapref.data.segments import Pair
 from gapref.feedback.router import LabelerRouter
 from gapref.learn.discriminator import Discriminator
 from gapref.metrics import (
@@ -33,7 +34,6 @@ from gapref.metrics import (
     GAN_PROSPECTIVE_LABELS,
     GAN_REWARD_ON_ANSWERED,
 )
-from gapref.segments import Pair
 from gapref.types import Label, LabeledPairs, oracle_agreement
 
 _NO_ANSWERS: dict[str, float] = {

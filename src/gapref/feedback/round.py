@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gapref.data.replay import ReplayBuffer
+from gapref.data.segments import Pair, QuerySelector, sample_pairs, select_queries
+from gapref.data.store import PreferenceStore
 from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.gan import GanAssistant
 from gapref.feedback.router import LabelerRouter
@@ -24,10 +27,7 @@ from gapref.metrics import (
     NumericalError,
     labels_key,
 )
-from gapref.replay import ReplayBuffer
 from gapref.rundir import RunDir
-from gapref.segments import Pair, QuerySelector, sample_pairs, select_queries
-from gapref.store import PreferenceStore
 from gapref.teachers.base import DeferringTeacher, Teacher
 from gapref.types import HUMAN_SOURCES, Label
 

@@ -111,7 +111,7 @@ def absorbing_steps(x: jax.Array, act_dim: int) -> jax.Array:
     bool.
 
     A segment that reaches a termination is padded by holding the fallen state with the zero
-    action (:meth:`gapref.replay.ReplayBuffer._segment`); those steps are the suffix whose
+    action (:meth:`gapref.data.replay.ReplayBuffer._segment`); those steps are the suffix whose
     action is exactly zero and whose whole row equals the last one. A continuous policy never
     takes an exactly-zero action, so a segment that did not fall has none."""
     same = jnp.all(x == x[..., -1:, :], -1) & jnp.all(x[..., x.shape[-1] - act_dim :] == 0.0, -1)

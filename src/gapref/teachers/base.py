@@ -18,10 +18,8 @@ import numpy as np
 import tyro
 from rich.console import Console
 
-from gapref.store import PreferenceStore
-from gapref.types import Label, Segment
-
-Pair = tuple[Segment, Segment]
+from gapref.data.store import PreferenceStore
+from gapref.types import Label, Pair
 
 
 class Teacher(Protocol):

@@ -25,7 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.teachers.base import TeacherContext, TeacherFactory
 from gapref.types import Label, Segment
 

@@ -24,8 +24,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from gapref.data.store import PreferenceStore
 from gapref.rundir import RunDir
-from gapref.store import PreferenceStore
 from gapref.teachers.base import ClipConfig, TeacherContext
 from gapref.types import Label, Segment
 

@@ -2,7 +2,7 @@
 
 The trainer and the page meet only in the run folder:
 
-- ``RUN/prefs.sqlite``: the :class:`~gapref.store.PreferenceStore`. The trainer writes pending
+- ``RUN/prefs.sqlite``: the :class:`~gapref.data.store.PreferenceStore`. The trainer writes pending
   queries with target ``"human"``; the page answers (and undoes) them, source ``"human"``.
 - ``RUN/clips/<query_id>_a.mp4`` and ``<query_id>_b.mp4``: the query's first (left) and second
   (right) segment, rendered by the trainer. They are served by query id only.
@@ -34,9 +34,9 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.requests import Request
 
+from gapref.data.second_opinions import SecondOpinionRefused, shown_twice
+from gapref.data.store import PreferenceStore, UndoRefused
 from gapref.rundir import RunDir
-from gapref.second_opinions import SecondOpinionRefused, shown_twice
-from gapref.store import PreferenceStore, UndoRefused
 from gapref.types import MAX_LABELER_CHARS, Label
 from gapref.web.bodies import SQLITE_MAX_INT, AnswerBody, UndoBody, validation_sentence
 from gapref.web.hosts import check_host
@@ -69,10 +69,10 @@ def create_app(
     """The labeling app for the run in ``run_dir``, answering only calls that carry ``token``.
 
     ``second_opinions``: the share of answered queries served once more, to a second person,
-    for their agreement (:mod:`gapref.second_opinions`); 0 serves each query to one person.
+    for their agreement (:mod:`gapref.data.second_opinions`); 0 serves each query to one person.
 
     ``store``: the run's store when this process already holds it (the trainer serving the
-    page from a thread): one store per process, see :mod:`gapref.store`. Otherwise the store
+    page from a thread): one store per process, see :mod:`gapref.data.store`. Otherwise the store
     is opened now (so a bad store fails here, with its own sentence) and closed when the app
     shuts down; an app serves once.
 

@@ -7,7 +7,7 @@ it and goes back to the pool when they close the page. Leases live in the page's
 only: they order who sees what, they are not data (an answer is still taken from whoever
 gives it first, and the store keeps it). With ``--second-opinions`` a share of the answered
 queries is served once more, to someone other than its first answerer, when no pending query
-is free (:mod:`gapref.second_opinions`).
+is free (:mod:`gapref.data.second_opinions`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from gapref.store import PreferenceStore
+from gapref.data.store import PreferenceStore
 from gapref.types import Query
 
 LEASE_SECONDS = 120.0
@@ -41,7 +41,7 @@ class Leases:
 
         The one they hold, else the oldest pending human query nobody holds; when none is
         free, the oldest of the ``second_opinions`` share
-        (:func:`gapref.second_opinions.shown_twice`) that someone else answered and nobody
+        (:func:`gapref.data.second_opinions.shown_twice`) that someone else answered and nobody
         holds. It is leased to them; (None, False) when nothing is
         free. A query waiting for its first answer always goes first: the trainer may be
         waiting for it, and nobody waits for a second opinion.

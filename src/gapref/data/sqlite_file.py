@@ -4,7 +4,7 @@ It never writes into a file that is not a gapref store (a foreign SQLite file, o
 newer gapref), journals in WAL with ``synchronous=FULL`` so that a committed label survives a
 power cut, runs each write as one ``BEGIN IMMEDIATE`` transaction (whole or not at all), and
 turns SQLite's full-disk and I/O errors into the OSError the rest of gapref answers with
-"free space, then --resume". :class:`gapref.store.PreferenceStore` is the only user; the
+"free space, then --resume". :class:`gapref.data.store.PreferenceStore` is the only user; the
 module docstring there says why nothing else may open the file.
 """
 
@@ -36,7 +36,7 @@ _SCHEMA = (
     # At most one active label per query; undone labels stay behind as inactive history.
     "CREATE UNIQUE INDEX IF NOT EXISTS labels_one_active ON labels(query_id) WHERE active = 1",
     "CREATE INDEX IF NOT EXISTS queries_status ON queries(status, target)",
-    # A second person's answer to a query a first person answered (gapref.second_opinions):
+    # A second person's answer to a query a first person answered (gapref.data.second_opinions):
     # never trained on, kept for agreement; undone ones stay behind inactive, as labels do.
     # Added within schema 1: a gapref that predates it ignores the table.
     """CREATE TABLE IF NOT EXISTS second_opinions(
@@ -66,7 +66,7 @@ class StoreFile:
 
     def __init__(self, path: str | Path, readonly: bool = False) -> None:
         """Open the store's file (creating it and its folder unless ``readonly``); the
-        arguments and errors are :class:`gapref.store.PreferenceStore`'s."""
+        arguments and errors are :class:`gapref.data.store.PreferenceStore`'s."""
         self.path = Path(path)
         self.readonly = readonly
         if self.path.is_dir():

@@ -13,10 +13,9 @@ from typing import Protocol
 
 import numpy as np
 
-from gapref.replay import ReplayBuffer
-from gapref.types import Segment
+from gapref.data.replay import ReplayBuffer
+from gapref.types import Pair
 
-Pair = tuple[Segment, Segment]
 PairScorer = Callable[[list[Pair]], np.ndarray]
 """Per-member probabilities ``[n_members, N]`` that the first segment of each pair is preferred."""
 

@@ -9,7 +9,7 @@ other than the first answerer; the second person may undo it, and an undone one 
 behind inactive, as a label does.
 
 The rows live in the preference store's file, in their own table, written through the
-store's connection and lock (:class:`gapref.store.PreferenceStore` owns one
+store's connection and lock (:class:`gapref.data.store.PreferenceStore` owns one
 :class:`SecondOpinions` as ``store.second``).
 """
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 import time
 
-from gapref.sqlite_file import StoreFile
+from gapref.data.sqlite_file import StoreFile
 from gapref.types import Label, Query, check_label, history_entry
 
 _GOLDEN = 2654435761  # Knuth's multiplicative hash: consecutive ids spread evenly over [0, 1)

@@ -1,7 +1,7 @@
 """The preference store: segments, queries and labels in one SQLite file.
 
 This is the one contract between the trainer and the labeling web page; it and the file
-beneath it (:mod:`gapref.sqlite_file`: opening, durability, transactions) are all that touch
+beneath it (:mod:`gapref.data.sqlite_file`: opening, durability, transactions) are all that touch
 SQL. A person's labels are the most precious data of a run, so every label is committed in
 its own durable transaction (WAL, ``synchronous=FULL``) before :meth:`answer` returns, and no
 label row is ever deleted: :meth:`PreferenceStore.undo` only deactivates it.
@@ -27,9 +27,11 @@ from types import TracebackType
 
 import numpy as np
 
-from gapref.second_opinions import SecondOpinions
-from gapref.sqlite_file import StoreError as StoreError  # raised by the file, the store's error
-from gapref.sqlite_file import StoreFile, from_blob, insert_row, to_blob
+from gapref.data.second_opinions import SecondOpinions
+from gapref.data.sqlite_file import (
+    StoreError as StoreError,  # raised by the file, the store's error
+)
+from gapref.data.sqlite_file import StoreFile, from_blob, insert_row, to_blob
 from gapref.types import (
     HUMAN_SOURCES,
     LABEL_SOURCES,
@@ -74,7 +76,7 @@ class PreferenceStore:
         self._conn = self._file.conn
         self._transaction = self._file.transaction
         self._lock = threading.Lock()
-        self.second = SecondOpinions(self._file, self._lock)  # gapref.second_opinions
+        self.second = SecondOpinions(self._file, self._lock)  # gapref.data.second_opinions
 
     def close(self) -> None:
         """Close the connection; every write was already committed."""
