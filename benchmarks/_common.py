@@ -5,22 +5,33 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
+from importlib import metadata
 from pathlib import Path
-
-import torch
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
 def machine() -> dict[str, object]:
-    return {
+    """The machine and the versions a measurement ran with. torch's only where the script
+    imported it (the comparisons with Stable-Baselines3): nothing else loads it for this."""
+    facts: dict[str, object] = {
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "torch": torch.__version__,
-        "date": time.strftime("%Y-%m-%d"),
+        "jax": _version("jax"),
     }
+    if "torch" in sys.modules:
+        facts["torch"] = _version("torch")
+    return facts | {"date": time.strftime("%Y-%m-%d")}
 
 
 def save(name: str, payload: dict[str, object]) -> Path:

@@ -34,6 +34,11 @@ GAN_AUDIT_AGREEMENT = "gan/audit_agreement"
 GAN_HUMAN_ASKED = "gan/human_asked"
 GAN_FINETUNE = "gan/finetune"
 GAN_FLAGGED = "gan/flagged_human_labels"
+GAN_HELDOUT = "gan/heldout_accuracy"  # the out-of-fold accuracy that decides trust
+GAN_DRIFT = "gan/drift_statistic"
+GAN_COVERAGE = "gan/coverage"  # the share of a trusted round's queries it answered
+GAN_TRUSTED = "gan/trusted"
+GAN_TEMPERATURE = "gan/temperature"
 # The person's new batch, ordered by the discriminator before it fits on it (no oracle
 # needed: feedback.gan.prospective_agreement), and how many answers that is over.
 GAN_PROSPECTIVE = "gan/prospective_agreement"

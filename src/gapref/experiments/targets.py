@@ -17,13 +17,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from gapref.experiments.markdown import markdown_table
-from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY
+from gapref.metrics import GAN_FINETUNE, GAN_ORACLE_ACCURACY, GAN_TRUSTED
 
 GAN_TEST_FLOOR = 0.7
 """The GAN-test (the discriminator's accuracy against the true return) it should stay above."""
 FINETUNE_WITHIN = 3
 """Rounds after a drop below the floor within which a fine-tune should follow."""
-_TRUSTED = "gan/trusted"
 SEEDS_NEEDED = 3
 """Finished seeds a row needs before a target that reads it is judged."""
 GAN = "gan-50"
@@ -43,7 +42,7 @@ def gan_test_after_trust(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     in that round or the next :data:`FINETUNE_WITHIN` (a drop in the last rounds of a run is
     counted only if the run had those rounds to fine-tune in)."""
     rounds = [row for row in rows if row.get(GAN_ORACLE_ACCURACY) is not None]
-    first = next((i for i, row in enumerate(rounds) if row.get(_TRUSTED)), None)
+    first = next((i for i, row in enumerate(rounds) if row.get(GAN_TRUSTED)), None)
     if first is None:
         return {"min": None, "rounds": 0, "misses": 0}
     after = rounds[first:]

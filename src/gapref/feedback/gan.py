@@ -24,15 +24,20 @@ from gapref.learn.discriminator import Discriminator
 from gapref.metrics import (
     GAN_ANSWERED_ACCURACY,
     GAN_AUDIT_AGREEMENT,
+    GAN_COVERAGE,
     GAN_DISAGREEMENT,
     GAN_DISAGREEMENT_ACCURACY,
+    GAN_DRIFT,
     GAN_FINETUNE,
     GAN_FLAGGED,
+    GAN_HELDOUT,
     GAN_HUMAN_ASKED,
     GAN_ORACLE_ACCURACY,
     GAN_PROSPECTIVE,
     GAN_PROSPECTIVE_LABELS,
     GAN_REWARD_ON_ANSWERED,
+    GAN_TEMPERATURE,
+    GAN_TRUSTED,
 )
 from gapref.types import Label, LabeledPairs, oracle_agreement
 
@@ -161,17 +166,17 @@ class GanAssistant:
         disc, router, notes = self.discriminator, self.router, self._notes
         return {
             GAN_ORACLE_ACCURACY: disc.oracle_accuracy(fresh) if disc.fitted else float("nan"),
-            "gan/heldout_accuracy": notes.heldout,
+            GAN_HELDOUT: notes.heldout,
             GAN_PROSPECTIVE: notes.prospective[0],
             GAN_PROSPECTIVE_LABELS: notes.prospective[1],
             GAN_AUDIT_AGREEMENT: router.agreement,
-            "gan/drift_statistic": router.drift.statistic,
-            "gan/coverage": notes.coverage,
-            "gan/trusted": router.trusted,
+            GAN_DRIFT: router.drift.statistic,
+            GAN_COVERAGE: notes.coverage,
+            GAN_TRUSTED: router.trusted,
             GAN_HUMAN_ASKED: router.human_used - notes.human_before,
             GAN_FINETUNE: notes.finetune,
             GAN_FLAGGED: len(self.flagged),
-            "gan/temperature": disc.temperature,
+            GAN_TEMPERATURE: disc.temperature,
             **notes.answers,
         }
 

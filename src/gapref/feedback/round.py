@@ -31,6 +31,10 @@ from gapref.rundir import RunDir
 from gapref.teachers.base import DeferringTeacher, Teacher
 from gapref.types import HUMAN_SOURCES, Label
 
+PROBE_SEED = 0
+"""Seed of the transitions a fit's output is checked on for NaNs: a draw of its own, so that
+the check never moves the run's random stream (the pinned runs draw nothing extra)."""
+
 
 @dataclass
 class FeedbackLoop:
@@ -323,7 +327,7 @@ class FeedbackLoop:
         )
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
-            *self.buffer.sample_obs_act(1024, np.random.default_rng(0))
+            *self.buffer.sample_obs_act(1024, np.random.default_rng(PROBE_SEED))
         )
         if not np.isfinite(probe).all():
             raise NumericalError(
