@@ -3,10 +3,10 @@ before it (half where it is least sure, half at random), at several drift thresh
 
 A trusted, calibrated discriminator answers 50 pairs a round with confidence c uniform in
 [--low, 1); the person answers the truth and slips with probability 0.1; the drift test is
-gapref's own (:func:`~gapref.feedback.router.simulate_audits`). For each rule and threshold,
-over --runs seeded runs: how often a person who flips preference, and a fall of agreement to
-1/2 at every confidence, is caught within 3 rounds, and how often 20 rounds without drift
-raise 2 or more false alarms (the three targets).
+gapref's own (:func:`~gapref.feedback.audit_simulation.simulate_audits`). For each rule and
+threshold, over --runs seeded runs: how often a person who flips preference, and a fall of
+agreement to 1/2 at every confidence, is caught within 3 rounds, and how often 20 rounds
+without drift raise 2 or more false alarms (the three targets).
 
     python benchmarks/audit_rules.py [--runs 400] [--audits 4] [--low 0.7]
 """
@@ -18,7 +18,8 @@ import argparse
 import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
-from gapref.feedback.router import AuditRule, RouterConfig, simulate_audits
+from gapref.feedback.audit_simulation import AuditRule, simulate_audits
+from gapref.feedback.router import RouterConfig
 
 
 def least_sure_and_random(q: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -9,8 +9,6 @@ from types import ModuleType
 
 import pytest
 
-pytest.importorskip("torch")  # the benchmarks' machine facts name torch's version
-
 _COMMON = Path(__file__).resolve().parent.parent / "benchmarks" / "_common.py"
 
 

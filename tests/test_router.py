@@ -14,8 +14,9 @@ from gapref.data.replay import ReplayBuffer
 from gapref.data.segments import UniformSelector
 from gapref.data.store import PreferenceStore
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
+from gapref.feedback.audit_simulation import simulate_audits
 from gapref.feedback.gan import answer_diagnostics, prospective_agreement
-from gapref.feedback.router import Routing, simulate_audits
+from gapref.feedback.router import Routing
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
 from gapref.teachers import OracleTeacher, ScriptedTeacher
