@@ -173,10 +173,16 @@ def test_every_components_settings_survive_a_resume(tmp_path: Path) -> None:
         assert dataclasses.is_dataclass(getattr(resumed, part)), part
 
 
-def test_the_oracle_700_row_is_human_345_without_the_mistakes() -> None:
-    """ "An oracle with 700 labels": the same schedule and budget as human-345, only
-    the teacher differs (the oracle makes no mistakes; the simulated human 10%)."""
-    oracle, human = train_config(method="oracle-700"), train_config(method="human-345")
+@pytest.mark.parametrize(
+    ("oracle_row", "person_row"), [("oracle-700", "human-345"), ("oracle-100", "human-100")]
+)
+def test_each_oracle_row_is_its_person_row_without_the_mistakes(
+    oracle_row: str, person_row: str
+) -> None:
+    """An oracle row asks what its person row asks, on the same schedule and budget; only the
+    teacher differs (the oracle makes no mistakes; the simulated person 10%), so the two rows
+    split what the person's noise costs from what the label count allows."""
+    oracle, human = train_config(method=oracle_row), train_config(method=person_row)
     assert oracle.feedback.teacher == "oracle" and human.feedback.teacher == "simulated_human"
     differ = {
         field
@@ -184,4 +190,5 @@ def test_the_oracle_700_row_is_human_345_without_the_mistakes() -> None:
         if getattr(human.feedback, field) != value
     }
     assert differ == {"teacher"}
-    assert oracle.feedback.label_budget == 700 and oracle.sac == human.sac
+    assert oracle.feedback.label_budget == int(oracle_row.split("-")[1])
+    assert oracle.sac == human.sac

@@ -54,8 +54,8 @@ class TrainConfig:
     """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
     """Method preset: real-reward, synthetic-175, human-175, human-345, oracle-700, human-100,
-    christiano, pebble, surf, gan-50, gan-175 (docs/method.md); its settings are the defaults
-    below, and a flag given wins over them."""
+    oracle-100, christiano, pebble, surf, gan-50, gan-175 (docs/method.md); its settings are the
+    defaults below, and a flag given wins over them."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""
     seed: int = 0

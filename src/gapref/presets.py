@@ -98,6 +98,9 @@ METHODS: dict[str, Preset] = {
     # discriminator answering in the person's place. What the discriminator adds is gan-50
     # against this row.
     "human-100": _PERSON_100 | {"actor_objective": "preference"},
+    # The control of human-100: its schedule, budget and actor objective, answered by the
+    # oracle (no mistakes). The gap between the two is the person's noise, not the count.
+    "oracle-100": _PERSON_100 | {"teacher": "oracle", "actor_objective": "preference"},
     # PEBBLE (Lee et al. 2021): unsupervised pre-training on the k-NN state entropy, then
     # queries chosen by the ensemble's disagreement, the buffer relabelled after every fit.
     # The person's budget and schedule are human-100's, so the three rows compare at 100.
