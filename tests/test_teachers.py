@@ -71,6 +71,24 @@ def test_stochastic_teacher_follows_bradley_terry(rng: np.random.Generator) -> N
     assert 0.6 < agree < 0.95
 
 
+def test_the_stochastic_teachers_mistakes_match_beta_and_grow_as_returns_close(
+    rng: np.random.Generator,
+) -> None:
+    """B-Pref's stochastic teacher (--teacher-beta): it answers wrongly with probability
+    sigmoid(-beta |R1 - R2|), so its error rate is what its beta says, and close pairs are
+    answered wrongly more often than far ones."""
+    pairs = random_pairs(8000, rng)
+    gap = np.abs([a.true_return - b.true_return for a, b in pairs])
+    for beta in (0.3, 1.0):
+        labels = OracleTeacher(beta=beta).label(pairs, rng)
+        wrong = (np.array([lab.p == 1.0 for lab in labels])) != first_is_better(pairs)
+        expected = float(np.mean(1 / (1 + np.exp(beta * gap))))
+        # Binomial over 8000 answers: a standard deviation under 0.006; allow about four.
+        assert abs(wrong.mean() - expected) < 0.025, (beta, wrong.mean(), expected)
+        close, far = gap < np.quantile(gap, 1 / 3), gap > np.quantile(gap, 2 / 3)
+        assert wrong[close].mean() > wrong[far].mean() + 0.1, beta
+
+
 def test_equal_and_skip_thresholds(rng: np.random.Generator) -> None:
     pairs = random_pairs(3000, rng, mean=0.5)
     r1 = np.array([a.true_return for a, _ in pairs])
