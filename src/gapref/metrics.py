@@ -28,6 +28,14 @@ ORACLE_ACCURACY = "reward/oracle_accuracy"
 VAL_ACCURACY = "reward/val_accuracy"
 ABSORBING_REWARD = "reward/absorbing"
 # GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
+DENOISE_DROPPED = "denoise/dropped"  # labels a fit left out (--reward-denoise)
+DENOISE_FLIPPED = "denoise/flipped"  # labels a fit trained on flipped
+# Simulated people only (the true return is known): how the selection did.
+DENOISE_PERSON_WRONG = "denoise/person_wrong"  # the person's labels against the true return
+DENOISE_CAUGHT = "denoise/caught"  # of those, dropped or flipped
+DENOISE_THROWN = "denoise/right_thrown"  # right answers dropped or flipped
+DENOISE_PRECISION = "denoise/precision"
+DENOISE_RECALL = "denoise/recall"
 GAN_PREFIX = "gan/"
 GAN_ORACLE_ACCURACY = "gan/oracle_accuracy"  # the paper's "GAN-test" (Fig. 3)
 GAN_AUDIT_AGREEMENT = "gan/audit_agreement"

@@ -17,6 +17,7 @@ from gapref.config import (
 )
 from gapref.data.segments import SELECTORS
 from gapref.feedback.router import AUDIT_PAIRS
+from gapref.learn.denoise import DENOISERS
 from gapref.learn.discriminator import LABEL_FORMS
 from gapref.presets import (
     ACTOR_OBJECTIVES,
@@ -57,6 +58,7 @@ def _check_names(cfg: TrainConfig) -> None:
         "--discriminator-label": (cfg.discriminator.label_form, LABEL_FORMS),
         "--query-selection": (fb.query_selection, tuple(SELECTORS)),
         "--audit-pairs": (cfg.router.audit_pairs, AUDIT_PAIRS),
+        "--reward-denoise": (cfg.reward.denoise, DENOISERS),
     }
     for flag, (chosen, accepted) in choices.items():
         if chosen is not None and chosen not in accepted:

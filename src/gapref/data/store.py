@@ -149,6 +149,23 @@ class PreferenceStore:
         obs, act, true_reward, sim_state = (from_blob(blob) for blob in row[:4])
         return Segment(obs, act, true_reward, sim_state, int(row[4]), int(row[5]))
 
+    def true_return_differences(self, query_ids: Sequence[int]) -> np.ndarray:
+        """The true return of each query's first segment minus its second's, ``[N]``
+        float64: for judging labels against the env's reward (evaluation only; the learner
+        never reads it)."""
+        sql = (
+            "SELECT s1.true_reward, s2.true_reward FROM queries q JOIN segments s1 ON"
+            " s1.id = q.seg1 JOIN segments s2 ON s2.id = q.seg2 WHERE q.id = ?"
+        )
+        out = np.empty(len(query_ids), np.float64)
+        with self._lock:
+            for i, query_id in enumerate(query_ids):
+                row = self._conn.execute(sql, (int(query_id),)).fetchone()
+                if row is None:
+                    raise KeyError(f"query id {query_id} is not in the store {self.path}.")
+                out[i] = float(from_blob(row[0]).sum()) - float(from_blob(row[1]).sum())
+        return out
+
     # ---- queries --------------------------------------------------------------------------
 
     def add_queries(

@@ -16,10 +16,16 @@ from gapref.data.store import PreferenceStore
 from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.gan import GanAssistant
 from gapref.feedback.router import LabelerRouter
+from gapref.learn.denoise import Selection, score_selection
 from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
 from gapref.metrics import (
     ABSORBING_REWARD,
+    DENOISE_CAUGHT,
+    DENOISE_PERSON_WRONG,
+    DENOISE_PRECISION,
+    DENOISE_RECALL,
+    DENOISE_THROWN,
     FEEDBACK_ROUND,
     HUMAN_SECONDS,
     LABELS_TOTAL,
@@ -29,7 +35,7 @@ from gapref.metrics import (
 )
 from gapref.rundir import RunDir
 from gapref.teachers.base import DeferringTeacher, Teacher
-from gapref.types import HUMAN_SOURCES, Label
+from gapref.types import HUMAN_SOURCES, Label, LabeledPairs
 
 PROBE_SEED = 0
 """Seed of the transitions a fit's output is checked on for NaNs: a draw of its own, so that
@@ -325,6 +331,7 @@ class FeedbackLoop:
         fit = self.reward_model.fit(
             data, self.rng, weights=weights, unlabeled=self.unlabeled_pool(len(data))
         )
+        denoised = self._denoise_score(data, fit.selection)
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
             *self.buffer.sample_obs_act(1024, np.random.default_rng(PROBE_SEED))
@@ -339,7 +346,30 @@ class FeedbackLoop:
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
         held = self.reward_model.absorbing_reward() if self.config.absorbing_states else None
         self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
-        return fit.metrics() | {
-            ORACLE_ACCURACY: oracle_accuracy,
-            ABSORBING_REWARD: self.reward_model.absorbing_reward(),
+        return (
+            fit.metrics()
+            | denoised
+            | {
+                ORACLE_ACCURACY: oracle_accuracy,
+                ABSORBING_REWARD: self.reward_model.absorbing_reward(),
+            }
+        )
+
+    def _denoise_score(self, data: LabeledPairs, selection: Selection | None) -> dict[str, float]:
+        """Against the true return, how a fit's label selection did on a simulated person's
+        labels (evaluation only): their wrong labels, how many it caught, how many right ones
+        it set aside, and so its precision and recall. {} without a selection or such labels."""
+        person = data.sources == "simulated_human"
+        if selection is None or not person.any():
+            return {}
+        aside = np.zeros(len(data), bool)
+        aside[selection.dropped] = aside[selection.flipped] = True
+        diff = self.store.true_return_differences(data.query_ids.tolist())
+        score = score_selection(np.asarray(data.p), diff, aside, person)
+        return {
+            DENOISE_PERSON_WRONG: float(score.wrong),
+            DENOISE_CAUGHT: float(score.caught),
+            DENOISE_THROWN: float(score.thrown),
+            DENOISE_PRECISION: score.precision,
+            DENOISE_RECALL: score.recall,
         }

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from gapref.learn.denoise import RimeStats, Selection, rime_select
 from gapref.learn.fit import (
     PairData,
     Params,
@@ -46,7 +47,7 @@ from gapref.learn.reward_fns import (
     segment_returns_chunk,
     semi_supervised,
 )
-from gapref.metrics import VAL_ACCURACY
+from gapref.metrics import DENOISE_DROPPED, DENOISE_FLIPPED, VAL_ACCURACY
 from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 CONSTANT_FEATURE = 1e-6
@@ -91,6 +92,11 @@ class RewardModelConfig:
     """Share of the labels the reward fit assumes were answered at random, in [0, 1):
     P̂ = (1 - this) sigma(R1 - R2) + this/2 (Christiano et al. 2017 assume 0.1), so a few
     slips cannot drag r̂ far. 0: plain Bradley-Terry (eq. 5)."""
+    denoise: Annotated[str, tyro.conf.arg(name="reward_denoise")] = "none"
+    """none, or rime: before each fit after the first, labels the ensemble as it stands
+    contradicts past a moving threshold sit the fit out and those it is near-certain are wrong
+    are trained on flipped (RIME, Cheng et al. 2024; gapref.learn.denoise). The store keeps
+    every answer; each fit judges them all again."""
     input_norm: Annotated[bool, tyro.conf.arg(name="reward_input_norm")] = True
     """Standardise each input (observation and action entry) by its mean and standard
     deviation over the labeled segments, set again at every fit. Without it the largest raw
@@ -108,15 +114,25 @@ class FitResult:
     val_accuracy: float
     epochs: int
     num_labels: int
+    selection: Selection | None = None
+    """Which labels the fit trusted, flipped and left out (``--reward-denoise``), by index into
+    the data it was given; None when every label was trained on as given."""
 
     def metrics(self) -> dict[str, float]:
-        return {
+        out = {
             "reward/loss": self.loss,
             "reward/train_accuracy": self.train_accuracy,
             VAL_ACCURACY: self.val_accuracy,
             "reward/epochs": float(self.epochs),
             "reward/num_labels": float(self.num_labels),
         }
+        if self.selection is not None:
+            out |= {
+                DENOISE_DROPPED: float(len(self.selection.dropped)),
+                DENOISE_FLIPPED: float(len(self.selection.flipped)),
+                "denoise/threshold": self.selection.threshold,
+            }
+        return out
 
 
 # --- The pure functions -------------------------------------------------------------------
@@ -167,6 +183,7 @@ class RewardModel:
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
         self.fitted = False
+        self.rime = RimeStats()
 
     @property
     def ensemble_size(self) -> int:
@@ -246,9 +263,17 @@ class RewardModel:
         parameters of the epoch with the lowest held-out loss.
         """
         cfg = self.config
-        n = len(data)
-        if n == 0:
+        if len(data) == 0:
             raise ValueError("the reward model needs at least one labeled pair to fit")
+        selection = None
+        if cfg.denoise == "rime" and self.fitted:
+            p_hat = sigmoid(
+                self.segment_returns(data.obs1, data.act1)
+                - self.segment_returns(data.obs2, data.act2)
+            ).mean(0)
+            selection = rime_select(p_hat, np.asarray(data.p), self.rime)
+            data, weights = _selected(data, weights, selection)
+        n = len(data)
         val_fraction = cfg.val_fraction if val_fraction is None else val_fraction
         order = rng.permutation(n)
         n_val = int(round(val_fraction * n)) if n >= 10 else 0
@@ -292,6 +317,7 @@ class RewardModel:
             val_accuracy=val_acc,
             epochs=outcome.epochs,
             num_labels=n,
+            selection=selection,
         )
 
     def update_normalisation(
@@ -323,6 +349,7 @@ class RewardModel:
             "std": self.std,
             "fitted": self.fitted,
             "config": asdict(self.config),
+            "rime": self.rime.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -336,9 +363,29 @@ class RewardModel:
         )
         self.mean, self.std = float(state["mean"]), float(state["std"])
         self.fitted = bool(state["fitted"])
+        self.rime = RimeStats.from_state(state.get("rime"))  # absent from older checkpoints
 
 
 # --- Helpers ------------------------------------------------------------------------------
+
+
+def _selected(
+    data: LabeledPairs, weights: np.ndarray | None, selection: Selection
+) -> tuple[LabeledPairs, np.ndarray | None]:
+    """The labels a fit trains on: the trusted as given, the flipped with 1 - p."""
+    keep = np.concatenate([selection.trusted, selection.flipped])
+    p = np.asarray(data.p, np.float32).copy()
+    p[selection.flipped] = 1.0 - p[selection.flipped]
+    kept = LabeledPairs(
+        data.obs1[keep],
+        data.act1[keep],
+        data.obs2[keep],
+        data.act2[keep],
+        p[keep],
+        data.sources[keep],
+        data.query_ids[keep],
+    )
+    return kept, None if weights is None else np.asarray(weights)[keep]
 
 
 def input_scale(data: LabeledPairs) -> dict[str, jax.Array]:

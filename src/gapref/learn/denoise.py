@@ -1,0 +1,154 @@
+"""Which labels a reward fit trusts: RIME's sample selection (Cheng et al., ICML 2024).
+
+A person who slips teaches the reward model the wrong order on some pairs. Before each fit
+after the first, the ensemble as it stands (fitted on the labels before) gives every labeled
+pair its predicted probability P̂; a label's divergence from it is the cross-entropy
+``KL = -log P̂(the answer given)``. Labels whose KL is under a moving threshold are trusted and
+trained on; labels the ensemble is near-certain are wrong (``KL > -log flip_tau``) are trained
+on flipped; the rest sit this fit out. Nothing is deleted: the store keeps every answer, and
+the next fit judges every label again.
+
+The threshold is RIME's: ``-log(x) + alpha x + min(beta_t v, 3)``, where ``x`` and ``v`` are
+a running maximum and variance of the trusted labels' KL (exponential averages, RIME's
+``RunningMeanStd`` in its ``fixed`` mode) and ``beta_t`` falls linearly from ``beta_start`` to
+``beta_end`` over the first ``beta_fits`` fits, so that the model is trusted more as it learns.
+RIME updates these statistics every epoch; here they move once a fit (a fit is many epochs,
+early-stopped), so one fit's selection holds for all its epochs. "Equal" answers (p = 0.5)
+carry no order to flip and are always kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+DENOISERS = ("none", "rime")
+"""What ``--reward-denoise`` accepts."""
+
+
+@dataclass(frozen=True)
+class RimeConfig:
+    """RIME's constants (its paper's defaults)."""
+
+    alpha: float = 0.5
+    beta_start: float = 3.0
+    beta_end: float = 1.0
+    beta_fits: int = 10
+    flip_tau: float = 1e-3
+    lr: float = 0.1
+
+
+@dataclass
+class RimeStats:
+    """The running statistics of the trusted labels' KL; saved with the reward model."""
+
+    kl_max: float = 0.0
+    kl_mean: float = 0.0
+    kl_var: float = 1.0
+    count: int = 0
+    fits: int = 0
+
+    def state_dict(self) -> dict[str, float | int]:
+        return asdict(self)
+
+    @classmethod
+    def from_state(cls, state: dict[str, float | int] | None) -> RimeStats:
+        return cls() if state is None else cls(**state)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Selection:
+    """One fit's verdict on its labels, by index into the fit's data: ``trusted`` and
+    ``flipped`` are trained on (the flipped with 1 - p), ``dropped`` sit the fit out."""
+
+    trusted: np.ndarray
+    flipped: np.ndarray
+    dropped: np.ndarray
+    threshold: float
+
+
+def label_divergence(p_hat: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Cross-entropy of each label ``p`` ``[N]`` under the prediction ``p_hat`` ``[N]``
+    (both P(first preferred)): ``-p log p_hat - (1 - p) log(1 - p_hat)``."""
+    q = np.clip(p_hat.astype(np.float64), 1e-8, 1.0 - 1e-8)
+    p = p.astype(np.float64)
+    return -(p * np.log(q) + (1.0 - p) * np.log(1.0 - q))
+
+
+def rime_select(
+    p_hat: np.ndarray, p: np.ndarray, stats: RimeStats, config: RimeConfig = RimeConfig()
+) -> Selection:
+    """RIME's selection of labels ``p`` ``[N]`` under the ensemble's mean prediction
+    ``p_hat`` ``[N]``; updates ``stats`` with the trusted labels' divergences."""
+    kl = label_divergence(p_hat, p)
+    decided = p != 0.5
+    x = stats.kl_max
+    baseline = -math.log(x + 1e-8) + config.alpha * x
+    progress = min(stats.fits / max(config.beta_fits, 1), 1.0)
+    beta = config.beta_start + (config.beta_end - config.beta_start) * progress
+    threshold = baseline + min(beta * stats.kl_var, 3.0)
+    flip = decided & (kl > -math.log(config.flip_tau))
+    trusted = ~decided | ((kl < threshold) & ~flip)
+    dropped = ~trusted & ~flip
+    _update(stats, kl[trusted & decided], config.lr)
+    stats.fits += 1
+    return Selection(
+        trusted=np.flatnonzero(trusted),
+        flipped=np.flatnonzero(flip),
+        dropped=np.flatnonzero(dropped),
+        threshold=threshold,
+    )
+
+
+def _update(stats: RimeStats, kl: np.ndarray, lr: float) -> None:
+    """RIME's running moments in ``fixed`` mode: the mean and the max move by ``lr`` toward
+    the batch's, the variance pools the batch with what came before."""
+    if len(kl) == 0:
+        return
+    batch_mean, batch_var, n = float(kl.mean()), float(kl.var()), len(kl)
+    delta = batch_mean - stats.kl_mean
+    total = stats.count + n
+    pooled = stats.kl_var * stats.count + batch_var * n + delta**2 * stats.count * n / total
+    stats.kl_mean += delta * lr
+    stats.kl_max += (float(kl.max()) - stats.kl_max) * lr
+    stats.kl_var = pooled / total
+    stats.count = total
+
+
+@dataclass(frozen=True)
+class DenoiseScore:
+    """How a selection did against the true return (simulated people only): of the
+    person's ``wrong`` labels, ``caught`` were dropped or flipped; ``thrown`` right answers
+    were dropped or flipped too."""
+
+    wrong: int
+    caught: int
+    thrown: int
+
+    @property
+    def precision(self) -> float:
+        judged = self.caught + self.thrown
+        return self.caught / judged if judged else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.caught / self.wrong if self.wrong else float("nan")
+
+
+def score_selection(
+    p: np.ndarray, true_diff: np.ndarray, set_aside: np.ndarray, person: np.ndarray
+) -> DenoiseScore:
+    """Score labels ``p`` ``[N]`` set aside (dropped or flipped: ``set_aside`` ``[N]`` bool)
+    against the true returns' difference ``true_diff`` ``[N]`` (first minus second), counting
+    the ``person`` ``[N]`` (bool) labels only; "equal" answers and true ties are neither right
+    nor wrong and are left out."""
+    decided = person & (p != 0.5) & (true_diff != 0)
+    wrong = decided & ((p > 0.5) != (true_diff > 0))
+    right = decided & ~wrong
+    return DenoiseScore(
+        wrong=int(wrong.sum()),
+        caught=int((wrong & set_aside).sum()),
+        thrown=int((right & set_aside).sum()),
+    )

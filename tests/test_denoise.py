@@ -1,0 +1,121 @@
+"""Learning that survives a noisy person: RIME's label selection (gapref.learn.denoise) finds
+labels flipped at a known rate well above chance, its precision and recall are what a count
+says, and the store keeps every answer."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+)
+
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import toy  # noqa: E402
+from gapref.data.store import PreferenceStore  # noqa: E402
+from gapref.learn.denoise import (  # noqa: E402
+    RimeStats,
+    label_divergence,
+    rime_select,
+    score_selection,
+)
+from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.types import Label, LabeledPairs  # noqa: E402
+
+W = np.array([1.0, -2.0, 0.5], np.float32)
+CONFIG = RewardModelConfig(ensemble_size=3, hidden=(64, 64), lr=1e-3, batch_size=32)
+FLIP_RATE = 0.2
+
+
+def flipped_labels(
+    n: int, rng: np.random.Generator
+) -> tuple[LabeledPairs, np.ndarray, np.ndarray]:
+    """``n`` toy pairs answered by the oracle, then a ``FLIP_RATE`` share of the answers
+    flipped; the labels, which were flipped, and the true returns' differences."""
+    pairs = [(toy.toy_segment(rng, W), toy.toy_segment(rng, W)) for _ in range(n)]
+    clean = toy.labeled(pairs, rng, source="simulated_human")
+    flipped = rng.random(n) < FLIP_RATE
+    noisy = replace(clean, p=np.where(flipped, 1.0 - clean.p, clean.p).astype(np.float32))
+    diff = np.array([a.true_return - b.true_return for a, b in pairs])
+    return noisy, flipped, diff
+
+
+def test_precision_and_recall_are_what_a_count_says() -> None:
+    p = np.array([1, 1, 0, 0, 1, 0.5, 1, 0], np.float32)
+    diff = np.array([2.0, -1.0, -3.0, 1.0, 0.0, 1.0, -2.0, 1.0])  # index 4: a true tie
+    person = np.array([True] * 7 + [False])  # the last is the oracle's, not the person's
+    aside = np.array([False, True, True, False, True, True, False, True])
+    score = score_selection(p, diff, aside, person)
+    # The person's wrong labels: 1 (says first, the second is better), 3 and 6; the tie (4),
+    # the "equal" answer (5) and the oracle's label (7) are neither right nor wrong.
+    assert (score.wrong, score.caught, score.thrown) == (3, 1, 1)  # caught 1, threw away 1
+    assert score.precision == 0.5 and abs(score.recall - 1 / 3) < 1e-12
+
+
+def test_a_label_far_from_a_confident_ensemble_is_flipped_and_a_near_one_kept() -> None:
+    stats = RimeStats(kl_max=0.5, kl_var=0.05, count=100, fits=10)
+    p_hat = np.array([0.99, 0.99, 0.9999, 0.5, 0.6])
+    p = np.array([1.0, 0.0, 0.0, 0.5, 0.0], np.float32)
+    kl = label_divergence(p_hat, p)
+    selection = rime_select(p_hat, p, stats)
+    assert list(selection.flipped) == [2]  # KL 9.2 > -log(1e-3)
+    assert 0 in selection.trusted and 3 in selection.trusted  # agreed with; "equal"
+    assert list(selection.dropped) == [1]  # KL 4.6: past the threshold, not sure enough
+    assert kl[4] < selection.threshold and 4 in selection.trusted
+
+
+def test_rime_finds_the_flipped_labels_well_above_chance(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    data, flipped, diff = flipped_labels(400, rng)
+    model = RewardModel(3, 1, seed=1, config=replace(CONFIG, denoise="rime"))
+    first = model.fit(data, np.random.default_rng(0))
+    assert first.selection is None  # nothing to judge the labels with before the first fit
+    found = []
+    for _ in range(3):  # later rounds' fits, on the same labels
+        fit = model.fit(data, np.random.default_rng(0))
+        assert fit.selection is not None
+        found.append(fit.selection)
+    last = found[-1]
+    aside = np.zeros(len(data), bool)
+    aside[last.dropped] = aside[last.flipped] = True
+    score = score_selection(data.p, diff, aside, np.ones(len(data), bool))
+    # Chance would set aside flipped labels at the flip rate (0.2): it is far above that.
+    assert score.precision >= 0.6, score
+    assert score.recall >= 0.3, score
+    assert score.wrong == int((flipped & (diff != 0)).sum())
+    metrics = fit.metrics()
+    assert metrics["denoise/dropped"] == len(last.dropped)
+    assert metrics["denoise/flipped"] == len(last.flipped)
+    # The fit trained on the trusted and the flipped only.
+    assert fit.num_labels == len(last.trusted) + len(last.flipped) < len(data)
+
+    # Nothing is deleted: the store a loop reads its labels from holds every answer as given.
+    with PreferenceStore(tmp_path / "prefs.sqlite") as store:
+        segments = [toy.toy_segment(rng, W) for _ in range(4)]
+        ids = store.add_segments(segments)
+        queries = store.add_queries([(ids[0], ids[1]), (ids[2], ids[3])], round=0)
+        for query_id, p in zip(queries, (1.0, 0.0), strict=True):
+            store.answer(query_id, Label(p=p, source="simulated_human"))
+        stored = store.labeled_pairs()
+        model.fit(stored, np.random.default_rng(0))
+        assert list(store.labeled_pairs().p) == [1.0, 0.0]
+        expected = [
+            float(segments[0].true_return - segments[1].true_return),
+            float(segments[2].true_return - segments[3].true_return),
+        ]
+        assert np.allclose(store.true_return_differences(queries), expected, atol=1e-4)
+
+
+def test_the_selection_statistics_survive_a_checkpoint() -> None:
+    rng = np.random.default_rng(1)
+    data, _, _ = flipped_labels(120, rng)
+    model = RewardModel(3, 1, seed=1, config=replace(CONFIG, denoise="rime"))
+    model.fit(data, np.random.default_rng(0))
+    model.fit(data, np.random.default_rng(0))
+    again = RewardModel(3, 1, seed=5, config=replace(CONFIG, denoise="rime"))
+    again.load_state_dict(model.state_dict())
+    assert again.rime == model.rime and again.rime.fits == 1
