@@ -1,0 +1,94 @@
+"""Does a short run rank the methods as the full run does? From a finished grid's curves.
+
+For each env of a grid and each step in ``--at``: every method's return at that step (the mean
+of its evaluations in the window of 3 ending there, then the mean over seeds) beside its final
+return (the mean of its last 3 evaluations, then over seeds), and the Spearman rank correlation
+between the two orders of the methods. A method search may stop its runs at a step whose
+ranking correlates well with the final one; where it does not, it must run them to the end.
+
+    python benchmarks/short_run_ranking.py benchmarks/results/grid100k [--at 30000,50000] \\
+        [--name grid100k/short_run_ranking]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from _common import save  # type: ignore[import-not-found]
+
+from gapref.metrics import EVAL_MEAN
+from gapref.rundir import read_metrics
+
+WINDOW = 3
+
+
+def evals(cell: Path) -> list[tuple[int, float]]:
+    rows = read_metrics(cell / "metrics.jsonl")
+    return [(int(row["step"]), float(row[EVAL_MEAN])) for row in rows if EVAL_MEAN in row]
+
+
+def at_step(curve: list[tuple[int, float]], step: int) -> float:
+    """The mean of the last :data:`WINDOW` evaluations at or before ``step``."""
+    before = [value for s, value in curve if s <= step][-WINDOW:]
+    return float(np.mean(before)) if before else float("nan")
+
+
+def ranks(x: np.ndarray) -> np.ndarray:
+    order = np.argsort(x)
+    out = np.empty(len(x))
+    out[order] = np.arange(len(x))
+    return out
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("grid", type=Path)
+    parser.add_argument("--at", default="30000,50000")
+    parser.add_argument("--name", default=None)
+    args = parser.parse_args()
+    try:
+        steps = [int(s) for s in args.at.split(",")]
+    except ValueError:
+        parser.error(f"--at {args.at!r} is not accepted; give steps as integers, e.g. 30000,50000")
+    results: dict[str, object] = {"grid": str(args.grid), "at": steps}
+    for env_dir in sorted(p for p in args.grid.iterdir() if p.is_dir()):
+        methods = sorted(
+            p.name for p in env_dir.iterdir() if p.is_dir() and any(p.glob("s*/metrics.jsonl"))
+        )
+        curves = {
+            m: [
+                evals(c)
+                for c in sorted((env_dir / m).glob("s*"))
+                if (c / "metrics.jsonl").is_file()
+            ]
+            for m in methods
+        }
+        final = np.array(
+            [np.mean([np.mean([v for _, v in c[-WINDOW:]]) for c in curves[m]]) for m in methods]
+        )
+        row: dict[str, object] = {"methods": methods, "final": final.round(1).tolist()}
+        print(
+            f"{env_dir.name}: final "
+            + ", ".join(f"{m} {f:.0f}" for m, f in zip(methods, final, strict=True))
+        )
+        for step in steps:
+            short = np.array([np.mean([at_step(c, step) for c in curves[m]]) for m in methods])
+            rho = spearman(short, final)
+            row[str(step)] = {"returns": short.round(1).tolist(), "spearman": round(rho, 3)}
+            print(
+                f"  at {step}: Spearman {rho:.2f} with the final order; "
+                + ", ".join(f"{m} {s:.0f}" for m, s in zip(methods, short, strict=True))
+            )
+        results[env_dir.name] = row
+    name = args.name or f"{args.grid.name}/short_run_ranking"
+    print(f"written: {save(name, results)}")
+
+
+if __name__ == "__main__":
+    main()
