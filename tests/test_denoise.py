@@ -31,9 +31,7 @@ CONFIG = RewardModelConfig(ensemble_size=3, hidden=(64, 64), lr=1e-3, batch_size
 FLIP_RATE = 0.2
 
 
-def flipped_labels(
-    n: int, rng: np.random.Generator
-) -> tuple[LabeledPairs, np.ndarray, np.ndarray]:
+def flipped_labels(n: int, rng: np.random.Generator) -> tuple[LabeledPairs, np.ndarray, np.ndarray]:
     """``n`` toy pairs answered by the oracle, then a ``FLIP_RATE`` share of the answers
     flipped; the labels, which were flipped, and the true returns' differences."""
     pairs = [(toy.toy_segment(rng, W), toy.toy_segment(rng, W)) for _ in range(n)]

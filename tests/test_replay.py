@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gapref.data.replay import NoSegmentsError, ReplayBuffer
+from gapref.data.segments import sample_pairs
 from gapref.learn.buffers import replay_add, sample_batch
 
 
@@ -33,6 +34,29 @@ def test_segments_stay_inside_one_episode(rng: np.random.Generator) -> None:
         t = seg.obs[:, 1]
         assert np.array_equal(t, t[0] + np.arange(10))  # contiguous steps of one episode
         assert np.array_equal(seg.sim_state[:, 0], seg.obs[:, 0])
+
+
+def test_same_episode_pairs_are_two_consecutive_stretches_of_one_episode(
+    rng: np.random.Generator,
+) -> None:
+    """--same-episode-pairs: both segments of a query from one episode, back to back, in
+    either order; without it, pairs mostly span two episodes."""
+    buf = filled_buffer([30, 12, 40, 25], terminal=False)
+    first_earlier = 0
+    for a, b in sample_pairs(buf, 200, 6, rng, None, same_episode=True):
+        early, late = sorted((a, b), key=lambda s: float(s.obs[0, 0]))
+        steps = np.concatenate([early.obs[:, 1], late.obs[:, 1]])
+        assert np.array_equal(steps, steps[0] + np.arange(12))  # one episode, contiguous
+        assert late.start_step == early.start_step + 6 and a.env_index == b.env_index
+        first_earlier += a is early
+    assert 60 < first_earlier < 140  # the order is random
+    episode = np.cumsum([0, 30, 12, 40, 25])
+    spans = [
+        np.searchsorted(episode, a.obs[0, 0], "right")
+        != np.searchsorted(episode, b.obs[0, 0], "right")
+        for a, b in sample_pairs(buf, 200, 6, rng, None)
+    ]
+    assert np.mean(spans) > 0.5
 
 
 def test_segment_reaching_a_fall_is_padded_with_the_terminal_state(

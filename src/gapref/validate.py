@@ -238,6 +238,17 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"--segment-length {fb.segment_length} is longer than an episode of {cfg.env} can "
             f"be ({max_len} steps); use at most {max_len}."
         )
+    if (
+        fb.same_episode_pairs
+        and max_len is not None
+        and fb.segment_length is not None
+        and 2 * fb.segment_length > max_len
+    ):
+        raise ConfigError(
+            f"--segment-length {fb.segment_length} is too long for --same-episode-pairs: two "
+            f"segments must fit in one episode of {cfg.env} ({max_len} steps); use at most "
+            f"{max_len // 2}."
+        )
     out = run_dir(cfg)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a directory; choose another path.")

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from gapref.data.replay import ReplayBuffer
-from gapref.types import Pair
+from gapref.types import Pair, Segment
 
 PairScorer = Callable[[list[Pair]], np.ndarray]
 """Per-member probabilities ``[n_members, N]`` that the first segment of each pair is preferred."""
@@ -72,11 +72,40 @@ SELECTORS: dict[str, type[QuerySelector]] = {
 
 
 def sample_pairs(
-    buffer: ReplayBuffer, n: int, length: int, rng: np.random.Generator, window: int | None
+    buffer: ReplayBuffer,
+    n: int,
+    length: int,
+    rng: np.random.Generator,
+    window: int | None,
+    same_episode: bool = False,
 ) -> list[Pair]:
-    """``n`` random pairs of segments from the recent experience in ``buffer``."""
-    segments = buffer.sample_segments(2 * n, length, rng, window)
-    return list(zip(segments[:n], segments[n:], strict=True))
+    """``n`` random pairs of segments from the recent experience in ``buffer``; with
+    ``same_episode``, each pair two consecutive ``length``-step stretches of one episode, in
+    random order (a stretch that fell is padded as :meth:`ReplayBuffer.sample_segments` pads)."""
+    if not same_episode:
+        segments = buffer.sample_segments(2 * n, length, rng, window)
+        return list(zip(segments[:n], segments[n:], strict=True))
+    pairs = []
+    for whole in buffer.sample_segments(n, 2 * length, rng, window):
+        halves = [_stretch(whole, k * length, length, buffer.n_envs) for k in (0, 1)]
+        if rng.random() < 0.5:
+            halves.reverse()
+        pairs.append((halves[0], halves[1]))
+    return pairs
+
+
+def _stretch(segment: Segment, start: int, length: int, n_envs: int) -> Segment:
+    """Steps ``start`` to ``start + length`` of ``segment`` (a vector env of ``n_envs`` copies
+    numbers its steps over all copies)."""
+    cut = slice(start, start + length)
+    return Segment(
+        obs=np.ascontiguousarray(segment.obs[cut]),
+        act=np.ascontiguousarray(segment.act[cut]),
+        true_reward=segment.true_reward[cut],
+        sim_state=segment.sim_state[cut],
+        start_step=segment.start_step + start * n_envs,
+        env_index=segment.env_index,
+    )
 
 
 def select_queries(
@@ -88,8 +117,9 @@ def select_queries(
     window: int | None,
     scorer: PairScorer | None,
     candidates_per_query: int,
+    same_episode: bool = False,
 ) -> list[Pair]:
     """Draw candidates (``candidates_per_query`` x ``n`` for informed selectors) and pick ``n``."""
     n_candidates = n * candidates_per_query if selector.oversample and scorer else n
-    candidates = sample_pairs(buffer, n_candidates, length, rng, window)
+    candidates = sample_pairs(buffer, n_candidates, length, rng, window, same_episode)
     return [candidates[i] for i in selector.select(candidates, n, scorer, rng)]

@@ -42,6 +42,12 @@ class FeedbackConfig:
     from the env's dt (Hopper: 188 steps), long enough for a person to judge."""
     query_window: int = 50_000
     """Candidate segments come from the most recent this many env steps."""
+    same_episode_pairs: bool = False
+    """Both segments of a query come from one episode, one after the other (in random order),
+    instead of from any two. Where each episode has its own goal (Reacher's target), two
+    episodes' returns differ mostly by where the goal fell, which the policy cannot change;
+    two stretches of one episode differ by what the policy did. The default segment is then at
+    most half an episode."""
     human_budget: int = 0
     """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
     discriminator: Annotated[bool, tyro.conf.Suppress] = False
@@ -102,12 +108,16 @@ def feedback_every_of(config: FeedbackConfig, time_limit: int | None) -> int:
 def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None = None) -> int:
     """The segment length a run uses: ``segment_length``, else 50 steps, or ~1.5 s of
     simulated time (``dt`` seconds a step) for a person on the labeling page, and never more
-    than the env's ``time_limit`` (its episodes' most steps): a segment never spans two
-    episodes, so a longer one could only be cut from an episode that fell."""
+    than the env's ``time_limit`` (its episodes' most steps; half of it with
+    ``same_episode_pairs``): a segment never spans two episodes, so a longer one could only be
+    cut from an episode that fell."""
     if config.segment_length is not None:
         return config.segment_length
     if config.teacher == "web":
         length = max(1, round(WEB_SEGMENT_SECONDS / dt))
     else:
         length = SCRIPTED_SEGMENT_STEPS
-    return length if time_limit is None else min(length, time_limit)
+    if time_limit is None:
+        return length
+    most = time_limit // 2 if config.same_episode_pairs else time_limit
+    return max(1, min(length, most))

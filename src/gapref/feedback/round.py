@@ -154,6 +154,7 @@ class FeedbackLoop:
             self._window,
             scorer,
             self.config.candidates_per_query,
+            self.config.same_episode_pairs,
         )
 
     @property
@@ -163,7 +164,14 @@ class FeedbackLoop:
 
     def _recent_pairs(self, n: int) -> list[Pair]:
         """``n`` pairs drawn uniformly from the query window (none chosen by the selector)."""
-        return sample_pairs(self.buffer, n, self.segment_length, self.rng, self._window)
+        return sample_pairs(
+            self.buffer,
+            n,
+            self.segment_length,
+            self.rng,
+            self._window,
+            self.config.same_episode_pairs,
+        )
 
     def _within_budget(self, n: int) -> int:
         """``n`` queries, or the labels the run's budget has left if fewer."""
