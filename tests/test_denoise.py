@@ -81,9 +81,10 @@ def test_rime_finds_the_flipped_labels_well_above_chance(tmp_path: Path) -> None
     aside = np.zeros(len(data), bool)
     aside[last.dropped] = aside[last.flipped] = True
     score = score_selection(data.p, diff, aside, np.ones(len(data), bool))
-    # Chance would set aside flipped labels at the flip rate (0.2): it is far above that.
-    assert score.precision >= 0.6, score
-    assert score.recall >= 0.3, score
+    # Chance would set aside flipped labels at the flip rate (0.2): it is far above that, and
+    # at what the method promises (half of the wrong labels caught at 80% precision).
+    assert score.precision >= 0.8, score
+    assert score.recall >= 0.5, score
     assert score.wrong == int((flipped & (diff != 0)).sum())
     metrics = fit.metrics()
     assert metrics["denoise/dropped"] == len(last.dropped)
@@ -116,4 +117,4 @@ def test_the_selection_statistics_survive_a_checkpoint() -> None:
     model.fit(data, np.random.default_rng(0))
     again = RewardModel(3, 1, seed=5, config=replace(CONFIG, denoise="rime"))
     again.load_state_dict(model.state_dict())
-    assert again.rime == model.rime and again.rime.fits == 1
+    assert again.rime == model.rime and again.rime.fits == 2

@@ -12,9 +12,12 @@ The threshold is RIME's: ``-log(x) + alpha x + min(beta_t v, 3)``, where ``x`` a
 a running maximum and variance of the trusted labels' KL (exponential averages, RIME's
 ``RunningMeanStd`` in its ``fixed`` mode) and ``beta_t`` falls linearly from ``beta_start`` to
 ``beta_end`` over the first ``beta_fits`` fits, so that the model is trusted more as it learns.
-RIME updates these statistics every epoch; here they move once a fit (a fit is many epochs,
-early-stopped), so one fit's selection holds for all its epochs. "Equal" answers (p = 0.5)
-carry no order to flip and are always kept.
+RIME selects and updates these statistics every epoch; here one selection holds for a whole
+fit (many epochs, early-stopped), and after it the statistics move as far as that many of
+RIME's epoch updates would move them on the same divergences (an exponential average at rate
+``lr`` applied ``epochs`` times). The first fit trains on every label and sets the statistics
+from the divergences under the model it made. "Equal" answers (p = 0.5) carry no order to
+flip and are always kept.
 """
 
 from __future__ import annotations
@@ -61,12 +64,20 @@ class RimeStats:
 @dataclass(frozen=True)
 class Selection:
     """One fit's verdict on its labels, by index into the fit's data: ``trusted`` and
-    ``flipped`` are trained on (the flipped with 1 - p), ``dropped`` sit the fit out."""
+    ``flipped`` are trained on (the flipped with 1 - p), ``dropped`` sit the fit out;
+    ``divergence`` ``[N]`` is each label's KL under the ensemble that judged it."""
 
     trusted: np.ndarray
     flipped: np.ndarray
     dropped: np.ndarray
     threshold: float
+    divergence: np.ndarray
+
+    def trusted_divergences(self, p: np.ndarray) -> np.ndarray:
+        """The KL of the trusted labels that carry an order (what the statistics follow)."""
+        keep = np.zeros(len(p), bool)
+        keep[self.trusted] = True
+        return self.divergence[keep & (p != 0.5)]
 
 
 def label_divergence(p_hat: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -81,7 +92,8 @@ def rime_select(
     p_hat: np.ndarray, p: np.ndarray, stats: RimeStats, config: RimeConfig = RimeConfig()
 ) -> Selection:
     """RIME's selection of labels ``p`` ``[N]`` under the ensemble's mean prediction
-    ``p_hat`` ``[N]``; updates ``stats`` with the trusted labels' divergences."""
+    ``p_hat`` ``[N]``, by the statistics ``stats`` of the fits before (:func:`update`
+    moves them once the fit is done)."""
     kl = label_divergence(p_hat, p)
     decided = p != 0.5
     x = stats.kl_max
@@ -92,27 +104,32 @@ def rime_select(
     flip = decided & (kl > -math.log(config.flip_tau))
     trusted = ~decided | ((kl < threshold) & ~flip)
     dropped = ~trusted & ~flip
-    _update(stats, kl[trusted & decided], config.lr)
-    stats.fits += 1
     return Selection(
         trusted=np.flatnonzero(trusted),
         flipped=np.flatnonzero(flip),
         dropped=np.flatnonzero(dropped),
         threshold=threshold,
+        divergence=kl,
     )
 
 
-def _update(stats: RimeStats, kl: np.ndarray, lr: float) -> None:
-    """RIME's running moments in ``fixed`` mode: the mean and the max move by ``lr`` toward
-    the batch's, the variance pools the batch with what came before."""
+def update(
+    stats: RimeStats, kl: np.ndarray, epochs: int, config: RimeConfig = RimeConfig()
+) -> None:
+    """After a fit of ``epochs`` epochs that trusted labels of divergences ``kl``: RIME's
+    running moments (``fixed`` mode) as ``epochs`` of its updates would leave them, the mean
+    and the max ``epochs`` times an exponential step of rate ``lr`` toward the batch's, the
+    variance pooled once with what came before."""
+    stats.fits += 1
     if len(kl) == 0:
         return
+    rate = 1.0 - (1.0 - config.lr) ** max(epochs, 1)
     batch_mean, batch_var, n = float(kl.mean()), float(kl.var()), len(kl)
     delta = batch_mean - stats.kl_mean
     total = stats.count + n
     pooled = stats.kl_var * stats.count + batch_var * n + delta**2 * stats.count * n / total
-    stats.kl_mean += delta * lr
-    stats.kl_max += (float(kl.max()) - stats.kl_max) * lr
+    stats.kl_mean += delta * rate
+    stats.kl_max += (float(kl.max()) - stats.kl_max) * rate
     stats.kl_var = pooled / total
     stats.count = total
 

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from gapref.learn.denoise import RimeStats, Selection, rime_select
+from gapref.learn.denoise import RimeStats, Selection, label_divergence, rime_select, update
 from gapref.learn.fit import (
     PairData,
     Params,
@@ -233,6 +233,12 @@ class RewardModel:
         ``[C, A]``: one jitted call, ``chunk`` rows at a time inside."""
         return relabel_fn(*self.reward_params(), obs, act, chunk=chunk)
 
+    def _label_probabilities(self, data: LabeledPairs) -> np.ndarray:
+        """The ensemble-mean P̂(first ≻ second) ``[N]`` of labeled pairs."""
+        r1 = self.segment_returns(data.obs1, data.act1)
+        r2 = self.segment_returns(data.obs2, data.act2)
+        return np.asarray(sigmoid(r1 - r2).mean(0))
+
     def pair_probabilities(self, pairs: list[tuple[Segment, Segment]]) -> np.ndarray:
         """Per-member P̂(first ≻ second) ``[n, N]`` for segment pairs (eq. 4)."""
         r1 = self.segment_returns(_stack(pairs, 0, "obs"), _stack(pairs, 0, "act"))
@@ -265,13 +271,9 @@ class RewardModel:
         cfg = self.config
         if len(data) == 0:
             raise ValueError("the reward model needs at least one labeled pair to fit")
-        selection = None
+        selection, given = None, data
         if cfg.denoise == "rime" and self.fitted:
-            p_hat = sigmoid(
-                self.segment_returns(data.obs1, data.act1)
-                - self.segment_returns(data.obs2, data.act2)
-            ).mean(0)
-            selection = rime_select(p_hat, np.asarray(data.p), self.rime)
+            selection = rime_select(self._label_probabilities(data), np.asarray(data.p), self.rime)
             data, weights = _selected(data, weights, selection)
         n = len(data)
         val_fraction = cfg.val_fraction if val_fraction is None else val_fraction
@@ -303,6 +305,14 @@ class RewardModel:
             members=self.ensemble_size,
         )
         self.params, self.opt_state = outcome.params, outcome.opt_state
+        if cfg.denoise == "rime":
+            p_given = np.asarray(given.p)
+            if selection is not None:
+                trusted = selection.trusted_divergences(p_given)
+            else:  # the first fit trusted every label: judge them by the model it made
+                kl = label_divergence(self._label_probabilities(given), p_given)
+                trusted = kl[p_given != 0.5]
+            update(self.rime, trusted, outcome.epochs)
         # Held-out and training numbers from one pass over every (real) pair.
         r1 = self.segment_returns(data.obs1, data.act1)
         r2 = self.segment_returns(data.obs2, data.act2)
