@@ -173,6 +173,22 @@ def test_report_on_a_run_with_almost_nothing(tmp_path: Path) -> None:
     assert not (run_dir / "reward_accuracy.png").exists()
 
 
+def test_the_report_says_how_the_label_selection_did_on_the_persons_labels(
+    tmp_path: Path,
+) -> None:
+    rows = make_rows(with_eval=True)
+    rows.insert(-1, {"step": 15000, "time": 150.0, "denoise/person_wrong": 7.0,
+                     "denoise/caught": 5.0, "denoise/right_thrown": 1.0,
+                     "denoise/precision": 5 / 6, "denoise/recall": 5 / 7})  # fmt: skip
+    text = write_report(write_run(tmp_path / "run", rows)).read_text()
+    assert (
+        "| Person's labels against the true return | 7 wrong; the last fit set aside 5 of them "
+        "and 1 right ones (precision 0.83, recall 0.71) (step 15,000) |"
+    ) in text
+    plain = write_report(write_run(tmp_path / "plain", make_rows(with_eval=True))).read_text()
+    assert "against the true return |" not in plain
+
+
 def test_a_resumed_runs_wall_time_sums_its_processes(tmp_path: Path) -> None:
     """Each process's clock starts at 0; the report adds them rather than showing the last."""
     rows = [row for row in make_rows() if "done" not in row]  # times 0-180 s, one process

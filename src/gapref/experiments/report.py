@@ -28,6 +28,11 @@ from gapref.experiments.plots import (
     series,
 )
 from gapref.metrics import (
+    DENOISE_CAUGHT,
+    DENOISE_PERSON_WRONG,
+    DENOISE_PRECISION,
+    DENOISE_RECALL,
+    DENOISE_THROWN,
     EVAL_MEAN,
     EVAL_STD,
     FEEDBACK_ROUND,
@@ -151,6 +156,10 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
             )
         )
 
+    denoised = _last_with(rows, (DENOISE_PERSON_WRONG,))
+    if denoised is not None:
+        summary.append(("Person's labels against the true return", _denoise_text(denoised)))
+
     seconds, processes = run_seconds(rows)
     if processes:
         wall = format_duration(seconds)
@@ -160,6 +169,17 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
             wall += " (last logged row)"
         summary.append(("Wall time", wall))
     return summary
+
+
+def _denoise_text(row: Mapping[str, Any]) -> str:
+    """The last fit's label selection against the true return, in words."""
+    wrong, caught = int(row[DENOISE_PERSON_WRONG]), int(row.get(DENOISE_CAUGHT, 0))
+    thrown = int(row.get(DENOISE_THROWN, 0))
+    text = f"{wrong} wrong; the last fit set aside {caught} of them and {thrown} right ones"
+    shares = [row.get(DENOISE_PRECISION), row.get(DENOISE_RECALL)]
+    if all(isinstance(x, float) and math.isfinite(x) for x in shares):
+        text += f" (precision {shares[0]:.2f}, recall {shares[1]:.2f})"
+    return text + f" (step {int(row['step']):,})"
 
 
 def has_gan_data(rows: Iterable[Mapping[str, Any]]) -> bool:
