@@ -47,7 +47,8 @@ class FeedbackConfig:
     instead of from any two. Where each episode has its own goal (Reacher's target), two
     episodes' returns differ mostly by where the goal fell, which the policy cannot change;
     two stretches of one episode differ by what the policy did. The default segment is then at
-    most half an episode."""
+    most half an episode. On Reacher-v5 it taught a better r̂ offline but not a better policy
+    in 20k steps (docs/experiments/reward-inputs.md); off by default."""
     human_budget: int = 0
     """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
     discriminator: Annotated[bool, tyro.conf.Suppress] = False
