@@ -12,8 +12,9 @@ r̂'s change when that feature is shuffled across the steps of those episodes, o
         [--name reward_probe_Reacher-v5]
 
 On Reacher-v5 (features 0-3 the arm's cos/sin, 4-5 the target, 6-7 the joint velocities,
-8-9 the fingertip-target vector; 10-11 the action) this showed clean labels teaching an r̂
-that reads the joint velocities most and prefers doing nothing (docs/experiments/reward-inputs.md).
+8-9 the fingertip-target vector; 10-11 the action) this showed r̂s taught by clean labels that
+lean on the target's position and, in 3 of 6 runs, prefer doing nothing
+(docs/experiments/reward-inputs.md).
 """
 
 from __future__ import annotations
