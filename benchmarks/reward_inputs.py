@@ -61,16 +61,7 @@ def pairs_of(segments: list[Segment]) -> list[tuple[Segment, Segment]]:
 
 
 def labeled(pairs: list[tuple[Segment, Segment]], rng: np.random.Generator) -> LabeledPairs:
-    labels = OracleTeacher().label(pairs, rng)
-    return LabeledPairs(
-        obs1=np.stack([a.obs for a, _ in pairs]),
-        act1=np.stack([a.act for a, _ in pairs]),
-        obs2=np.stack([b.obs for _, b in pairs]),
-        act2=np.stack([b.act for _, b in pairs]),
-        p=np.array([label.p for label in labels], np.float32),
-        sources=np.array(["oracle"] * len(pairs)),
-        query_ids=np.arange(len(pairs)),
-    )
+    return LabeledPairs.from_labels(pairs, OracleTeacher().label(pairs, rng))
 
 
 def measure(env_id: str, seed: int, n_labels: int, segment: int) -> dict[str, object]:

@@ -25,16 +25,7 @@ def labeled(
     pairs: list[tuple[Segment, Segment]], rng: np.random.Generator, source: str = "oracle"
 ) -> LabeledPairs:
     """The pairs answered by a deterministic oracle, as training data."""
-    labels = OracleTeacher().label(pairs, rng)
-    return LabeledPairs(
-        obs1=np.stack([a.obs for a, _ in pairs]),
-        act1=np.stack([a.act for a, _ in pairs]),
-        obs2=np.stack([b.obs for _, b in pairs]),
-        act2=np.stack([b.act for _, b in pairs]),
-        p=np.array([lab.p for lab in labels], np.float32),
-        sources=np.array([source] * len(pairs)),
-        query_ids=np.arange(len(pairs)),
-    )
+    return LabeledPairs.from_labels(pairs, OracleTeacher(source=source).label(pairs, rng))
 
 
 def toy_reacher_buffer(rng: np.random.Generator, episodes: int, h: int = 20) -> ReplayBuffer:

@@ -109,6 +109,22 @@ class LabeledPairs:
         return cls(none, none, none.copy(), none.copy(), np.zeros(0, np.float32),
                    np.array([], dtype=str), np.zeros(0, np.int64))  # fmt: skip
 
+    @classmethod
+    def from_labels(
+        cls, pairs: Sequence[tuple[Segment, Segment]], labels: Sequence[Label]
+    ) -> LabeledPairs:
+        """Training data from ``pairs`` and their ``labels`` (decided ones: p not None),
+        numbered 0, 1, ... as query ids; for experiments outside a run's store."""
+        return cls(
+            obs1=np.stack([a.obs for a, _ in pairs]),
+            act1=np.stack([a.act for a, _ in pairs]),
+            obs2=np.stack([b.obs for _, b in pairs]),
+            act2=np.stack([b.act for _, b in pairs]),
+            p=np.array([label.p for label in labels], np.float32),
+            sources=np.array([label.source for label in labels]),
+            query_ids=np.arange(len(pairs)),
+        )
+
     def newest(self, n: int) -> LabeledPairs:
         """The last ``n`` pairs (the store orders them by when they were answered)."""
         return LabeledPairs(
