@@ -7,6 +7,7 @@ import math
 
 import gymnasium as gym
 
+from gapref.checks import AT_LEAST_ZERO, POSITIVE, check_ranges
 from gapref.config import (
     TEACHER_NAMES,
     ConfigError,
@@ -42,6 +43,21 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
     return spec
 
 
+TRAIN_RANGES = {
+    "steps": POSITIVE,
+    "num_envs": POSITIVE,
+    "eval_every": POSITIVE,
+    "eval_episodes": POSITIVE,
+    "log_every": POSITIVE,
+    "buffer_size": POSITIVE,
+    "threads": POSITIVE,
+    "checkpoint_every": POSITIVE,
+    "seed": AT_LEAST_ZERO,
+    "learning_starts": AT_LEAST_ZERO,
+}
+"""What the run's own numbers accept (its components' are beside their fields)."""
+
+
 def _check_names(cfg: TrainConfig) -> None:
     """The named choices: method, teacher, learner objective, discriminator label, selector,
     audits."""
@@ -66,123 +82,13 @@ def _check_names(cfg: TrainConfig) -> None:
 
 
 def _check_numbers(cfg: TrainConfig) -> None:
-    """Every number against its range: one sentence naming the first out of range."""
-    fb, router, reward, disc, sac = cfg.feedback, cfg.router, cfg.reward, cfg.discriminator, cfg.sac
-    within = {  # flag: (value, low, high, low included, high included)
-        "--trust-accuracy": (router.trust_accuracy, 0.0, 1.0, True, True),
-        "--audit-reserve": (router.audit_reserve, 0.0, 1.0, True, True),
-        "--person-mistake-rate": (router.person_mistake_rate, 0.0, 0.5, True, False),
-        "--gan-confidence": (router.confidence, 0.5, 1.0, True, True),
-        "--flag-threshold": (fb.flag_threshold, 0.5, 1.0, True, True),
-        "--gamma": (sac.gamma, 0.0, 1.0, False, True),
-        "--tau": (sac.tau, 0.0, 1.0, False, True),
-        "--adam-b1": (sac.adam_b1, 0.0, 1.0, True, False),
-        "--temporal-crop": (reward.crop_min, 0.0, 1.0, False, True),
-        "--reward-val-fraction": (reward.val_fraction, 0.0, 1.0, True, False),
-        "--discriminator-dropout": (disc.dropout, 0.0, 1.0, True, False),
-        "--teacher-eps-mistake": (cfg.knobs.eps_mistake, 0.0, 1.0, True, True),
-        "--teacher-eps-skip": (cfg.knobs.eps_skip, 0.0, 1.0, True, True),
-        "--teacher-eps-equal": (cfg.knobs.eps_equal, 0.0, 1.0, True, True),
-        "--teacher-gamma": (cfg.knobs.gamma, 0.0, 1.0, False, True),
-        "--pseudo-label-threshold": (reward.pseudo_threshold, 0.5, 1.0, True, True),
-        "--reward-label-noise": (reward.label_noise, 0.0, 1.0, True, False),
-    }
-    for flag, (value, low, high, low_in, high_in) in within.items():
-        if value is None:
-            continue
-        above = value >= low if low_in else value > low
-        below = value <= high if high_in else value < high
-        if not (above and below):
-            lo, hi = "[" if low_in else "(", "]" if high_in else ")"
-            hint = " (at 0.5 a person's answers say nothing)" if "mistake" in flag else ""
-            raise ConfigError(
-                f"{flag} {value} is not accepted; it must lie in {lo}{low:g}, {high:g}{hi}{hint}."
-            )
-    positive_numbers = {
-        "--drift-threshold": router.drift_threshold,
-        "--lr": sac.lr,
-        "--critic-lr": sac.critic_lr,
-        "--reward-lr": reward.lr,
-        "--discriminator-lr": disc.lr,
-        "--init-alpha": sac.init_alpha,
-        "--teacher-beta": cfg.knobs.beta,
-    }
-    for flag, rate in positive_numbers.items():
-        if rate is None:
-            continue
-        finite = math.isfinite(rate) or flag == "--teacher-beta"  # beta inf: deterministic
-        if not (rate > 0 and finite):
-            raise ConfigError(f"{flag} {rate} is not accepted; it must be a positive number.")
-    at_least_zero = {
-        "--gan-loss-weight": fb.gan_loss_weight,
-        "--flagged-weight": fb.flagged_weight,
-        "--preference-weight": sac.preference_weight,
-        "--pseudo-label-weight": reward.pseudo_weight,
-        "--discriminator-weight-decay": disc.weight_decay,
-        "--seconds-per-label": cfg.knobs.seconds_per_label,
-    }
-    for flag, weight in at_least_zero.items():
-        if weight is not None and not (math.isfinite(weight) and weight >= 0):
-            raise ConfigError(f"{flag} {weight} is not accepted; it must be 0 or more.")
-    if not math.isfinite(sac.log_prob_floor_per_dim):
-        raise ConfigError(
-            f"--log-prob-floor-per-dim {sac.log_prob_floor_per_dim} is not accepted; give a "
-            f"finite number."
-        )
-    counts = {
-        "--unsure-to-human": router.unsure_to_human,
-        "--audits-per-round": router.audits_per_round,
-        "--retry-size": router.retry_size,
-        "--seed": cfg.seed,
-        "--learning-starts": cfg.learning_starts,
-        "--pretrain-steps": fb.pretrain_steps,
-    }
-    for flag, count in counts.items():
-        if count < 0:
-            raise ConfigError(f"{flag} {count} is not accepted; it must be 0 or more.")
-    positive = {
-        "--steps": cfg.steps,
-        "--num-envs": cfg.num_envs,
-        "--batch-size": sac.batch_size,
-        "--policy-delay": sac.policy_delay,
-        "--renorm-warmup": sac.renorm_warmup,
-        "--eval-every": cfg.eval_every,
-        "--eval-episodes": cfg.eval_episodes,
-        "--log-every": cfg.log_every,
-        "--reward-epochs": reward.max_epochs,
-        "--reward-batch": reward.batch_size,
-        "--reward-patience": reward.patience,
-        "--reward-ensemble": reward.ensemble_size,
-        "--unlabeled-ratio": reward.unlabeled_ratio,
-        "--discriminator-epochs": disc.max_epochs,
-        "--discriminator-batch": disc.batch_size,
-        "--discriminator-patience": disc.patience,
-        "--buffer-size": cfg.buffer_size,
-        "--candidates-per-query": fb.candidates_per_query,
-        "--query-window": fb.query_window,
-        "--threads": cfg.threads,
-        "--feedback-every": fb.feedback_every,
-        "--feedback-episodes": 1 if fb.feedback_episodes is None else fb.feedback_episodes,
-        "--finetune-size": router.finetune_size,
-        "--audit-window": router.audit_window,
-        "--checkpoint-every": cfg.checkpoint_every,
-    }
-    if fb.uses_preferences:
-        positive |= {
-            "--labels-initial": fb.labels_initial,
-            "--labels-per-round": fb.labels_per_round,
-            "--label-budget": fb.label_budget,
-        }
-    if fb.discriminator:
-        positive["--human-budget"] = fb.human_budget
-    for flag, value in positive.items():
-        if value <= 0:
-            raise ConfigError(f"{flag} {value} is not accepted; it must be a positive integer.")
-    if disc.folds < 2:
-        raise ConfigError(
-            f"--discriminator-folds {disc.folds} is not accepted; it must be an integer of 2 or "
-            f"more."
-        )
+    """Every number against its range, each component's beside its fields (their ``RANGES``,
+    :mod:`gapref.checks`); one sentence naming the first out of range."""
+    sac, reward, disc = cfg.sac, cfg.reward, cfg.discriminator
+    cfg.feedback.check()  # its label counts only where labels are asked
+    for component in (cfg.router, sac, reward, disc, cfg.knobs):
+        check_ranges(component)
+    check_ranges(cfg, TRAIN_RANGES)
     for flag, sizes in {
         "--actor-hidden": sac.actor_hidden,
         "--critic-hidden": sac.critic_hidden,

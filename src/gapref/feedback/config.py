@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, ClassVar
 
 import tyro
+
+from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range, check_ranges
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,28 @@ class FeedbackConfig:
         return max(
             0, math.ceil((steps - self.first_round_step(learning_starts)) / self.feedback_every)
         )
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "flag_threshold": Range(0.5, 1.0),
+        "gan_loss_weight": AT_LEAST_ZERO,
+        "flagged_weight": AT_LEAST_ZERO,
+        "pretrain_steps": AT_LEAST_ZERO,
+        "candidates_per_query": POSITIVE,
+        "query_window": POSITIVE,
+        "feedback_every": POSITIVE,
+        "feedback_episodes": POSITIVE,
+    }
+    """What each number accepts (gapref.checks); the label counts, only where labels are asked
+    (:meth:`check`)."""
+
+    def check(self) -> None:
+        """ConfigError (one sentence) for the first setting out of its range."""
+        check_ranges(self)
+        counts = ("labels_initial", "labels_per_round", "label_budget")
+        needed = (counts if self.uses_preferences else ()) + (
+            ("human_budget",) if self.discriminator else ()
+        )
+        check_ranges(self, dict.fromkeys(needed, POSITIVE))
 
 
 #: Simulated seconds a clip shows a person by default (--teacher web).

@@ -29,10 +29,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, ClassVar
 
 import numpy as np
 import tyro
+
+from gapref.checks import AT_LEAST_ZERO, FRACTION, POSITIVE, Range
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,22 @@ class RouterConfig:
     """Human labels asked for a fine-tune after a drift alarm."""
     retry_size: int = 5
     """Human labels a round before trust, after the first batch (human-100's pace); 0: none."""
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "trust_accuracy": FRACTION,
+        "audit_reserve": FRACTION,
+        "person_mistake_rate": Range(
+            0.0, 0.5, high_in=False, hint="at 0.5 a person's answers say nothing"
+        ),
+        "confidence": Range(0.5, 1.0),
+        "drift_threshold": POSITIVE,
+        "unsure_to_human": AT_LEAST_ZERO,
+        "audits_per_round": AT_LEAST_ZERO,
+        "retry_size": AT_LEAST_ZERO,
+        "finetune_size": POSITIVE,
+        "audit_window": POSITIVE,
+    }
+    """What each number accepts (gapref.checks)."""
 
 
 #: The accepted --audit-pairs.

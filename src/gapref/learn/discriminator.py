@@ -27,13 +27,14 @@ The port of gapref 0.1's torch discriminator: same maths, same fit (the shared
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Annotated, Any
+from typing import Annotated, Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
 from gapref.learn.discriminator_fns import (
     DiscriminatorSpec,
     eval_logits,
@@ -93,6 +94,17 @@ class DiscriminatorConfig:
             raise ValueError(f"dropout {self.dropout!r} is not a rate; accepted: 0 <= dropout < 1")
         if self.folds < 2:
             raise ValueError(f"folds {self.folds!r} is too few; accepted: an integer >= 2")
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "dropout": Range(0.0, 1.0, high_in=False),
+        "lr": POSITIVE,
+        "weight_decay": AT_LEAST_ZERO,
+        "max_epochs": POSITIVE,
+        "batch_size": POSITIVE,
+        "patience": POSITIVE,
+        "folds": Range(low=2),
+    }
+    """What each number accepts (gapref.checks)."""
 
 
 @dataclass(frozen=True)

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from typing import Annotated, Any
+from typing import Annotated, Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
 from gapref.learn.denoise import RimeStats, Selection, label_divergence, rime_select, update
 from gapref.learn.fit import (
     PairData,
@@ -103,6 +104,21 @@ class RewardModelConfig:
     features drown the rest: Reacher's joint velocities (std ~8) next to the fingertip-target
     vector its reward reads (std ~0.15) left 175 clean labels ordering 0.76 of fresh pairs
     (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as before."""
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "crop_min": Range(0.0, 1.0, low_in=False),
+        "val_fraction": Range(0.0, 1.0, high_in=False),
+        "pseudo_threshold": Range(0.5, 1.0),
+        "label_noise": Range(0.0, 1.0, high_in=False),
+        "lr": POSITIVE,
+        "pseudo_weight": AT_LEAST_ZERO,
+        "max_epochs": POSITIVE,
+        "batch_size": POSITIVE,
+        "patience": POSITIVE,
+        "ensemble_size": POSITIVE,
+        "unlabeled_ratio": POSITIVE,
+    }
+    """What each number accepts (gapref.checks)."""
 
 
 @dataclass(frozen=True)

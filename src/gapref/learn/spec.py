@@ -6,13 +6,14 @@ read it."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
 from gapref.learn.nets import Actor, EnsembleMLP, EnsembleRenormMLP
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (64, 64)
@@ -73,6 +74,21 @@ class SACConfig:
     log_prob_floor_per_dim: float = -3.0
     """Eq. 8's push away from non-preferred actions stops below this log-density per action
     dimension."""
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "gamma": Range(0.0, 1.0, low_in=False),
+        "tau": Range(0.0, 1.0, low_in=False),
+        "adam_b1": Range(0.0, 1.0, high_in=False),
+        "lr": POSITIVE,
+        "critic_lr": POSITIVE,
+        "init_alpha": POSITIVE,
+        "preference_weight": AT_LEAST_ZERO,
+        "batch_size": POSITIVE,
+        "policy_delay": POSITIVE,
+        "renorm_warmup": POSITIVE,
+        "log_prob_floor_per_dim": Range(),
+    }
+    """What each number accepts (gapref.checks)."""
 
 
 def paper_config(**overrides: Any) -> SACConfig:

@@ -12,12 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Protocol, runtime_checkable
+from typing import Annotated, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import tyro
 from rich.console import Console
 
+from gapref.checks import AT_LEAST_ZERO, FRACTION, Range
 from gapref.data.store import PreferenceStore
 from gapref.types import Label, Pair
 
@@ -84,6 +85,16 @@ class TeacherKnobs:
     """Answer 'equal' when the returns differ by less than eps_equal x the mean segment return."""
     seconds_per_label: float | None = None
     """Human time billed for each simulated-human label (paper: 5 s)."""
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "beta": Range(low=0.0, low_in=False, finite=False),  # inf: deterministic
+        "gamma": Range(0.0, 1.0, low_in=False),
+        "eps_mistake": FRACTION,
+        "eps_skip": FRACTION,
+        "eps_equal": FRACTION,
+        "seconds_per_label": AT_LEAST_ZERO,
+    }
+    """What each number accepts (gapref.checks)."""
 
 
 @dataclass(frozen=True)
