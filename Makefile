@@ -50,7 +50,7 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) sac_throughput.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks examples
 	$(VENV)/bin/mypy src
 
 clean-venv:
