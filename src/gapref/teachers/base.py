@@ -89,7 +89,7 @@ class TeacherKnobs:
     RANGES: ClassVar[dict[str, Range]] = {
         "beta": Range(low=0.0, low_in=False, finite=False),  # inf: deterministic
         "gamma": Range(0.0, 1.0, low_in=False),
-        "eps_mistake": FRACTION,
+        "eps_mistake": Range(0.0, 1.0, hint="at 0.5 a person's answers say nothing"),
         "eps_skip": FRACTION,
         "eps_equal": FRACTION,
         "seconds_per_label": AT_LEAST_ZERO,
