@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from gapref.types import LabeledPairs
+
 DENOISERS = ("none", "rime")
 """What ``--reward-denoise`` accepts."""
 
@@ -72,6 +74,25 @@ class Selection:
     dropped: np.ndarray
     threshold: float
     divergence: np.ndarray
+
+    def apply(
+        self, data: LabeledPairs, weights: np.ndarray | None
+    ) -> tuple[LabeledPairs, np.ndarray | None]:
+        """The labels (and their ``weights``) a fit trains on: the trusted as given, the
+        flipped with 1 - p."""
+        keep = np.concatenate([self.trusted, self.flipped])
+        p = np.asarray(data.p, np.float32).copy()
+        p[self.flipped] = 1.0 - p[self.flipped]
+        kept = LabeledPairs(
+            data.obs1[keep],
+            data.act1[keep],
+            data.obs2[keep],
+            data.act2[keep],
+            p[keep],
+            data.sources[keep],
+            data.query_ids[keep],
+        )
+        return kept, None if weights is None else np.asarray(weights)[keep]
 
     def trusted_divergences(self, p: np.ndarray) -> np.ndarray:
         """The KL of the trusted labels that carry an order (what the statistics follow)."""

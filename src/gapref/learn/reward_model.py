@@ -290,7 +290,7 @@ class RewardModel:
         selection, given = None, data
         if cfg.denoise == "rime" and self.fitted:
             selection = rime_select(self._label_probabilities(data), np.asarray(data.p), self.rime)
-            data, weights = _selected(data, weights, selection)
+            data, weights = selection.apply(data, weights)
         n = len(data)
         val_fraction = cfg.val_fraction if val_fraction is None else val_fraction
         order = rng.permutation(n)
@@ -321,18 +321,17 @@ class RewardModel:
             members=self.ensemble_size,
         )
         self.params, self.opt_state = outcome.params, outcome.opt_state
-        if cfg.denoise == "rime":
-            p_given = np.asarray(given.p)
-            if selection is not None:
-                trusted = selection.trusted_divergences(p_given)
-            else:  # the first fit trusted every label: judge them by the model it made
-                kl = label_divergence(self._label_probabilities(given), p_given)
-                trusted = kl[p_given != 0.5]
-            update(self.rime, trusted, outcome.epochs)
         # Held-out and training numbers from one pass over every (real) pair.
         r1 = self.segment_returns(data.obs1, data.act1)
         r2 = self.segment_returns(data.obs2, data.act2)
         p = np.asarray(data.p, np.float32)
+        if cfg.denoise == "rime":
+            if selection is not None:
+                trusted = selection.trusted_divergences(np.asarray(given.p))
+            else:  # the first fit trained on every label: judge them by the model it made
+                kl = label_divergence(sigmoid(r1 - r2).mean(0), p)
+                trusted = kl[p != 0.5]
+            update(self.rime, trusted, outcome.epochs)
         w = np.ones(n, np.float32) if weights is None else np.asarray(weights, np.float32)
         train_loss, train_acc = _evaluate(r1, r2, p, w, train_idx)
         _, val_acc = _evaluate(r1, r2, p, w, val_idx) if n_val else (train_loss, train_acc)
@@ -393,25 +392,6 @@ class RewardModel:
 
 
 # --- Helpers ------------------------------------------------------------------------------
-
-
-def _selected(
-    data: LabeledPairs, weights: np.ndarray | None, selection: Selection
-) -> tuple[LabeledPairs, np.ndarray | None]:
-    """The labels a fit trains on: the trusted as given, the flipped with 1 - p."""
-    keep = np.concatenate([selection.trusted, selection.flipped])
-    p = np.asarray(data.p, np.float32).copy()
-    p[selection.flipped] = 1.0 - p[selection.flipped]
-    kept = LabeledPairs(
-        data.obs1[keep],
-        data.act1[keep],
-        data.obs2[keep],
-        data.act2[keep],
-        p[keep],
-        data.sources[keep],
-        data.query_ids[keep],
-    )
-    return kept, None if weights is None else np.asarray(weights)[keep]
 
 
 def input_scale(data: LabeledPairs) -> dict[str, jax.Array]:
