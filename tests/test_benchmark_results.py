@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 from types import ModuleType
 
 import pytest
 
+from scripts import load_script
+
 _COMMON = Path(__file__).resolve().parent.parent / "benchmarks" / "_common.py"
 
 
 def _load_common() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("benchmarks_common", _COMMON)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(_COMMON, "benchmarks_common")
 
 
 def test_save_makes_the_folders_a_result_name_asks_for(

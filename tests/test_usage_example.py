@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 from types import ModuleType
 
@@ -12,17 +11,14 @@ import pytest
 from gapref.data.store import PreferenceStore
 from gapref.metrics import EVAL_MEAN, FEEDBACK_ROUND
 from gapref.rundir import read_metrics
+from scripts import load_script
 
 ROOT = Path(__file__).parent.parent
 EXAMPLE = ROOT / "examples" / "train_from_python.py"
 
 
 def load_example() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("train_from_python", EXAMPLE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(EXAMPLE, "train_from_python")
 
 
 def test_docs_usage_shows_the_example_as_it_is() -> None:
