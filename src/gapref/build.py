@@ -16,7 +16,7 @@ import numpy as np
 from rich.console import Console
 
 from gapref import checkpoint
-from gapref.config import TrainConfig, override, run_dir, task_of, to_json
+from gapref.config import TrainConfig, behaviour_of, override, run_dir, task_of, to_json
 from gapref.data.replay import ReplayBuffer
 from gapref.data.segments import SELECTORS
 from gapref.data.store import PreferenceStore
@@ -70,8 +70,9 @@ def build(
     out = run_dir(cfg)
     rundir = RunDir(out)
     rundir.checkpoints.mkdir(parents=True, exist_ok=True)
-    envs = make_vec_env(cfg.env, cfg.num_envs)
-    eval_env = make_env(cfg.env)
+    behaviour = behaviour_of(cfg)
+    envs = make_vec_env(cfg.env, cfg.num_envs, behaviour)
+    eval_env = make_env(cfg.env, behaviour=behaviour)
     dt = float(eval_env.unwrapped.dt)  # type: ignore[attr-defined]
     time_limit = eval_env.spec.max_episode_steps if eval_env.spec else None
     cfg = override(

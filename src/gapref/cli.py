@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Union
 
 import numpy as np
@@ -65,10 +66,26 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
         f"human time billed {summary.human_seconds / 60:.1f} min; "
         f"wall time {summary.wall_seconds / 60:.1f} min"
     )
+    _policy_pictures(summary.run_dir, cfg.env)
     from gapref.experiments.report import write_report
 
     print(f"report: {write_report(summary.run_dir)}")
     return 0
+
+
+def _policy_pictures(run: Path, env_id: str) -> None:
+    """The final policy's saved episode as the report's clip and strip of frames; a run
+    whose clip cannot be drawn (no OpenGL) keeps its report without one."""
+    from gapref.render import write_policy_pictures
+
+    rundir = RunDir(run)
+    states = rundir.read_policy_states()
+    if states is None:
+        return
+    try:
+        write_policy_pictures(env_id, states, rundir.policy_clip, rundir.policy_strip)
+    except (RuntimeError, OSError) as err:
+        print(f"gapref: note: no clip of the learned policy in the report ({err})", file=sys.stderr)
 
 
 def evaluate(cfg: EvalConfig) -> int:
@@ -87,11 +104,17 @@ def evaluate(cfg: EvalConfig) -> int:
     if cfg.episodes <= 0:
         return _fail(f"--episodes {cfg.episodes} is not accepted; it must be a positive integer.")
     configure_jax(1)  # before JAX is imported
+    from gapref.behaviours import resolve
     from gapref.build import load_policy
     from gapref.envs import make_env
     from gapref.evaluation import evaluate as run_episodes
+    from gapref.metrics import EVAL_ENV_MEAN, EVAL_LENGTH, EVAL_MEAN, EVAL_MEASURE, EVAL_STD
 
-    env_id = RunDir(cfg.run).read_config()["env"]
+    saved = RunDir(cfg.run).read_config()
+    env_id = saved["env"]
+    behaviour = resolve(
+        saved.get("behaviour"), saved.get("behaviour_fn"), env_id, saved.get("task")
+    )
     try:
         sac = load_policy(cfg.run, cfg.checkpoint)
     except CheckpointError as err:
@@ -101,15 +124,20 @@ def evaluate(cfg: EvalConfig) -> int:
             f"{ckpt} is not a usable gapref policy checkpoint ({type(err).__name__}: "
             f"{err}); try --checkpoint final or previous."
         )
-    env = make_env(env_id)
+    env = make_env(env_id, behaviour=behaviour)
     states: list[np.ndarray] = []
     metrics = run_episodes(sac, env, cfg.episodes, cfg.seed, record=states)
     env.close()
+    scored = f"{behaviour.name} score" if behaviour else "true return"
     print(
-        f"{env_id}: true return {metrics['eval/return_mean']:.1f} ± "
-        f"{metrics['eval/return_std']:.1f} over {cfg.episodes} episodes "
-        f"(mean length {metrics['eval/length_mean']:.0f})"
+        f"{env_id}: {scored} {metrics[EVAL_MEAN]:.1f} ± {metrics[EVAL_STD]:.1f} over "
+        f"{cfg.episodes} episodes (mean length {metrics[EVAL_LENGTH]:.0f})"
     )
+    if behaviour is not None:
+        print(
+            f"{behaviour.measure}: {metrics[EVAL_MEASURE]:.2f}; the env's own return "
+            f"{metrics[EVAL_ENV_MEAN]:.1f}"
+        )
     if cfg.video is not None:
         from gapref.render import ClipRenderer
 
@@ -189,14 +217,15 @@ def plot_grid(cfg: PlotConfig) -> int:
 
 
 def _train_defaults(argv: list[str]) -> TrainConfig:
-    """The defaults of ``gapref train``: the presets its --nets, --learner and --method name
-    (the flags given after them win, as tyro parses them over these)."""
+    """The defaults of ``gapref train``: the presets its --nets, --learner and --method name,
+    and the env of the behaviour its --behaviour names (the flags given win, as tyro parses
+    them over these)."""
     from gapref.config import train_config
 
     if not argv or argv[0] != "train":
         return train_config()
     chooser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    for flag in ("--method", "--nets", "--learner"):
+    for flag in ("--method", "--nets", "--learner", "--behaviour"):
         chooser.add_argument(flag)
     chosen, _ = chooser.parse_known_args(argv[1:])
     return train_config(**{k: v for k, v in vars(chosen).items() if v is not None})

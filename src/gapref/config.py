@@ -24,6 +24,7 @@ from typing import Annotated, Any, NamedTuple, get_type_hints
 
 import tyro
 
+from gapref.behaviours import Behaviour, named, resolve
 from gapref.errors import ConfigError
 from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.router import RouterConfig
@@ -53,15 +54,24 @@ class TrainConfig:
     env: str = "Hopper-v5"
     """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
-    """Method preset: real-reward, synthetic-175, human-175, human-345, oracle-700, human-100,
-    oracle-100, christiano, pebble, surf, gan-50, gan-175 (docs/method.md); its settings are the
-    defaults below, and a flag given wins over them."""
+    """Method preset: real-reward, behaviour-reward, synthetic-175, human-175, human-345,
+    oracle-700, human-100, oracle-100, christiano, pebble, surf, gan-50, gan-175
+    (docs/method.md); its settings are the defaults below, and a flag given wins over them."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""
     seed: int = 0
     """Seed of envs, networks, segment sampling and simulated teachers."""
     out: Path | None = None
     """Run directory (default: runs/<env>-<method>-s<seed>). It must not hold another run."""
+    behaviour: str | None = None
+    """Teach a behaviour that no env rewards: hopper-backflip, hopper-jump-in-place,
+    cheetah-run-backward or walker-flip (docs/behaviours.md). Its score replaces the env's
+    reward for the simulated teachers, the evaluation and the report; --env defaults to its
+    env, and --method behaviour-reward is the learner on its score."""
+    behaviour_fn: str | None = None
+    """Your own behaviour: path/to/file.py:NAME or package.module:NAME, a function
+    score(obs, action, next_obs, data) -> float (data: MuJoCo's MjData after the step) or a
+    gapref.behaviours.Behaviour; it runs on --env, and --task is its sentence on the page."""
     nets: str = "default"
     """Network sizes: default (actor and critics 256 256, reward model 256 256, discriminator
     64 64) or paper (actor 64 64, critics 64, reward model and discriminator 64 64). The
@@ -215,6 +225,8 @@ def train_config(**values: Any) -> TrainConfig:
     """
     presets = presets_of(values)
     given = {k: v for k, v in values.items() if k not in ("method", "nets", "learner")}
+    if given.get("behaviour") and "env" not in given:
+        given["env"] = named(str(given["behaviour"])).env  # a named behaviour knows its env
     return override(TrainConfig(), **(presets | given))
 
 
@@ -223,10 +235,21 @@ def run_dir(cfg: TrainConfig) -> Path:
     return cfg.out if cfg.out is not None else Path("runs") / f"{cfg.env}-{cfg.method}-s{cfg.seed}"
 
 
+def behaviour_of(cfg: TrainConfig) -> Behaviour | None:
+    """The behaviour a run teaches (None: the env's own reward); ConfigError, one sentence,
+    for a name or a --behaviour-fn that cannot be loaded."""
+    return resolve(cfg.behaviour, cfg.behaviour_fn, cfg.env, cfg.page.task)
+
+
 def task_of(cfg: TrainConfig) -> str:
-    """The task sentence shown to a person: --task, else the env preset's."""
+    """The task sentence shown to a person: --task, else the behaviour's, else the env
+    preset's."""
     if cfg.page.task:
         return cfg.page.task
+    if cfg.behaviour or cfg.behaviour_fn:
+        behaviour = behaviour_of(cfg)
+        assert behaviour is not None
+        return behaviour.task
     preset = ENV_PRESETS.get(cfg.env)
     return preset.task if preset else f"do well at {cfg.env}"
 

@@ -1,8 +1,8 @@
 """Gymnasium MuJoCo envs: vector copies for training, MuJoCo state capture for re-rendering.
 
-The true reward that ``step`` returns goes into the replay buffer's ``true_reward`` column,
-which only the oracle teacher and evaluation read; the learner trains on the reward model's
-output (see :mod:`gapref.data.replay`).
+The true reward that ``step`` returns (the env's, or a behaviour's score) goes into the
+replay buffer's ``true_reward`` column, which only the oracle teacher and evaluation read;
+the learner trains on the reward model's output (see :mod:`gapref.data.replay`).
 """
 
 from __future__ import annotations
@@ -17,13 +17,27 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
-
-def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
-    """One env copy."""
-    return gym.make(env_id, render_mode=render_mode, **kwargs)
+from gapref.behaviours import Behaviour, wrap  # noqa: E402
 
 
-def make_vec_env(env_id: str, num_envs: int) -> SyncVectorEnv:
+def make_env(
+    env_id: str,
+    render_mode: str | None = None,
+    behaviour: Behaviour | None = None,
+    **kwargs: Any,
+) -> gym.Env:
+    """One env copy; with a ``behaviour``, its settings applied and its score as the reward
+    (the env's own in ``info["env_reward"]``, see :mod:`gapref.behaviours`)."""
+    if behaviour is None:
+        return gym.make(env_id, render_mode=render_mode, **kwargs)
+    settings = dict(behaviour.env_settings) | kwargs
+    env = gym.make(
+        env_id, render_mode=render_mode, max_episode_steps=behaviour.episode_steps, **settings
+    )
+    return wrap(env, behaviour)
+
+
+def make_vec_env(env_id: str, num_envs: int, behaviour: Behaviour | None = None) -> SyncVectorEnv:
     """``num_envs`` copies stepped in this process.
 
     Small MuJoCo envs step in tens of microseconds, so a subprocess per copy
@@ -31,7 +45,7 @@ def make_vec_env(env_id: str, num_envs: int) -> SyncVectorEnv:
     the same step as the termination, with the terminal observation in ``info["final_obs"]``.
     """
     return SyncVectorEnv(
-        [lambda: make_env(env_id) for _ in range(num_envs)],
+        [lambda: make_env(env_id, behaviour=behaviour) for _ in range(num_envs)],
         autoreset_mode=AutoresetMode.SAME_STEP,
     )
 

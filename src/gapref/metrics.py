@@ -19,6 +19,9 @@ from typing import Any
 EVAL_MEAN = "eval/return_mean"
 EVAL_STD = "eval/return_std"
 EVAL_LENGTH = "eval/length_mean"
+# With a behaviour (the return above is its score): the env's own return, the success measure.
+EVAL_ENV_MEAN = "eval/env_return_mean"
+EVAL_MEASURE = "eval/measure_mean"
 STEPS_PER_SECOND = "rollout/steps_per_second"
 TRUE_RETURN_MEAN = "rollout/true_return_mean"
 FEEDBACK_ROUND = "feedback/round"

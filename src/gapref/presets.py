@@ -56,6 +56,14 @@ METHODS: dict[str, Preset] = {
         "feedback_every": 10_000,
         "label_budget": 0,
     },
+    # The same learner on a behaviour's scripted score (--behaviour): that behaviour's ceiling.
+    "behaviour-reward": {
+        "teacher": None,
+        "labels_initial": 0,
+        "labels_per_round": 0,
+        "feedback_every": 10_000,
+        "label_budget": 0,
+    },
     # A synthetic oracle: 175 labels first, then 175 per round (paper: per 100 episodes).
     # These are the defaults (gapref.feedback.config), so the preset sets nothing.
     "synthetic-175": {},

@@ -232,3 +232,21 @@ class ClipRenderer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def write_policy_pictures(
+    env_id: str, states: np.ndarray, clip: Path, strip: Path, frames: int = 6
+) -> tuple[Path, Path]:
+    """An episode's ``[H, S]`` saved states as an MP4 ``clip`` and a PNG ``strip`` of
+    ``frames`` frames evenly spaced in time, left to right (what a report shows first)."""
+    import matplotlib.image
+
+    with ClipRenderer(env_id) as renderer:
+        drawn = renderer.render_frames(states)
+        renderer.encode_mp4(drawn, clip)
+    chosen = drawn[np.linspace(0, len(drawn) - 1, min(frames, len(drawn))).round().astype(int)]
+    gap = np.full((chosen.shape[1], 4, 3), 255, np.uint8)
+    row = np.concatenate([part for frame in chosen for part in (frame, gap)][:-1], axis=1)
+    strip.parent.mkdir(parents=True, exist_ok=True)
+    matplotlib.image.imsave(strip, row)
+    return clip, strip

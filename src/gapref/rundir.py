@@ -11,6 +11,8 @@
       clips/               the queried segments as MP4 (web labeling only)
       tb/                  TensorBoard events
       flagged_labels.json  person labels the discriminator confidently contradicts (GAN runs)
+      policy_states.npy    MuJoCo states of one episode of the final policy (train.finish)
+      policy.mp4, policy.png   that episode as a clip and a strip of frames (render)
       report.md, learning_curve.png, ...   written from the files above (experiments.report)
       run.lock             held (flock) by the one process training here
       console.log          a grid cell's console output (experiments.reproduce)
@@ -42,6 +44,9 @@ FLAGGED_LABELS = "flagged_labels.json"
 REPORT = "report.md"
 LOCK = "run.lock"
 CONSOLE_LOG = "console.log"
+POLICY_STATES = "policy_states.npy"
+POLICY_CLIP = "policy.mp4"
+POLICY_STRIP = "policy.png"
 
 #: Files whose presence marks a folder as a gapref run.
 RUN_FILES = (CONFIG, METRICS, PREFS, CHECKPOINTS)
@@ -109,6 +114,18 @@ class RunDir:
     def console_log(self) -> Path:
         return self.path / CONSOLE_LOG
 
+    @property
+    def policy_states(self) -> Path:
+        return self.path / POLICY_STATES
+
+    @property
+    def policy_clip(self) -> Path:
+        return self.path / POLICY_CLIP
+
+    @property
+    def policy_strip(self) -> Path:
+        return self.path / POLICY_STRIP
+
     def clip(self, query_id: int, side: str) -> Path:
         """``clips/<query_id>_a.mp4`` (the left, first segment) or ``_b.mp4`` (the right).
 
@@ -127,6 +144,25 @@ class RunDir:
     def is_run(self) -> bool:
         """Whether the folder already holds a run (any of :data:`RUN_FILES`)."""
         return self.path.is_dir() and any((self.path / name).exists() for name in RUN_FILES)
+
+    # --- policy_states.npy ---
+
+    def write_policy_states(self, states: Any) -> None:
+        """Save ``[H, S]`` MuJoCo states of one episode (replaced whole, never half-written)."""
+        import numpy as np
+
+        tmp = self.policy_states.with_name(f".{POLICY_STATES}.tmp")
+        with tmp.open("wb") as f:
+            np.save(f, np.asarray(states))
+        os.replace(tmp, self.policy_states)
+
+    def read_policy_states(self) -> Any:
+        """The saved ``[H, S]`` states, or None if the run saved none."""
+        import numpy as np
+
+        if not self.policy_states.is_file():
+            return None
+        return np.load(self.policy_states)
 
     # --- config.json ---
 

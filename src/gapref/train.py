@@ -47,6 +47,9 @@ from gapref.metrics import (
 )
 from gapref.rundir import RunDir
 
+POLICY_EPISODE_SEED = 12_345
+"""Seed of the final policy's episode that the report shows (gapref eval's default seed)."""
+
 
 class StopRequest:
     """Ctrl-C asks the loop to stop at the end of the vector step, after a checkpoint.
@@ -372,6 +375,11 @@ def finish(
     checkpoint.write(
         parts.policy_state() | {"step": step}, parts.rundir.checkpoints / checkpoint.FINAL
     )
+    # One episode of the final policy, saved for the report's clip (rendered by the CLI).
+    states: list[np.ndarray] = []
+    evaluate(parts.sac, parts.eval_env, 1, seed=POLICY_EPISODE_SEED, record=states)
+    if states:
+        parts.rundir.write_policy_states(np.stack(states))
     store = parts.store
     counts = store.label_counts()
     human_seconds = store.human_seconds()

@@ -7,16 +7,19 @@ import math
 
 import gymnasium as gym
 
+from gapref.behaviours import BEHAVIOURS, BehaviourError
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, check_ranges
 from gapref.config import (
     TEACHER_NAMES,
     ConfigError,
     TrainConfig,
+    behaviour_of,
     check_preset_names,
     names_of,
     run_dir,
 )
 from gapref.data.segments import SELECTORS
+from gapref.envs import make_env
 from gapref.feedback.router import AUDIT_PAIRS
 from gapref.learn.denoise import DENOISERS
 from gapref.learn.discriminator import LABEL_FORMS
@@ -99,10 +102,51 @@ def _check_numbers(cfg: TrainConfig) -> None:
             raise ConfigError(f"{flag} {list(sizes)} is not accepted; give positive layer sizes.")
 
 
+def check_behaviour(cfg: TrainConfig) -> None:
+    """ConfigError (one sentence) for a behaviour that cannot be loaded, that runs on another
+    env, whose score is not a finite float on a few random steps, or a method that does not
+    fit it."""
+    behaviour = behaviour_of(cfg)
+    if behaviour is None:
+        if cfg.method == "behaviour-reward":
+            raise ConfigError(
+                "--method behaviour-reward learns a behaviour's score; name one with --behaviour "
+                f"({names_of(BEHAVIOURS)}) or --behaviour-fn, or use --method real-reward."
+            )
+        return
+    if cfg.method == "real-reward":
+        raise ConfigError(
+            f"--method real-reward learns {cfg.env}'s own reward, not {behaviour.name!r}; use "
+            "--method behaviour-reward for the learner on the behaviour's score."
+        )
+    if behaviour.env != cfg.env:
+        flag = "--behaviour" if cfg.behaviour else "--behaviour-fn"
+        raise ConfigError(
+            f"{flag} {behaviour.name!r} runs on {behaviour.env}, not --env {cfg.env}; drop "
+            f"--env or pass --env {behaviour.env}."
+        )
+    env = make_env(cfg.env, behaviour=behaviour)
+    try:
+        env.reset(seed=cfg.seed)
+        env.action_space.seed(cfg.seed)
+        for _ in range(5):
+            try:
+                env.step(env.action_space.sample())
+            except ConfigError:
+                raise
+            except Exception as err:
+                raise BehaviourError(
+                    f"behaviour {behaviour.name!r} fails on a step ({type(err).__name__}: {err})."
+                ) from None
+    finally:
+        env.close()
+
+
 def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
     """Raise ConfigError (one sentence) for the first value of ``cfg`` that is not accepted."""
     spec = check_env_id(cfg.env)
     _check_names(cfg)
+    check_behaviour(cfg)
     _check_numbers(cfg)
     fb = cfg.feedback
     if cfg.steps <= cfg.learning_starts:

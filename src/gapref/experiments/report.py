@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from gapref.behaviours import BEHAVIOURS
 from gapref.experiments.labelers import labeler_rows
 from gapref.experiments.labelers import percent as _percent
 from gapref.experiments.markdown import format_duration, markdown_table
@@ -33,7 +34,9 @@ from gapref.metrics import (
     DENOISE_PRECISION,
     DENOISE_RECALL,
     DENOISE_THROWN,
+    EVAL_ENV_MEAN,
     EVAL_MEAN,
+    EVAL_MEASURE,
     EVAL_STD,
     FEEDBACK_ROUND,
     GAN_ANSWERED_ACCURACY,
@@ -127,6 +130,8 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
     else:
         summary.append(("Eval return", "no evaluation was recorded"))
 
+    summary += _behaviour_summary(eval_rows, config)
+
     reached = max((int(row["step"]) for row in rows), default=0)
     planned = config.get("steps")
     steps_text = f"{reached:,}"
@@ -169,6 +174,25 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
             wall += " (last logged row)"
         summary.append(("Wall time", wall))
     return summary
+
+
+def _behaviour_summary(
+    eval_rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]
+) -> list[tuple[str, str]]:
+    """A behaviour run's name, success measure and the env's own return, at the last
+    evaluation (nothing for a run on the env's reward)."""
+    name, fn = config.get("behaviour"), config.get("behaviour_fn")
+    if not (name or fn):
+        return []
+    behaviour = BEHAVIOURS.get(str(name)) if name else None
+    rows = [("Behaviour", f"{name} ({behaviour.source})" if behaviour else f"{fn}")]
+    last = eval_rows[-1] if eval_rows else {}
+    if last.get(EVAL_MEASURE) is not None:
+        measure = behaviour.measure if behaviour else "success measure"
+        rows.append((f"Final {measure}", f"{float(last[EVAL_MEASURE]):.2f}"))
+    if last.get(EVAL_ENV_MEAN) is not None:
+        rows.append(("Final return on the env's own reward", f"{float(last[EVAL_ENV_MEAN]):.1f}"))
+    return rows
 
 
 def _denoise_text(row: Mapping[str, Any]) -> str:
@@ -381,6 +405,10 @@ def write_report(run_dir: Path) -> Path:
     gan_test = plot_gan_test(rows, run.file("gan_test.png"), name)
 
     lines = [f"# {name}", "", f"Run directory: `{run_dir.name}`, {len(rows)} metric rows.", ""]
+    if run.policy_strip.is_file():
+        lines += [f"![the learned policy, left to right]({run.policy_strip.name})", ""]
+        if run.policy_clip.is_file():
+            lines += [f"[Watch the learned policy]({run.policy_clip.name}) (one episode).", ""]
     if not any(row.get(EVAL_MEAN) is not None for row in rows):
         lines += ["**No evaluation was recorded in this run**, so there is no return to show.", ""]
     lines += ["## Summary", "", *markdown_table(("what", "value"), _summary(rows, config)), ""]
