@@ -212,3 +212,22 @@ def test_a_behaviour_that_does_not_fit_the_run_is_one_sentence(
     err = capsys.readouterr().err
     assert expected in err and err.count("\n") == 1, err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_docs_behaviour_object_loads_with_its_own_env_settings_and_measure(
+    tmp_path: Path,
+) -> None:
+    """docs/behaviours.md's Behaviour example, as written there."""
+    doc = (Path(__file__).parents[1] / "docs" / "behaviours.md").read_text()
+    block = next(b for b in doc.split("```python")[1:] if "forward_roll = Behaviour(" in b)
+    (tmp_path / "mine.py").write_text(block.split("```")[0])
+    behaviour = load_behaviour_fn(f"{tmp_path / 'mine.py'}:forward_roll", "Hopper-v5")
+    assert behaviour.name == "forward-roll" and behaviour.measure == "turns per episode"
+    env = make_env(behaviour.env, behaviour=behaviour)
+    assert env.unwrapped._terminate_when_unhealthy is False  # type: ignore[attr-defined]
+    env.reset(seed=0)
+    _, score, _, _, info = env.step(env.action_space.sample())
+    pitch_rate = float(env.unwrapped.data.qvel[2])  # type: ignore[attr-defined]
+    assert score == pitch_rate and info["behaviour_progress"] == pytest.approx(
+        pitch_rate * 0.008 / 6.283
+    )

@@ -87,12 +87,19 @@ def _percent(value: float | None) -> str:
     return "—" if value is None else f"{value:.1%}"
 
 
+def reference_of(cells: Mapping[str, Any]) -> str:
+    """The row every other is a share of: behaviour-reward in a grid that teaches a behaviour
+    (``--extra behaviour=...``), else real-reward."""
+    return "behaviour-reward" if "behaviour-reward" in cells else "real-reward"
+
+
 def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     """The "Against the reference" section of ``table.md``; [] when it would be empty."""
     lines: list[str] = []
     for env in summary["envs"]:
         cells = summary["cells"][env]
-        reference = (cells.get("real-reward") or {}).get("final_return_mean")
+        ceiling = reference_of(cells)
+        reference = (cells.get(ceiling) or {}).get("final_return_mean")
         rows, fitted = [], False
         for method, cell in cells.items():
             runs = list(cell["runs"].values())
@@ -122,7 +129,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
             continue
         header = [
             "method",
-            "return / real-reward's",
+            f"return / {ceiling}'s",
             "episode steps at the end, per seed",
             "reward model vs true return",
             "person's time saved",
@@ -135,7 +142,8 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     if not lines:
         return []
     intro = (
-        "The final return's mean as a share of real-reward's on the same env; each seed's "
+        "The final return's mean as a share of real-reward's (behaviour-reward's, for a "
+        "behaviour) on the same env; each seed's "
         "episode length over the same last evaluations (a policy that falls ends early, so "
         "on Hopper and Walker2d a return says little without it); the reward "
         "model's agreement with the true return on 200 fresh pairs, the mean over its fits "
@@ -174,10 +182,11 @@ def _mean_std(values: Sequence[float]) -> str:
 
 
 def _share_row(cells: Mapping[str, Any], method: str, floor: float) -> list[str]:
-    target = f"{method} ≥ {floor:.0%} of real-reward's return"
-    mine, reference = _finals(cells.get(method)), _finals(cells.get("real-reward"))
+    ceiling = reference_of(cells)
+    target = f"{method} ≥ {floor:.0%} of {ceiling}'s return"
+    mine, reference = _finals(cells.get(method)), _finals(cells.get(ceiling))
     if isinstance(mine, str) or isinstance(reference, str):
-        why = f"{method}: {mine}" if isinstance(mine, str) else f"real-reward: {reference}"
+        why = f"{method}: {mine}" if isinstance(mine, str) else f"{ceiling}: {reference}"
         return [target, "—", f"open ({why})"]
     share = (sum(mine) / len(mine)) / (sum(reference) / len(reference))
     figure = f"{_mean_std(mine)} against {_mean_std(reference)}: {share:.0%}"
