@@ -18,8 +18,10 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-SUFFIX = ".ckpt"
-LATEST, PREVIOUS, FINAL = f"latest{SUFFIX}", f"previous{SUFFIX}", f"final{SUFFIX}"
+from gapref.rundir import CHECKPOINT_SUFFIX, LATEST_CHECKPOINT, PREVIOUS_CHECKPOINT
+
+SUFFIX, LATEST, PREVIOUS = CHECKPOINT_SUFFIX, LATEST_CHECKPOINT, PREVIOUS_CHECKPOINT
+
 FORMAT = "gapref-jax-1"
 """Written into every checkpoint; one of another format is refused with a sentence."""
 _TORCH_ERA = ("latest.pt", "previous.pt", "final.pt")

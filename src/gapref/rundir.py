@@ -38,6 +38,11 @@ METRICS = "metrics.jsonl"
 STATUS = "status.json"
 PREFS = "prefs.sqlite"
 CHECKPOINTS = "checkpoints"
+CHECKPOINT_SUFFIX = ".ckpt"
+#: The checkpoints' names under checkpoints/ (written by :mod:`gapref.checkpoint`).
+LATEST_CHECKPOINT, PREVIOUS_CHECKPOINT, FINAL_CHECKPOINT = (
+    f"{name}{CHECKPOINT_SUFFIX}" for name in ("latest", "previous", "final")
+)
 CLIPS = "clips"
 TENSORBOARD = "tb"
 FLAGGED_LABELS = "flagged_labels.json"
@@ -115,6 +120,11 @@ class RunDir:
         return self.path / CONSOLE_LOG
 
     @property
+    def final_checkpoint(self) -> Path:
+        """The policy alone, for ``gapref eval`` (``latest.ckpt`` holds everything else)."""
+        return self.checkpoints / FINAL_CHECKPOINT
+
+    @property
     def policy_states(self) -> Path:
         return self.path / POLICY_STATES
 
@@ -137,7 +147,7 @@ class RunDir:
         """Another file of the run (a plot the report writes)."""
         return self.path / name
 
-    def checkpoint(self, name: str, suffix: str = ".ckpt") -> Path:
+    def checkpoint(self, name: str, suffix: str = CHECKPOINT_SUFFIX) -> Path:
         """``checkpoints/<name><suffix>``: ``final``, ``latest`` or ``previous``."""
         return self.checkpoints / f"{name}{suffix}"
 

@@ -373,7 +373,7 @@ def finish(
     checkpoint.save(training_state(parts, loop), parts.rundir.checkpoints)
     # final.ckpt: the policy alone, for `gapref eval` (latest.ckpt holds everything else).
     checkpoint.write(
-        parts.policy_state() | {"step": step}, parts.rundir.checkpoints / checkpoint.FINAL
+        parts.policy_state() | {"step": step}, parts.rundir.final_checkpoint
     )
     # One episode of the final policy, saved for the report's clip (rendered by the CLI).
     states: list[np.ndarray] = []
