@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 TORCH := torch==2.13.0
 DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: demo test bench lint clean-venv
+.PHONY: demo test test-slow bench lint clean-venv
 
 # Debian packages: Chromium for the browser test, Mesa's EGL for MuJoCo's offscreen clips.
 DEB_PACKAGES := chromium libegl1 libegl-mesa0 libgl1-mesa-dri
@@ -44,6 +44,11 @@ demo: $(RUNTIME)
 ## test: the linters, then the fast test suite
 test: $(STAMP) lint
 	$(PY) -m pytest
+
+## test-slow: the slow tests (kill -9 at twelve random moments of one run; Ray's local mode
+## where Ray is installed: pip install -e '.[ray]')
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow
 
 ## bench: the SAC throughput benchmark against Stable-Baselines3 and SBX
 bench: $(STAMP)

@@ -17,6 +17,9 @@ from gapref.presets import METHODS
 from gapref.types import LABEL_SOURCES, Label, Segment
 from gapref.validate import validate_train
 
+# Its module fixtures are costly: every test of this file runs in one test process.
+pytestmark = pytest.mark.xdist_group("fuzz")
+
 EXAMPLES = 300
 
 # (field, flag, strategy of invalid values)

@@ -14,6 +14,9 @@ from gapref.envs import make_env, sim_state
 from gapref.render import ClipRenderer
 from gapref.types import Segment
 
+# Its module fixtures are costly: every test of this file runs in one test process.
+pytestmark = pytest.mark.xdist_group("render")
+
 H = 20
 
 

@@ -10,6 +10,9 @@ import pytest
 from gapref.cli import main
 from gapref.data.store import PreferenceStore
 
+# Its module fixtures are costly: every test of this file runs in one test process.
+pytestmark = pytest.mark.xdist_group("smoke")
+
 SMOKE = [
     "--env",
     "Hopper-v5",

@@ -234,6 +234,11 @@ class ClipRenderer:
         self.close()
 
 
+POLICY_CLIP_FPS = 20.0
+"""At most this many frames a second in the report's clip: a whole episode (8 s of Hopper)
+draws in a few seconds on a CPU."""
+
+
 def write_policy_pictures(
     env_id: str, states: np.ndarray, clip: Path, strip: Path, frames: int = 6
 ) -> tuple[Path, Path]:
@@ -241,7 +246,7 @@ def write_policy_pictures(
     ``frames`` frames evenly spaced in time, left to right (what a report shows first)."""
     import matplotlib.image
 
-    with ClipRenderer(env_id) as renderer:
+    with ClipRenderer(env_id, max_fps=POLICY_CLIP_FPS) as renderer:
         drawn = renderer.render_frames(states)
         renderer.encode_mp4(drawn, clip)
     chosen = drawn[np.linspace(0, len(drawn) - 1, min(frames, len(drawn))).round().astype(int)]
