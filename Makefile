@@ -36,10 +36,11 @@ $(STAMP): $(RUNTIME)
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-## demo: a short GAN-assisted run on Hopper-v5 with a simulated person; ends with its report
+## demo: Hopper-v5 taught by a simulated person's ~70 labels (human-100, the preset the grid
+## recommends to a person), 50,000 env steps on two threads; ends with its report's path
 demo: $(RUNTIME)
-	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method gan-50 \
-		--steps 40000 --feedback-every 5000 --eval-every 5000 --out $(DEMO_OUT)
+	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method human-100 \
+		--steps 50000 --threads 2 --out $(DEMO_OUT)
 
 ## test: the linters, then the fast test suite
 test: $(STAMP) lint

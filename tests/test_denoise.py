@@ -118,3 +118,36 @@ def test_the_selection_statistics_survive_a_checkpoint() -> None:
     again = RewardModel(3, 1, seed=5, config=replace(CONFIG, denoise="rime"))
     again.load_state_dict(model.state_dict())
     assert again.rime == model.rime and again.rime.fits == 2
+
+
+def test_a_denoised_run_marks_each_label_with_its_verdict_and_keeps_every_answer(
+    tmp_path: Path,
+) -> None:
+    """A short Hopper run taught by the simulated person with RIME: after the fits every
+    active label carries the last fit's verdict in the store, each answer as the person gave
+    it, and the run logs how the selection did against the true return."""
+    import json
+
+    from gapref.cli import main
+
+    out = tmp_path / "run"
+    argv = ["train", "--env", "Hopper-v5", "--method", "human-100", "--reward-denoise", "rime"]
+    argv += ["--nets", "paper", "--steps", "1000", "--num-envs", "1", "--learning-starts", "200"]
+    argv += ["--labels-initial", "40", "--labels-per-round", "20", "--feedback-every", "250"]
+    argv += ["--segment-length", "15", "--eval-every", "1000", "--eval-episodes", "1"]
+    argv += ["--reward-ensemble", "2", "--log-every", "300", "--no-progress"]
+    assert main([*argv, "--out", str(out)]) == 0
+    with PreferenceStore(out / "prefs.sqlite", readonly=True) as store:
+        rows = store.second.with_labels()
+        history = store.label_history()
+    active = [r for r in rows if r["active"]]
+    assert len(active) >= 80
+    # The last fit came after the last round: it judged every label but none it never saw.
+    assert {r["verdict"] for r in active} <= {"trained", "set aside", "flipped"}
+    assert all(r["verdict"] for r in active)
+    assert [r["p"] for r in rows] == [h["p"] for h in history]  # answers as given
+    metrics = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    scored = [m for m in metrics if "denoise/person_wrong" in m]
+    assert scored and all(0 <= m["denoise/caught"] <= m["denoise/person_wrong"] for m in scored)
+    aside = sum(r["verdict"] != "trained" for r in active)
+    assert aside == scored[-1]["denoise/dropped"] + scored[-1]["denoise/flipped"]

@@ -197,3 +197,39 @@ def test_exporting_and_serving_labels_import_no_learner(code: str) -> None:
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip().splitlines()[-1] == "[]", out
+
+
+def test_a_fits_verdict_sits_beside_the_label_which_it_never_changes(tmp_path: Path) -> None:
+    """Label selection marks labels set aside or flipped; the answers stay as given, an undone
+    label keeps no verdict of the new answer's, and the next fit's verdict replaces the last."""
+    run, (q1, q2, q3) = make_run(tmp_path, 3)
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        for q in (q1, q2, q3):
+            store.answer(q, Label(p=1.0, source="simulated_human", seconds=5.0))
+        store.verdicts.record([q1, q2, q3], ["trained", "set aside", "flipped"], fit=1)
+        with pytest.raises(ValueError, match="not among"):
+            store.verdicts.record([q1], ["deleted"], fit=2)
+        store.undo(q3)
+        store.answer(q3, Label(p=0.0, source="simulated_human", seconds=5.0))
+        store.verdicts.record([q1, q2], ["set aside", "trained"], fit=2)
+
+    out = tmp_path / "labels.csv"
+    assert main(["export", str(run), str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["query_id"], r["p"], r["active"], r["verdict"]) for r in rows] == [
+        (str(q1), "1.0", "True", "set aside"),
+        (str(q2), "1.0", "True", "trained"),
+        (str(q3), "1.0", "False", "flipped"),  # the undone answer, as the first fit judged it
+        (str(q3), "0.0", "True", ""),  # the new answer: no fit has judged it yet
+    ]
+
+
+def test_a_store_from_before_verdicts_exports_with_the_column_empty(tmp_path: Path) -> None:
+    run, (q1,) = make_run(tmp_path, 1)
+    with PreferenceStore(run / "prefs.sqlite") as store:
+        store.answer(q1, Label(p=1.0, source="human", seconds=1.0, labeler="ann"))
+    with sqlite3.connect(run / "prefs.sqlite") as conn:
+        conn.execute("DROP TABLE label_verdicts")
+    assert main(["export", str(run), str(tmp_path / "labels.jsonl")]) == 0
+    (row,) = [json.loads(x) for x in (tmp_path / "labels.jsonl").read_text().splitlines()]
+    assert row["verdict"] == "" and row["p"] == 1.0

@@ -1,10 +1,13 @@
 """``gapref export RUN OUT``: a run's labels as JSON Lines or CSV, safe while the run trains.
 
 Every label, undone ones too, and every second opinion (a second person's answer to a query,
-``--second-opinions``; column ``second_opinion`` true, never trained on). The store is
-opened read-only and read in one statement (``store.second.with_labels()``), so the copy is
-one consistent snapshot and the trainer, the page and their WAL are untouched. OUT is written
-to a temporary file beside it and renamed over: a reader never sees half a file.
+``--second-opinions``; column ``second_opinion`` true, never trained on). Column ``verdict``
+says what the last reward fit did with a label: ``trained``, ``set aside`` or ``flipped``
+(``--reward-denoise rime``), empty where no fit judged it (:mod:`gapref.data.verdicts`).
+The store is opened read-only and read in one statement (``store.second.with_labels()``), so
+the copy is one consistent snapshot and the trainer, the page and their WAL are untouched.
+OUT is written to a temporary file beside it and renamed over: a reader never sees half a
+file.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from gapref.rundir import PREFS, RunDir
 from gapref.types import HISTORY_COLUMNS
 
 FORMATS = ("jsonl", "csv")
-#: The columns of an export: a label's history columns, and whether it is a second opinion.
-EXPORT_COLUMNS = (*HISTORY_COLUMNS, "second_opinion")
+#: The columns of an export: a label's history columns, whether it is a second opinion, and
+#: what the last reward fit did with it (trained, set aside, flipped; empty: never judged).
+EXPORT_COLUMNS = (*HISTORY_COLUMNS, "second_opinion", "verdict")
 _SUFFIXES = {".jsonl": "jsonl", ".csv": "csv"}
 
 

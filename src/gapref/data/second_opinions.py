@@ -131,24 +131,32 @@ class SecondOpinions:
     def with_labels(self) -> list[dict[str, object]]:
         """Every label row (:meth:`PreferenceStore.label_history`'s keys) and every second
         opinion (``label_id`` None, source ``human``), oldest first, each with
-        ``second_opinion`` true or false; read in one statement, so one consistent snapshot."""
-        labels = (
-            "SELECT l.id, l.query_id, q.round, q.target, q.seg1, q.seg2, l.p, l.source,"
-            " l.seconds, l.labeler, l.active, l.created, 0 FROM labels l"
-            " JOIN queries q ON q.id = l.query_id"
-        )
-        seconds = (
-            "SELECT NULL, s.query_id, q.round, q.target, q.seg1, q.seg2, s.p, 'human',"
-            " s.seconds, s.labeler, s.active, s.created, 1 FROM second_opinions s"
-            " JOIN queries q ON q.id = s.query_id"
-        )
+        ``second_opinion`` true or false and ``verdict``, what the last reward fit did with
+        the label (:mod:`gapref.data.verdicts`; empty if no fit judged it); read in one
+        statement, so one consistent snapshot."""
         with self._lock:
-            if self._present():
+            tables = self._file.tables()
+            verdict = "v.verdict" if "label_verdicts" in tables else "NULL"
+            joined = " LEFT JOIN label_verdicts v ON v.label_id = l.id" if "v." in verdict else ""
+            labels = (
+                "SELECT l.id, l.query_id, q.round, q.target, q.seg1, q.seg2, l.p, l.source,"
+                f" l.seconds, l.labeler, l.active, l.created, 0, {verdict} FROM labels l"
+                f" JOIN queries q ON q.id = l.query_id{joined}"
+            )
+            seconds = (
+                "SELECT NULL, s.query_id, q.round, q.target, q.seg1, q.seg2, s.p, 'human',"
+                " s.seconds, s.labeler, s.active, s.created, 1, NULL FROM second_opinions s"
+                " JOIN queries q ON q.id = s.query_id"
+            )
+            if "second_opinions" in tables:
                 sql = f"{labels} UNION ALL {seconds} ORDER BY 12, 13, 1"
             else:
                 sql = f"{labels} ORDER BY l.id"
             rows = self._file.conn.execute(sql).fetchall()
-        return [history_entry(row[:12]) | {"second_opinion": bool(row[12])} for row in rows]
+        return [
+            history_entry(row[:12]) | {"second_opinion": bool(row[12]), "verdict": row[13] or ""}
+            for row in rows
+        ]
 
     def person_seconds(self, labeler: str) -> list[float]:
         """The seconds each active answer of ``labeler`` on the page took, their labels and

@@ -44,6 +44,11 @@ _SCHEMA = (
         seconds REAL, labeler TEXT, active INT, created REAL)""",
     "CREATE UNIQUE INDEX IF NOT EXISTS second_one_active ON second_opinions(query_id)"
     " WHERE active = 1",
+    # The last reward fit's verdict on a label (gapref.data.verdicts), replaced by the next
+    # fit's; the label itself is never changed. Added within schema 1, as second opinions.
+    """CREATE TABLE IF NOT EXISTS label_verdicts(
+        label_id INTEGER PRIMARY KEY REFERENCES labels, verdict TEXT
+        CHECK(verdict IN ('trained', 'set aside', 'flipped')), fit INT, created REAL)""",
 )
 
 

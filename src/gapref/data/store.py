@@ -32,6 +32,7 @@ from gapref.data.sqlite_file import (
     StoreError as StoreError,  # raised by the file, the store's error
 )
 from gapref.data.sqlite_file import StoreFile, from_blob, insert_row, to_blob
+from gapref.data.verdicts import Verdicts
 from gapref.types import (
     HUMAN_SOURCES,
     LABEL_SOURCES,
@@ -77,6 +78,7 @@ class PreferenceStore:
         self._transaction = self._file.transaction
         self._lock = threading.Lock()
         self.second = SecondOpinions(self._file, self._lock)  # gapref.data.second_opinions
+        self.verdicts = Verdicts(self._file, self._lock)  # gapref.data.verdicts
 
     def close(self) -> None:
         """Close the connection; every write was already committed."""

@@ -339,6 +339,11 @@ class FeedbackLoop:
         fit = self.reward_model.fit(
             data, self.rng, weights=weights, unlabeled=self.unlabeled_pool(len(data))
         )
+        if fit.selection is not None:  # what the fit did with each label, beside the label
+            verdicts = np.full(len(data), "trained", dtype=object)
+            verdicts[fit.selection.dropped] = "set aside"
+            verdicts[fit.selection.flipped] = "flipped"
+            self.store.verdicts.record(data.query_ids.tolist(), verdicts.tolist(), self.round_index)
         denoised = self._denoise_score(data, fit.selection)
         oracle_accuracy = self.reward_model.oracle_accuracy(fresh or self.fresh_pairs())
         probe = self.reward_model.reward(
