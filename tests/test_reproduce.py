@@ -328,7 +328,7 @@ def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path
     args = ["--envs", "InvertedPendulum-v5", "--methods", "real-reward", "--seeds", "1"]
     args += ["--steps", "3000", "--workers", "1", "--out", str(tmp_path / "grid")]
     extra = ("num_envs=1", "learning_starts=100", "log_every=100", "eval_every=3000")
-    extra += ("eval_episodes=1", "checkpoint_every=100000")
+    extra += ("eval_episodes=1", "checkpoint_every=100000", "nets=paper", "learner=crossq")
     grid = subprocess.Popen(
         [sys.executable, "-m", "gapref.cli", "reproduce", *args, "--extra", *extra],
         stdout=subprocess.DEVNULL,

@@ -50,6 +50,11 @@ FLAGS = [
     "20",
     "--checkpoint-every",
     "400",
+    # The default learner on small networks: what these tests check does not need 256 units.
+    "--nets",
+    "paper",
+    "--learner",
+    "crossq",
     "--no-progress",
 ]
 
