@@ -140,8 +140,8 @@ def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -
     # surf is PEBBLE's pre-training plus SURF's reward fit: every piece of both runs here.
     out = tmp_path / "surf"
     flags = [*SMOKE, "--method", "surf", "--steps", "1200", "--pretrain-steps", "400"]
-    flags += ["--reward-hidden", "32", "32", "--out", str(out)]
-    assert main(["train", *flags]) == 0
+    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--learner", "crossq"]
+    assert main(["train", *flags, "--out", str(out)]) == 0
     metrics = rows(out)
     feedback = [r for r in metrics if "feedback/round" in r]
     # No label during the random warm-up (400) and the pre-training (400 more).
