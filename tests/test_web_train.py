@@ -95,5 +95,9 @@ def test_a_person_on_the_page_teaches_a_short_run(tmp_path: Path) -> None:
         assert store.label_counts()["human"] == 5
         assert store.human_seconds() == 5 * 2.5
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-    assert [r["feedback/labels_human"] for r in rows if "feedback/round" in r] == [3, 5]
+    first, last = [r["feedback/labels_human"] for r in rows if "feedback/round" in r]
+    # The first round waits for its 3 answers. Training goes on while the person labels, so
+    # the last round's fit holds those of its 2 answers given before it ran (a race: 0-2);
+    # all 5 are in the store (above).
+    assert first == 3 and 3 <= last <= 5, (first, last)
     assert json.loads((run / "status.json").read_text())["phase"] == "finished"
