@@ -46,8 +46,8 @@ demo: $(RUNTIME)
 test: $(STAMP) lint
 	$(PY) -m pytest
 
-## test-slow: the slow tests (kill -9 at twelve random moments of one run; Ray's local mode
-## where Ray is installed: pip install -e '.[ray]')
+## test-slow: the slow tests (kill -9 at twelve random moments of one run, a disk that fills
+## mid-run; Ray's local mode where Ray is installed: pip install -e '.[ray]')
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 

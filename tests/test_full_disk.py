@@ -58,6 +58,7 @@ def label_rows(run: Path) -> dict[int, tuple]:
         return {r[0]: r for r in conn.execute("SELECT * FROM labels")}
 
 
+@pytest.mark.slow  # two starts of a real run, one on a filling disk: about a minute on two cores
 def test_a_full_disk_stops_the_run_in_one_sentence_and_resume_finishes(small_disk: Path) -> None:
     run = small_disk / "run"
     proc = subprocess.Popen(
