@@ -1,8 +1,10 @@
 """The method search for a noisy person, as one table: every variant's final return per env.
 
 Reads the grids ``benchmarks/robust_search.sh`` writes (one folder per variant, each with
-``ENV/METHOD/sSEED`` cells) and prints, per env and variant: each seed's final return (the
-mean of its last 3 evaluations), their mean ± std, the reward model's agreement with the true
+``ENV/METHOD/sSEED`` cells) and prints, per env and variant: each seed's return at ``--at``
+steps (the mean of its last 3 evaluations up to that step: a longer run, real-reward's at
+100k say, is read at the search's length), their mean ± std, the share of the reference
+variant's mean (the first one named), the reward model's agreement with the true
 return (the mean over its fits and seeds), and, where labels were selected, the last fit's
 precision and recall against the person's wrong labels. Unfinished cells are counted apart.
 
@@ -20,8 +22,11 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.experiments.aggregate import cell_summary
-from gapref.metrics import DENOISE_PRECISION, DENOISE_RECALL
+from gapref.metrics import DENOISE_PRECISION, DENOISE_RECALL, EVAL_MEAN
 from gapref.rundir import RunDir
+
+WINDOW = 3
+LATE = 64  # env steps an evaluation may come after the step it was due at
 
 ENVS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5")
 
@@ -35,8 +40,22 @@ def variant_cells(spec: str) -> tuple[str, Path, str]:
     return name, Path(folder), method or "human-100"
 
 
-def last_selection(cell: Path) -> tuple[float, float] | None:
-    rows = [r for r in RunDir(cell).read_metrics() if DENOISE_PRECISION in r]
+def return_at(cell: Path, step: int) -> float | None:
+    """The mean of the last :data:`WINDOW` evaluations at or before ``step`` (an evaluation
+    due at 50,000 comes a vector step late, at 50,004 with 6 env copies); None if the run
+    has not reached ``step``."""
+    rows = RunDir(cell).read_metrics()
+    if max((int(r["step"]) for r in rows), default=0) < step:
+        return None
+    late = step + LATE
+    values = [float(r[EVAL_MEAN]) for r in rows if EVAL_MEAN in r and int(r["step"]) <= late]
+    return float(np.mean(values[-WINDOW:])) if values else None
+
+
+def last_selection(cell: Path, step: int) -> tuple[float, float] | None:
+    rows = [
+        r for r in RunDir(cell).read_metrics() if DENOISE_PRECISION in r and int(r["step"]) <= step
+    ]
     if not rows:
         return None
     return float(rows[-1][DENOISE_PRECISION]), float(rows[-1][DENOISE_RECALL])
@@ -45,15 +64,18 @@ def last_selection(cell: Path) -> tuple[float, float] | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("variants", nargs="+", help="name=folder[:method]")
+    parser.add_argument("--at", type=int, default=50_000, help="env steps to read each run at")
     parser.add_argument("--name", default="robust_search50k")
     args = parser.parse_args()
     table: dict[str, dict[str, object]] = {}
     lines = [
-        "| env | variant | final return per seed | mean ± std | reward vs true return |"
+        f"| env | variant | return at {args.at:,} steps, per seed | mean ± std | "
+        f"share of {variant_cells(args.variants[0])[0]}'s | reward vs true return |"
         " last fit's precision / recall | unfinished |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for env in ENVS:
+        reference = None
         for spec in args.variants:
             name, folder, method = variant_cells(spec)
             seeds = sorted((folder / env / method).glob("s*"))
@@ -61,23 +83,27 @@ def main() -> None:
                 continue
             done, unfinished, accuracy, selection = {}, [], [], []
             for cell in seeds:
-                summary = cell_summary(cell)
-                if not summary["done"]:
+                value = return_at(cell, args.at)
+                if value is None:
                     unfinished.append(cell.name)
                     continue
-                done[cell.name] = summary["final_return"]
+                summary = cell_summary(cell)
+                done[cell.name] = value
                 if summary["reward_accuracy"] is not None:
                     accuracy.append(summary["reward_accuracy"])
-                chosen = last_selection(cell)
+                chosen = last_selection(cell, args.at)
                 if chosen is not None:
                     selection.append(chosen)
             finals = np.array(list(done.values()), float)
             per_seed = ", ".join(f"{v:.1f}" for v in finals) or "—"
             mean = f"{finals.mean():.1f} ± {finals.std():.1f}" if len(finals) else "—"
+            if reference is None and len(finals):
+                reference = float(finals.mean())
+            share = f"{finals.mean() / reference:.0%}" if reference and len(finals) else "—"
             acc = f"{np.mean(accuracy):.2f}" if accuracy else "—"
             sel = ", ".join(f"{p:.2f} / {r:.2f}" for p, r in selection) if selection else "—"
             lines.append(
-                f"| {env} | {name} | {per_seed} | {mean} | {acc} | {sel} | "
+                f"| {env} | {name} | {per_seed} | {mean} | {share} | {acc} | {sel} | "
                 f"{', '.join(unfinished) or '—'} |"
             )
             table.setdefault(env, {})[name] = {
@@ -87,7 +113,7 @@ def main() -> None:
                 "selection": selection,
             }
     print("\n".join(lines))
-    save(args.name, {"variants": args.variants, "table": table, "markdown": lines})
+    save(args.name, {"variants": args.variants, "at": args.at, "table": table, "markdown": lines})
 
 
 if __name__ == "__main__":
