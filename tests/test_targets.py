@@ -192,3 +192,40 @@ def test_each_target_is_judged_only_once_its_rows_have_three_finished_seeds() ->
         "| oracle-700 ≥ 85% of real-reward's return | — "
         "| open (real-reward: 1 of 3 seeds finished) |" in text
     )
+
+
+def test_a_behaviour_grid_shows_its_success_measure_and_measures_rows_against_its_ceiling(
+    tmp_path,
+) -> None:
+    """Cells of a grid taught a behaviour: the table has the measure per method and env, and
+    each row's share is of behaviour-reward's return."""
+    import json
+
+    from gapref.experiments.aggregate import aggregate, table_lines
+
+    def cell(method: str, seed: int, score: float, flips: float) -> None:
+        run = tmp_path / "grid" / "Hopper-v5" / method / f"s{seed}"
+        run.mkdir(parents=True)
+        config = {"env": "Hopper-v5", "method": method, "seed": seed, "steps": 2000}
+        (run / "config.json").write_text(json.dumps(config | {"behaviour": "hopper-backflip"}))
+        rows = [
+            {
+                "step": 1000 * i,
+                "time": 1.0,
+                "eval/return_mean": score,
+                "eval/length_mean": 1000.0,
+                "eval/measure_mean": flips,
+                "eval/env_return_mean": -50.0,
+            }
+            for i in (1, 2, 3)
+        ] + [{"step": 3000, "time": 2.0, "done": True}]
+        (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    for seed in range(3):
+        cell("behaviour-reward", seed, 2000.0, 2.5)
+        cell("oracle-700", seed, 1500.0, 1.75 + seed * 0.25)
+    summary = aggregate(tmp_path / "grid")
+    text = "\n".join(table_lines(summary))
+    assert "## The behaviour's success measure" in text
+    assert "| oracle-700 | 2.00 |" in text and "| behaviour-reward | 2.50 |" in text
+    assert "return / behaviour-reward's" in text and "| oracle-700 | 75.0% |" in text

@@ -27,8 +27,10 @@ from gapref.experiments.targets import (
 )
 from gapref.metrics import (
     DONE,
+    EVAL_ENV_MEAN,
     EVAL_LENGTH,
     EVAL_MEAN,
+    EVAL_MEASURE,
     HUMAN_SECONDS,
     ORACLE_ACCURACY,
     run_seconds,
@@ -102,7 +104,9 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         pairs, the mean over its fits; None without one), ``wall_hours`` (the wall time of
         its processes, :func:`gapref.metrics.run_seconds`), ``answers`` (how right the
         discriminator's answers were, :func:`gapref.experiments.report.discriminator_answers`)
-        and ``done`` (the run logged its final ``done`` row).
+        ``final_measure`` and ``final_env_return`` (a behaviour's success measure and the env's
+        own return over the same evaluations; None for a run on the env's reward) and
+        ``done`` (the run logged its final ``done`` row).
 
     Raises:
         FileNotFoundError, ValueError: as :func:`gapref.rundir.read_metrics`.
@@ -112,6 +116,8 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     rows = RunDir(run_dir).read_metrics()
     _, returns = series(rows, EVAL_MEAN)
     _, lengths = series(rows, EVAL_LENGTH)
+    _, measures = series(rows, EVAL_MEASURE)
+    _, env_returns = series(rows, EVAL_ENV_MEAN)
     _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
     _, reward_accuracy = series(rows, ORACLE_ACCURACY)
@@ -120,6 +126,8 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
         "final_length": float(np.mean(lengths[-window:])) if len(lengths) else None,
+        "final_measure": float(np.mean(measures[-window:])) if len(measures) else None,
+        "final_env_return": float(np.mean(env_returns[-window:])) if len(env_returns) else None,
         "best_return": float(returns.max()) if len(returns) else None,
         "evaluations": len(returns),
         "steps_reached": max((int(row["step"]) for row in rows), default=0),
@@ -204,6 +212,9 @@ def aggregate(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, An
                     [r["discriminator_labels"] for r in runs.values()]
                 ),
                 "human_hours_mean": _mean([r["human_hours"] for r in runs.values()]),
+                "final_measure_mean": _mean(
+                    [r["final_measure"] for r in runs.values() if r["final_measure"] is not None]
+                ),
                 "runs": {f"s{s}": r for s, r in runs.items()},
             }
     methods_order = _order(list(per_run), list(METHODS))
@@ -280,6 +291,7 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         "",
         *markdown_table(header, ours),
         "",
+        *_measure_lines(summary),
         f"## {PAPER_HEADING}",
         "",
         "Final true return after training, as printed in the paper; its columns Swimmer, "
@@ -296,6 +308,32 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
     ]
     targets = targets_lines(summary) + verdict_lines(summary)
     return lines + [*markdown_table(["method", *PAPER_ENVS], paper), "", *targets]
+
+
+def _measure_lines(summary: Mapping[str, Any]) -> list[str]:
+    """A behaviour grid's success measure (``--extra behaviour=...``), per method and env:
+    the mean over seeds of each run's final measure; [] for a grid on the envs' rewards."""
+    envs, methods = summary["envs"], summary["methods"]
+    cells = summary["cells"]
+    if not any(
+        (cells[env].get(m) or {}).get("final_measure_mean") is not None
+        for env in envs
+        for m in methods
+    ):
+        return []
+    rows = []
+    for method in methods:
+        measures = [(cells[env].get(method) or {}).get("final_measure_mean") for env in envs]
+        rows.append([method, *(_number(m, 2) for m in measures)])
+    return [
+        "## The behaviour's success measure",
+        "",
+        "The return above is the behaviour's score; its success measure (flips, metres, "
+        "seconds: docs/behaviours.md), the mean over the same evaluations, then over seeds:",
+        "",
+        *markdown_table(["method", *envs], rows),
+        "",
+    ]
 
 
 def _json_safe(value: Any) -> Any:
