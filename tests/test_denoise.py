@@ -120,12 +120,14 @@ def test_the_selection_statistics_survive_a_checkpoint() -> None:
     assert again.rime == model.rime and again.rime.fits == 2
 
 
-def test_a_denoised_run_marks_each_label_with_its_verdict_and_keeps_every_answer(
+def test_a_denoised_run_marks_each_label_with_its_verdict_and_asks_the_doubted_again(
     tmp_path: Path,
 ) -> None:
-    """A short Hopper run taught by the simulated person with RIME: after the fits every
-    active label carries the last fit's verdict in the store, each answer as the person gave
-    it, and the run logs how the selection did against the true return."""
+    """A short Hopper run taught by the simulated person with RIME and --reask: after the fits
+    every active label carries the last fit's verdict in the store, each answer as the person
+    gave it; doubted labels were asked again as queries of their own on the same segments,
+    billed within the budget, no pair more than twice; the run logs how the selection did
+    against the true return."""
     import json
 
     from gapref.cli import main
@@ -135,7 +137,7 @@ def test_a_denoised_run_marks_each_label_with_its_verdict_and_keeps_every_answer
     argv += ["--nets", "paper", "--steps", "1000", "--num-envs", "1", "--learning-starts", "200"]
     argv += ["--labels-initial", "40", "--labels-per-round", "20", "--feedback-every", "250"]
     argv += ["--segment-length", "15", "--eval-every", "1000", "--eval-episodes", "1"]
-    argv += ["--reward-ensemble", "2", "--log-every", "300", "--no-progress"]
+    argv += ["--reward-ensemble", "2", "--log-every", "300", "--no-progress", "--reask", "5"]
     assert main([*argv, "--out", str(out)]) == 0
     with PreferenceStore(out / "prefs.sqlite", readonly=True) as store:
         rows = store.second.with_labels()
@@ -151,3 +153,15 @@ def test_a_denoised_run_marks_each_label_with_its_verdict_and_keeps_every_answer
     assert scored and all(0 <= m["denoise/caught"] <= m["denoise/person_wrong"] for m in scored)
     aside = sum(r["verdict"] != "trained" for r in active)
     assert aside == scored[-1]["denoise/dropped"] + scored[-1]["denoise/flipped"]
+
+    # The re-asks: new queries on stored pairs, each answered, none a third time.
+    pairs: dict[tuple[int, int], list[int]] = {}
+    for r in active:
+        pairs.setdefault((r["seg1"], r["seg2"]), []).append(r["query_id"])
+    twice = [ids for ids in pairs.values() if len(ids) == 2]
+    reasked = sum(m.get("feedback/reasked", 0) for m in metrics)
+    assert reasked > 0 and len(twice) == reasked and max(map(len, pairs.values())) == 2
+    assert all(r["round"] > 0 for r in active if r["query_id"] in {ids[1] for ids in twice})
+    assert len(active) <= 100  # the budget counts the re-asks
+    rounds = [m for m in metrics if "feedback/reask_changed" in m]
+    assert all(0 <= m["feedback/reask_changed"] <= m["feedback/reasked"] for m in rounds)

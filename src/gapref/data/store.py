@@ -198,6 +198,14 @@ class PreferenceStore:
         """Store one pending query and return its id."""
         return self.add_queries([(seg1, seg2)], round, target)[0]
 
+    def times_asked(self, seg1: int, seg2: int) -> int:
+        """How many queries ask about this pair of stored segments (a re-ask adds one)."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT COUNT(*) FROM queries WHERE seg1 = ? AND seg2 = ?", (int(seg1), int(seg2))
+            ).fetchone()
+        return int(row[0])
+
     def query(self, query_id: int) -> Query:
         """Return the query with id ``query_id``."""
         with self._lock:

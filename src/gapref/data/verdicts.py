@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from gapref.data.sqlite_file import StoreFile
 
@@ -54,6 +54,22 @@ class Verdicts:
                 " SELECT id, ?, ?, ? FROM labels WHERE query_id = ? AND active = 1",
                 rows,
             )
+
+    def doubted(self, sources: Collection[str]) -> list[int]:
+        """Query ids, oldest first, of the active labels from ``sources`` that the last fit
+        to judge them set aside or flipped."""
+        with self._lock:
+            if not self.present():
+                return []
+            sources = sorted(sources)
+            marks = ",".join("?" * len(sources))
+            rows = self._file.conn.execute(
+                "SELECT l.query_id FROM label_verdicts v JOIN labels l ON l.id = v.label_id"
+                f" WHERE l.active = 1 AND v.verdict != 'trained' AND l.source IN ({marks})"
+                " ORDER BY l.query_id",
+                tuple(sources),
+            ).fetchall()
+        return [int(row[0]) for row in rows]
 
     def by_label(self) -> dict[int, tuple[str, int]]:
         """``{label id: (verdict, fit)}`` for every label a fit has judged."""

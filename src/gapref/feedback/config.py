@@ -76,6 +76,12 @@ class FeedbackConfig:
     with at least this confidence, in [0.5, 1]."""
     flagged_weight: float = 1.0
     """Weight in the reward fit of flagged human labels (1: not down-weighted)."""
+    reask: int = 0
+    """Up to this many of the person's labels a round are asked of them again: those the last
+    reward fit set aside or flipped (--reward-denoise rime) and those the discriminator
+    confidently contradicts (gan methods). The same pair becomes a new query, billed and
+    counted in --label-budget like any other; the first answer stays, so a pair answered two
+    ways teaches "unsure". A pair is asked at most twice. 0: never."""
 
     @property
     def uses_preferences(self) -> bool:
@@ -97,6 +103,7 @@ class FeedbackConfig:
         "flag_threshold": Range(0.5, 1.0),
         "gan_loss_weight": AT_LEAST_ZERO,
         "flagged_weight": AT_LEAST_ZERO,
+        "reask": AT_LEAST_ZERO,
         "pretrain_steps": AT_LEAST_ZERO,
         "candidates_per_query": POSITIVE,
         "query_window": POSITIVE,

@@ -30,6 +30,8 @@ from gapref.metrics import (
     HUMAN_SECONDS,
     LABELS_TOTAL,
     ORACLE_ACCURACY,
+    REASK_CHANGED,
+    REASKED,
     NumericalError,
     labels_key,
 )
@@ -199,7 +201,10 @@ class FeedbackLoop:
         if not pairs:
             return []
         target = "human" if self.teacher.source in HUMAN_SOURCES else "machine"
-        query_ids = self._store_queries(pairs, target)
+        return self._ask(self._store_queries(pairs, target), pairs)
+
+    def _ask(self, query_ids: list[int], pairs: list[Pair]) -> list[Label]:
+        """The teacher answers stored queries (see :meth:`ask_teacher`)."""
         if self.deferred:
             self.teacher.ask(query_ids, pairs)  # type: ignore[attr-defined]
             self.labels_used += len(pairs)
@@ -209,6 +214,37 @@ class FeedbackLoop:
         if self.router is not None:
             self.router.charge(len(labels))
         return labels
+
+    def ask_again(self, most: int) -> dict[str, int]:
+        """Ask the person again about up to ``most`` of their labels the last fits doubted
+        (``--reask``): set aside or flipped by the reward fit's selection, or contradicted
+        by the discriminator. Each becomes a new query on the same stored segments; the first
+        answer stays. Returns the round's counts for its metrics row ({} when none asked)."""
+        if most <= 0 or self.teacher.source not in HUMAN_SOURCES:
+            return {}
+        flagged = self.gan.flagged if self.gan is not None else ()
+        doubted = sorted(set(self.store.verdicts.doubted(HUMAN_SOURCES)) | set(flagged))
+        chosen = []
+        for query_id in doubted:
+            query = self.store.query(query_id)
+            if self.store.times_asked(query.seg1, query.seg2) == 1:
+                chosen.append(query)
+            if len(chosen) == most:
+                break
+        if not chosen:
+            return {}
+        first = self.store.active_labels([q.id for q in chosen])
+        query_ids = self.store.add_queries(
+            [(q.seg1, q.seg2) for q in chosen], self.round_index, target="human"
+        )
+        pairs = [(self.store.segment(q.seg1), self.store.segment(q.seg2)) for q in chosen]
+        again = self._ask(query_ids, pairs)
+        changed = sum(
+            label.p != first[q.id].p
+            for q, label in zip(chosen, again, strict=False)
+            if q.id in first
+        )
+        return {REASKED: len(chosen)} | ({REASK_CHANGED: changed} if again else {})
 
     def close(self) -> None:
         """At the end of a run: a deferring teacher finishes what it was asked (its clips)."""
@@ -238,10 +274,14 @@ class FeedbackLoop:
         if self.deferred:
             self.wait_for_person()  # behind by a whole round: the person catches up first
         first = self.round_index == 0
-        metrics: dict[str, float | int | bool] = {}
+        # The person's doubted labels, asked again before anything new (--reask).
+        metrics: dict[str, float | int | bool] = dict(
+            self.ask_again(0 if first else self._within_budget(self.config.reask))
+        )
         fresh: list[Pair] | None = None
         if self.gan is None:
             wanted = self.config.labels_initial if first else self.config.labels_per_round
+            wanted -= int(metrics.get(REASKED, 0))  # a re-ask is one of the round's labels
             self.ask_teacher(self.select_pairs(self._within_budget(wanted)))
             if self.deferred and first:
                 self.wait_for_person()  # before the first answers there is nothing to fit
