@@ -149,7 +149,7 @@ def test_a_denoised_run_marks_each_label_with_its_verdict_and_asks_the_doubted_a
     assert all(r["verdict"] for r in active)
     assert [r["p"] for r in rows] == [h["p"] for h in history]  # answers as given
     metrics = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    scored = [m for m in metrics if "denoise/person_wrong" in m]
+    scored = [m for m in metrics if "denoise/caught" in m]  # the fits after the first
     assert scored and all(0 <= m["denoise/caught"] <= m["denoise/person_wrong"] for m in scored)
     aside = sum(r["verdict"] != "trained" for r in active)
     assert aside == scored[-1]["denoise/dropped"] + scored[-1]["denoise/flipped"]

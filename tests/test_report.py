@@ -187,6 +187,14 @@ def test_the_report_says_how_the_label_selection_did_on_the_persons_labels(
     ) in text
     plain = write_report(write_run(tmp_path / "plain", make_rows(with_eval=True))).read_text()
     assert "against the true return |" not in plain
+    # A person-taught run without label selection still says how many of its labels are wrong.
+    rows = make_rows(with_eval=True)
+    rows.insert(-1, {"step": 15000, "time": 150.0, "denoise/person_wrong": 3.0})
+    unjudged = write_report(write_run(tmp_path / "unjudged", rows)).read_text()
+    assert (
+        "| Person's labels against the true return | 3 wrong; nothing set labels aside "
+        "(step 15,000) |"
+    ) in unjudged
 
 
 def test_a_resumed_runs_wall_time_sums_its_processes(tmp_path: Path) -> None:

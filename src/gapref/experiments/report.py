@@ -196,7 +196,11 @@ def _behaviour_summary(
 
 
 def _denoise_text(row: Mapping[str, Any]) -> str:
-    """The last fit's label selection against the true return, in words."""
+    """The person's labels against the true return, and what the last fit's label selection
+    (or the discriminator's flags) made of them, in words."""
+    if DENOISE_CAUGHT not in row:
+        wrong = int(row[DENOISE_PERSON_WRONG])
+        return f"{wrong} wrong; nothing set labels aside (step {int(row['step']):,})"
     wrong, caught = int(row[DENOISE_PERSON_WRONG]), int(row.get(DENOISE_CAUGHT, 0))
     thrown = int(row.get(DENOISE_THROWN, 0))
     text = f"{wrong} wrong; the last fit set aside {caught} of them and {thrown} right ones"

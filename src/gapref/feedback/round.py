@@ -409,16 +409,22 @@ class FeedbackLoop:
         )
 
     def _denoise_score(self, data: LabeledPairs, selection: Selection | None) -> dict[str, float]:
-        """Against the true return, how a fit's label selection did on a simulated person's
-        labels (evaluation only): their wrong labels, how many it caught, how many right ones
-        it set aside, and so its precision and recall. {} without a selection or such labels."""
+        """Against the true return, a simulated person's labels (evaluation only): how many
+        are wrong and, where the fit's selection (RIME) or the discriminator's flags judged
+        them, how many of the wrong ones they caught, how many right ones they set aside, and
+        so their precision and recall. {} without such labels."""
         person = data.sources == "simulated_human"
-        if selection is None or not person.any():
+        if not person.any():
             return {}
         aside = np.zeros(len(data), bool)
-        aside[selection.dropped] = aside[selection.flipped] = True
+        if selection is not None:
+            aside[selection.dropped] = aside[selection.flipped] = True
+        if self.gan is not None:
+            aside |= np.isin(data.query_ids, self.gan.flagged)
         diff = self.store.true_return_differences(data.query_ids.tolist())
         score = score_selection(np.asarray(data.p), diff, aside, person)
+        if selection is None and self.gan is None:
+            return {DENOISE_PERSON_WRONG: float(score.wrong)}  # nothing judged the labels
         return {
             DENOISE_PERSON_WRONG: float(score.wrong),
             DENOISE_CAUGHT: float(score.caught),
