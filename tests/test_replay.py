@@ -113,3 +113,17 @@ def test_circular_buffer_keeps_only_the_newest(rng: np.random.Generator) -> None
     assert float(jnp.min(batch.obs[:, 0])) >= 300 - 120
     for seg in buf.sample_segments(50, 20, rng):
         assert seg.obs[0, 0] >= 180 and np.all(np.diff(seg.obs[:, 1]) == 1)
+
+
+def test_a_recent_share_of_each_batch_comes_from_the_newest_rows() -> None:
+    """QPA's hybrid replay: the batch's last ``recent`` rows are among the ``recent_rows``
+    newest, wrapped around the ring; the rest, and a batch without it, span the buffer."""
+    buf = filled_buffer([100, 100, 100], terminal=False, capacity=120)  # obs[:, 0]: 180..299
+    key = jax.random.key(0)
+    batch = sample_batch(buf.learner, key, 256, recent=64, recent_rows=10)
+    newest = np.asarray(batch.obs[-64:, 0])
+    assert newest.min() >= 290 and newest.max() <= 299 and len(set(newest)) > 5
+    older = np.asarray(batch.obs[:-64, 0])
+    assert older.min() < 200 and older.max() >= 290  # the whole buffer, oldest to newest
+    plain = sample_batch(buf.learner, key, 256)  # no recent share: as before, uniform
+    assert float(jnp.mean(plain.obs[:, 0])) == pytest.approx(240, abs=6)

@@ -160,6 +160,9 @@ def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -
 PINNED = Path(__file__).parent / "data" / "smoke_rows_495d250.json"
 #: Keys that measure the machine, not the run.
 _TIMING = ("rollout/steps_per_second", "time")
+#: Keys added since the pin, each a report of what was already there: how many of the
+#: simulated person's labels disagree with the true return (evaluation only).
+_ADDED = {"denoise/person_wrong"}
 
 
 def test_the_smoke_run_logs_what_it_logged_before_the_redesign(smoke_run: Path) -> None:
@@ -172,7 +175,7 @@ def test_the_smoke_run_logs_what_it_logged_before_the_redesign(smoke_run: Path) 
     assert len(now) == len(before)
     for old, new in zip(before, now, strict=True):
         keys = {k for k in old if not k.startswith(_TIMING)}
-        assert keys == {k for k in new if not k.startswith(_TIMING)}, old["step"]
+        assert keys == {k for k in new if not k.startswith(_TIMING)} - _ADDED, old["step"]
         warmup = old["step"] < 400  # no JAX has run yet
         for key in sorted(keys):
             a, b = old[key], new[key]

@@ -50,11 +50,13 @@ def _update_many(
     labeled: LabeledStates | None,
     intrinsic: jax.Array | bool | None = None,
 ) -> tuple[SACState, Metrics]:
-    batch_size = state.spec.config.batch_size
+    config = state.spec.config
+    batch_size = config.batch_size
+    recent = min(batch_size, round(config.replay_recent_share * batch_size))
 
     def step(i: int | jax.Array, state: SACState) -> tuple[SACState, Metrics, Metrics]:
         sample_key, update_key = step_keys(key, i)
-        batch = sample_batch(replay, sample_key, batch_size)
+        batch = sample_batch(replay, sample_key, batch_size, recent, config.replay_recent_rows)
         if intrinsic is not None and intrinsic is not False:
             # PEBBLE's pre-training: the reward is the k-NN state entropy of s'.
             def entropy_reward() -> jax.Array:

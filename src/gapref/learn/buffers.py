@@ -208,13 +208,21 @@ def replay_from_numpy(saved: dict[str, Any]) -> Replay:
     )
 
 
-@partial(jax.jit, static_argnames=("batch_size",))
-def sample_batch(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
-    """``batch_size`` rows drawn uniformly, with replacement, from rows ``[0, size)``.
-
-    ``size`` must be positive.
+@partial(jax.jit, static_argnames=("batch_size", "recent", "recent_rows"))
+def sample_batch(
+    replay: Replay, key: jax.Array, batch_size: int, recent: int = 0, recent_rows: int = 1
+) -> Batch:
+    """``batch_size`` rows drawn uniformly, with replacement, from rows ``[0, size)``; with
+    ``recent`` > 0, the last ``recent`` of them from the ``recent_rows`` newest rows instead
+    (QPA's hybrid replay). ``size`` must be positive.
     """
-    idx = jax.random.randint(key, (batch_size,), 0, replay.size)
+    if recent == 0:
+        idx = jax.random.randint(key, (batch_size,), 0, replay.size)
+    else:
+        old_key, new_key = jax.random.split(key)
+        old = jax.random.randint(old_key, (batch_size - recent,), 0, replay.size)
+        back = jax.random.randint(new_key, (recent,), 0, jnp.minimum(recent_rows, replay.size))
+        idx = jnp.concatenate([old, (replay.pos - 1 - back) % replay.capacity])
     return Batch(
         obs=replay.obs[idx],
         act=replay.act[idx],

@@ -47,6 +47,12 @@ class SACConfig:
     """Adam learning rate of the critics (None: --lr)."""
     batch_size: int = 256
     """Transitions per gradient step."""
+    replay_recent_share: float = 0.0
+    """QPA's hybrid experience replay (Hu et al. 2024): this share of each minibatch comes
+    from the --replay-recent-rows newest transitions, the rest from the whole buffer, so the
+    critics fit the states the policy reaches now, where the newest labels are. 0: uniform."""
+    replay_recent_rows: int = 10_000
+    """How many of the newest transitions --replay-recent-share draws from."""
     init_alpha: float = 1.0
     """Entropy temperature at the start."""
     autotune_alpha: bool = True
@@ -84,6 +90,8 @@ class SACConfig:
         "init_alpha": POSITIVE,
         "preference_weight": AT_LEAST_ZERO,
         "batch_size": POSITIVE,
+        "replay_recent_share": Range(0.0, 1.0),
+        "replay_recent_rows": POSITIVE,
         "policy_delay": POSITIVE,
         "renorm_warmup": POSITIVE,
         "log_prob_floor_per_dim": Range(),
