@@ -201,10 +201,16 @@ class BehaviourReward(gym.Wrapper):  # type: ignore[type-arg]
         obs, reward, terminated, truncated, info = self.env.step(action)
         data = self.env.unwrapped.data  # type: ignore[attr-defined]
         b = self.behaviour
-        score = finite_score(b, b.score(before, action, obs, data))
-        progress = (
-            score if b.progress is None else finite_score(b, b.progress(before, action, obs, data))
-        )
+        try:
+            score = finite_score(b, b.score(before, action, obs, data))
+            progress = score if b.progress is None else b.progress(before, action, obs, data)
+            progress = finite_score(b, progress)
+        except BehaviourError:
+            raise
+        except Exception as err:  # a user's function: one sentence, not a deep traceback
+            raise BehaviourError(
+                f"behaviour {b.name!r} fails on a step ({type(err).__name__}: {err})."
+            ) from None
         info = dict(info, env_reward=float(reward), behaviour_progress=progress)
         self._obs = obs
         return obs, score, terminated, truncated, info
@@ -224,11 +230,6 @@ def finite_score(behaviour: Behaviour, value: object) -> float:
             f"behaviour {behaviour.name!r} scored a step {number}; a score must be a finite float."
         )
     return number
-
-
-def wrap(env: gym.Env, behaviour: Behaviour) -> gym.Env:  # type: ignore[type-arg]
-    """``env`` scored by ``behaviour``."""
-    return BehaviourReward(env, behaviour)
 
 
 # --------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
-from gapref.behaviours import Behaviour, wrap  # noqa: E402
+from gapref.behaviours import Behaviour, BehaviourReward  # noqa: E402
 
 
 def make_env(
@@ -34,7 +34,7 @@ def make_env(
     env = gym.make(
         env_id, render_mode=render_mode, max_episode_steps=behaviour.episode_steps, **settings
     )
-    return wrap(env, behaviour)
+    return BehaviourReward(env, behaviour)
 
 
 def make_vec_env(env_id: str, num_envs: int, behaviour: Behaviour | None = None) -> SyncVectorEnv:

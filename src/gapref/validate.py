@@ -7,7 +7,7 @@ import math
 
 import gymnasium as gym
 
-from gapref.behaviours import BEHAVIOURS, BehaviourError
+from gapref.behaviours import BEHAVIOURS
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, check_ranges
 from gapref.config import (
     TEACHER_NAMES,
@@ -129,15 +129,8 @@ def check_behaviour(cfg: TrainConfig) -> None:
     try:
         env.reset(seed=cfg.seed)
         env.action_space.seed(cfg.seed)
-        for _ in range(5):
-            try:
-                env.step(env.action_space.sample())
-            except ConfigError:
-                raise
-            except Exception as err:
-                raise BehaviourError(
-                    f"behaviour {behaviour.name!r} fails on a step ({type(err).__name__}: {err})."
-                ) from None
+        for _ in range(5):  # a score that raises or is not finite: BehaviourError
+            env.step(env.action_space.sample())
     finally:
         env.close()
 
