@@ -121,9 +121,10 @@ def check_behaviour(cfg: TrainConfig) -> None:
         )
     if behaviour.env != cfg.env:
         flag = "--behaviour" if cfg.behaviour else "--behaviour-fn"
+        fix = "drop --env or pass" if cfg.behaviour else "pass"  # only a name picks the env
         raise ConfigError(
-            f"{flag} {behaviour.name!r} runs on {behaviour.env}, not --env {cfg.env}; drop "
-            f"--env or pass --env {behaviour.env}."
+            f"{flag} {behaviour.name!r} runs on {behaviour.env}, not --env {cfg.env}; {fix} "
+            f"--env {behaviour.env}."
         )
     env = make_env(cfg.env, behaviour=behaviour)
     try:
