@@ -281,7 +281,7 @@ class FeedbackLoop:
         fresh: list[Pair] | None = None
         if self.gan is None:
             wanted = self.config.labels_initial if first else self.config.labels_per_round
-            wanted -= int(metrics.get(REASKED, 0))  # a re-ask is one of the round's labels
+            wanted = max(0, wanted - int(metrics.get(REASKED, 0)))  # re-asks are among them
             self.ask_teacher(self.select_pairs(self._within_budget(wanted)))
             if self.deferred and first:
                 self.wait_for_person()  # before the first answers there is nothing to fit
