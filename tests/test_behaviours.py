@@ -36,6 +36,9 @@ def test_a_torso_turned_once_backward_counts_one_backflip_and_forward_counts_min
     qpos = np.array([0.0, 1.25, 0.0, 0.0, 0.0, 0.0])
     assert episode_measure("hopper-backflip", qpos, turning, steps) == pytest.approx(1.0)
     assert episode_measure("hopper-backflip", qpos, -turning, steps) == pytest.approx(-1.0)
+    # The same turn lying on the floor is a roll: no backflip.
+    lying = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    assert episode_measure("hopper-backflip", lying, turning, steps) == 0.0
     # The walker's flip is forward: the same backward turn counts minus one.
     walker_q, walker_v = np.zeros(9), np.zeros(9)
     walker_q[1], walker_v[2] = 1.25, turning[2]

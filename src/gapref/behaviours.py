@@ -76,6 +76,7 @@ class Behaviour:
 _HOPPER_DT = 0.008  # Hopper-v5's and Walker2d-v5's step: frame_skip 4 x 0.002 s
 _CHEETAH_DT = 0.05  # HalfCheetah-v5's: frame_skip 5 x 0.01 s
 _HOPPER_STAND_Z = 1.25  # the torso's height at reset
+_FLIP_MIN_Z = 0.7  # below it the hopper's torso lies on the floor (~0.2-0.4 m when fallen)
 _SPIN = 5.0  # rad/s at which the walker's flip score saturates (URLB's _SPIN_SPEED)
 
 
@@ -83,12 +84,17 @@ def _pitch_rate(data: Any) -> float:
     return float(data.qvel[2])
 
 
+def _up(data: Any) -> bool:
+    """The hopper's torso is off the floor: a turn made lying down is a roll, not a flip."""
+    return float(data.qpos[1]) > _FLIP_MIN_Z
+
+
 def _backflip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return -_pitch_rate(data)
+    return -_pitch_rate(data) if _up(data) else 0.0
 
 
 def _backflips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return -_pitch_rate(data) * _HOPPER_DT / (2 * math.pi)
+    return _backflip(obs, action, next_obs, data) * _HOPPER_DT / (2 * math.pi)
 
 
 def _airborne_near_start(data: Any) -> bool:
@@ -141,7 +147,8 @@ BEHAVIOURS: dict[str, Behaviour] = {
             measure="backflips per episode",
             progress=_backflips,
             env_settings=_NO_FALLING,
-            source="the torso's backward pitch rate (rad/s), the task of Christiano et al. 2017",
+            source="the torso's backward pitch rate (rad/s) while its centre is above 0.7 m, "
+            "the task of Christiano et al. 2017",
         ),
         Behaviour(
             "hopper-jump-in-place",
