@@ -111,6 +111,20 @@ def test_a_users_function_from_a_file_scores_every_step(tmp_path: Path) -> None:
         assert info["env_reward"] == 1.0  # the env's own: alive
 
 
+def test_a_users_function_keeps_the_envs_own_episode_length(tmp_path: Path) -> None:
+    path = tmp_path / "mine.py"
+    path.write_text(USER_FILE)
+    behaviour = load_behaviour_fn(f"{path}:cart_left", "Reacher-v5")
+    env = make_env("Reacher-v5", behaviour=behaviour)
+    env.reset(seed=0)
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, np.float32))
+        assert not terminated
+        steps += 1
+    assert steps == 50  # Reacher-v5's own time limit, not a behaviour's default
+
+
 def test_a_run_taught_a_users_behaviour_labels_and_evaluates_by_its_score(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -63,7 +63,8 @@ class Behaviour:
     env_settings: Mapping[str, Any] = field(default_factory=lambda: _NO_SETTINGS)
     """Keyword arguments of ``gymnasium.make`` (a backflip must not end the episode when the
     torso tips over: ``terminate_when_unhealthy=False``)."""
-    episode_steps: int = 1000
+    episode_steps: int | None = None
+    """The episode's time limit in steps; None: the env's own (50 on Reacher, 1000 on Hopper)."""
     source: str = ""
     """Where the formula comes from, in a few words."""
 

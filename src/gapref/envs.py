@@ -31,9 +31,9 @@ def make_env(
     if behaviour is None:
         return gym.make(env_id, render_mode=render_mode, **kwargs)
     settings = dict(behaviour.env_settings) | kwargs
-    env = gym.make(
-        env_id, render_mode=render_mode, max_episode_steps=behaviour.episode_steps, **settings
-    )
+    if behaviour.episode_steps is not None:
+        settings.setdefault("max_episode_steps", behaviour.episode_steps)
+    env = gym.make(env_id, render_mode=render_mode, **settings)
     return BehaviourReward(env, behaviour)
 
 

@@ -372,9 +372,7 @@ def finish(
     """Save the policy, stop the labeling page, close everything; the run's summary."""
     checkpoint.save(training_state(parts, loop), parts.rundir.checkpoints)
     # final.ckpt: the policy alone, for `gapref eval` (latest.ckpt holds everything else).
-    checkpoint.write(
-        parts.policy_state() | {"step": step}, parts.rundir.final_checkpoint
-    )
+    checkpoint.write(parts.policy_state() | {"step": step}, parts.rundir.final_checkpoint)
     # One episode of the final policy, saved for the report's clip (rendered by the CLI).
     states: list[np.ndarray] = []
     evaluate(parts.sac, parts.eval_env, 1, seed=POLICY_EPISODE_SEED, record=states)
