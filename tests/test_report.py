@@ -173,6 +173,15 @@ def test_report_on_a_run_with_almost_nothing(tmp_path: Path) -> None:
     assert not (run_dir / "reward_accuracy.png").exists()
 
 
+def test_a_run_on_the_envs_reward_says_no_one_was_asked_for_labels(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_rows(with_eval=True))
+    (run_dir / "config.json").write_text(json.dumps(CONFIG | {"teacher": None}))
+    text = write_report(run_dir).read_text()
+    assert "| Labels | none: trained on the env's own reward |" in text
+    assert "Labels: total" not in text
+    assert "Human time billed" not in text
+
+
 def test_the_report_says_how_the_label_selection_did_on_the_persons_labels(
     tmp_path: Path,
 ) -> None:

@@ -110,6 +110,21 @@ def _bill(rows: Sequence[Mapping[str, Any]]) -> str:
     return f"{format_duration(billed)} ({billed / 3600:.2f} h)"
 
 
+def _label_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
+    """The labels by source, their total, the rounds and the person's billed time."""
+    feedback, counts = label_counts(rows)
+    lines = [(f"Labels: {source}", f"{count:,}") for source, count in counts.items()]
+    total = feedback.get(LABELS_TOTAL)
+    lines.append(
+        ("Labels: total", f"{int(total if total is not None else sum(counts.values())):,}")
+    )
+    rounds = feedback.get(FEEDBACK_ROUND)
+    if rounds is not None:
+        lines.append(("Feedback rounds", f"{int(rounds)}"))
+    lines.append(("Human time billed", _bill(rows)))
+    return lines
+
+
 def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> list[tuple[str, str]]:
     """The report's summary table as (what, value) pairs."""
     summary: list[tuple[str, str]] = []
@@ -139,18 +154,13 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
         steps_text += f" of {planned:,}"
     summary.append(("Env steps reached", steps_text))
 
-    feedback, counts = label_counts(rows)
-    for source, count in counts.items():
-        summary.append((f"Labels: {source}", f"{count:,}"))
-    total = feedback.get(LABELS_TOTAL)
-    summary.append(
-        ("Labels: total", f"{int(total if total is not None else sum(counts.values())):,}")
-    )
-    rounds = feedback.get(FEEDBACK_ROUND)
-    if rounds is not None:
-        summary.append(("Feedback rounds", f"{int(rounds)}"))
-
-    summary.append(("Human time billed", _bill(rows)))
+    if "teacher" in config and config["teacher"] is None:
+        # real-reward and behaviour-reward: no one was asked anything.
+        behaviour = config.get("behaviour") or config.get("behaviour_fn")
+        taught_by = "the behaviour's score" if behaviour else "the env's own reward"
+        summary.append(("Labels", f"none: trained on {taught_by}"))
+    else:
+        summary += _label_summary(rows)
 
     oracle_steps, oracle_acc = series(rows, ORACLE_ACCURACY)
     if len(oracle_acc):
