@@ -25,7 +25,7 @@ from gapref.cli import main
         (["--query-selection", "best"], "'best' is unknown"),
         (["--audit-pairs", "newest"], "--audit-pairs 'newest' is unknown; accepted: confident"),
         (["--reward-denoise", "rime2"], "'rime2' is unknown; accepted: none, rime"),
-        (["--same-episode-pairs", "--segment-length", "600"], "at most 500"),
+        (["--same-episode-pairs", "--segment-length", "300"], "at most 200"),
         (["--gamma", "1.5"], "--gamma 1.5"),
         (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper"),
         (["--critic-hidden", "64", "0"], "--critic-hidden [64, 0]"),

@@ -104,9 +104,9 @@ def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None
     assert segment_length_of(web, 0.02, time_limit=50) == 50
     assert segment_length_of(train_config(method="human-175").feedback, 0.02, 30) == 30
     assert segment_length_of(given, 0.02, time_limit=50) == 60  # what a person asks for
-    # Two segments of one episode (--same-episode-pairs): at most half of it each.
+    # Two segments of one episode (--same-episode-pairs): at most a fifth of it each.
     paired = train_config(method="synthetic-175", same_episode_pairs=True).feedback
-    assert segment_length_of(paired, 0.02, time_limit=50) == 25
+    assert segment_length_of(paired, 0.02, time_limit=50) == 10
     assert segment_length_of(paired, 0.008, time_limit=1000) == 50
     cfg = train_config(method="human-175", out=tmp_path / "run", steps=6000, num_envs=1)
     parts = build(cfg, Console(quiet=True), resume=False)

@@ -36,20 +36,26 @@ def test_segments_stay_inside_one_episode(rng: np.random.Generator) -> None:
         assert np.array_equal(seg.sim_state[:, 0], seg.obs[:, 0])
 
 
-def test_same_episode_pairs_are_two_consecutive_stretches_of_one_episode(
+def test_same_episode_pairs_start_at_two_random_steps_of_one_episode(
     rng: np.random.Generator,
 ) -> None:
-    """--same-episode-pairs: both segments of a query from one episode, back to back, in
-    either order; without it, pairs mostly span two episodes."""
+    """--same-episode-pairs: both segments of a query from one episode, starting at two
+    different steps anywhere in a 30-step stretch, in either order (never
+    always first and second half); without it, pairs mostly span two episodes."""
     buf = filled_buffer([30, 12, 40, 25], terminal=False)
-    first_earlier = 0
-    for a, b in sample_pairs(buf, 200, 6, rng, None, same_episode=True):
-        early, late = sorted((a, b), key=lambda s: float(s.obs[0, 0]))
-        steps = np.concatenate([early.obs[:, 1], late.obs[:, 1]])
-        assert np.array_equal(steps, steps[0] + np.arange(12))  # one episode, contiguous
-        assert late.start_step == early.start_step + 6 and a.env_index == b.env_index
-        first_earlier += a is early
-    assert 60 < first_earlier < 140  # the order is random
+    episode = np.cumsum([0, 30, 12, 40, 25])
+    apart = []
+    for a, b in sample_pairs(buf, 200, 6, rng, None, span=30):
+        for seg in (a, b):
+            assert np.array_equal(seg.obs[:, 1], seg.obs[0, 1] + np.arange(6))  # contiguous
+        assert np.searchsorted(episode, a.obs[0, 0], "right") == np.searchsorted(
+            episode, b.obs[0, 0], "right"
+        )
+        assert a.env_index == b.env_index
+        apart.append(int(b.obs[0, 1] - a.obs[0, 1]))
+    assert 0 not in apart and max(np.abs(apart)) <= 30 - 6
+    assert min(apart) < 0 < max(apart)  # either order
+    assert len(set(np.abs(apart))) >= 10  # at many distances, overlapping ones too
     episode = np.cumsum([0, 30, 12, 40, 25])
     spans = [
         np.searchsorted(episode, a.obs[0, 0], "right")

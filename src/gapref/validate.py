@@ -20,6 +20,7 @@ from gapref.config import (
 )
 from gapref.data.segments import SELECTORS
 from gapref.envs import make_env
+from gapref.feedback.config import SAME_EPISODE_SPAN
 from gapref.feedback.router import AUDIT_PAIRS
 from gapref.learn.denoise import DENOISERS
 from gapref.learn.discriminator import LABEL_FORMS
@@ -186,12 +187,12 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         fb.same_episode_pairs
         and max_len is not None
         and fb.segment_length is not None
-        and 2 * fb.segment_length > max_len
+        and SAME_EPISODE_SPAN * fb.segment_length > max_len
     ):
         raise ConfigError(
-            f"--segment-length {fb.segment_length} is too long for --same-episode-pairs: two "
-            f"segments must fit in one episode of {cfg.env} ({max_len} steps); use at most "
-            f"{max_len // 2}."
+            f"--segment-length {fb.segment_length} is too long for --same-episode-pairs: both "
+            f"segments are cut from {SAME_EPISODE_SPAN} segment lengths of one episode of "
+            f"{cfg.env} ({max_len} steps); use at most {max_len // SAME_EPISODE_SPAN}."
         )
     out = run_dir(cfg)
     if out.exists() and not out.is_dir():

@@ -77,20 +77,26 @@ def sample_pairs(
     length: int,
     rng: np.random.Generator,
     window: int | None,
-    same_episode: bool = False,
+    span: int | None = None,
 ) -> list[Pair]:
     """``n`` random pairs of segments from the recent experience in ``buffer``; with
-    ``same_episode``, each pair two consecutive ``length``-step stretches of one episode, in
-    random order (a stretch that fell is padded as :meth:`ReplayBuffer.sample_segments` pads)."""
-    if not same_episode:
+    ``span``, both segments of a pair start at two different random steps of one ``span``-step
+    stretch of one episode: they share its goal, and neither is always the earlier (a stretch
+    that fell is padded as :meth:`ReplayBuffer.sample_segments` pads)."""
+    if span is None:
         segments = buffer.sample_segments(2 * n, length, rng, window)
         return list(zip(segments[:n], segments[n:], strict=True))
+    if span <= length:
+        raise ValueError(f"a same-episode span of {span} steps holds no two {length}-step segments")
     pairs = []
-    for whole in buffer.sample_segments(n, 2 * length, rng, window):
-        halves = [_stretch(whole, k * length, length, buffer.n_envs) for k in (0, 1)]
-        if rng.random() < 0.5:
-            halves.reverse()
-        pairs.append((halves[0], halves[1]))
+    for whole in buffer.sample_segments(n, span, rng, window):
+        first, second = rng.choice(span - length + 1, size=2, replace=False)
+        pairs.append(
+            (
+                _stretch(whole, int(first), length, buffer.n_envs),
+                _stretch(whole, int(second), length, buffer.n_envs),
+            )
+        )
     return pairs
 
 
@@ -117,9 +123,9 @@ def select_queries(
     window: int | None,
     scorer: PairScorer | None,
     candidates_per_query: int,
-    same_episode: bool = False,
+    span: int | None = None,
 ) -> list[Pair]:
     """Draw candidates (``candidates_per_query`` x ``n`` for informed selectors) and pick ``n``."""
     n_candidates = n * candidates_per_query if selector.oversample and scorer else n
-    candidates = sample_pairs(buffer, n_candidates, length, rng, window, same_episode)
+    candidates = sample_pairs(buffer, n_candidates, length, rng, window, span)
     return [candidates[i] for i in selector.select(candidates, n, scorer, rng)]

@@ -45,12 +45,13 @@ class FeedbackConfig:
     query_window: int = 50_000
     """Candidate segments come from the most recent this many env steps."""
     same_episode_pairs: bool = False
-    """Both segments of a query come from one episode, one after the other (in random order),
-    instead of from any two. Where each episode has its own goal (Reacher's target), two
-    episodes' returns differ mostly by where the goal fell, which the policy cannot change;
-    two stretches of one episode differ by what the policy did. The default segment is then at
-    most half an episode. On Reacher-v5 it taught a better r̂ offline but not a better policy
-    in 20k steps (docs/experiments/reward-inputs.md); off by default."""
+    """Both segments of a query come from one episode, starting at two random steps within five
+    segment lengths of each other, instead of from any two episodes; the default segment is
+    then at most a fifth of an episode. Where each episode has its own goal (Reacher's target)
+    and lasts one segment, two episodes' returns differ mostly by where the goal fell, which
+    the policy cannot change; two stretches of one episode differ by what the policy did. On
+    Reacher-v5 it taught an r̂ that ranks near-optimal policies far better, offline, but runs
+    with it are not yet better (docs/experiments/reward-inputs.md); off by default."""
     human_budget: int = 0
     """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
     discriminator: Annotated[bool, tyro.conf.Suppress] = False
@@ -127,6 +128,8 @@ class FeedbackConfig:
 WEB_SEGMENT_SECONDS = 1.5
 #: Steps per segment by default for scripted teachers.
 SCRIPTED_SEGMENT_STEPS = 50
+#: Segment lengths of one episode that both segments of a same-episode pair are cut from.
+SAME_EPISODE_SPAN = 5
 
 
 def feedback_every_of(config: FeedbackConfig, time_limit: int | None) -> int:
@@ -140,9 +143,9 @@ def feedback_every_of(config: FeedbackConfig, time_limit: int | None) -> int:
 def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None = None) -> int:
     """The segment length a run uses: ``segment_length``, else 50 steps, or ~1.5 s of
     simulated time (``dt`` seconds a step) for a person on the labeling page, and never more
-    than the env's ``time_limit`` (its episodes' most steps; half of it with
-    ``same_episode_pairs``): a segment never spans two episodes, so a longer one could only be
-    cut from an episode that fell."""
+    than the env's ``time_limit`` (its episodes' most steps; a fifth of it with same-episode
+    pairs, :data:`SAME_EPISODE_SPAN`): a segment never spans two
+    episodes, so a longer one could only be cut from an episode that fell."""
     if config.segment_length is not None:
         return config.segment_length
     if config.teacher == "web":
@@ -151,5 +154,5 @@ def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None 
         length = SCRIPTED_SEGMENT_STEPS
     if time_limit is None:
         return length
-    most = time_limit // 2 if config.same_episode_pairs else time_limit
+    most = time_limit // SAME_EPISODE_SPAN if config.same_episode_pairs else time_limit
     return max(1, min(length, most))

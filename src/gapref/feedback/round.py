@@ -13,7 +13,7 @@ import numpy as np
 from gapref.data.replay import ReplayBuffer
 from gapref.data.segments import Pair, QuerySelector, sample_pairs, select_queries
 from gapref.data.store import PreferenceStore
-from gapref.feedback.config import FeedbackConfig
+from gapref.feedback.config import SAME_EPISODE_SPAN, FeedbackConfig
 from gapref.feedback.gan import GanAssistant
 from gapref.feedback.router import LabelerRouter
 from gapref.learn.denoise import Selection, score_selection
@@ -156,8 +156,15 @@ class FeedbackLoop:
             self._window,
             scorer,
             self.config.candidates_per_query,
-            self.config.same_episode_pairs,
+            self._span,
         )
+
+    @property
+    def _span(self) -> int | None:
+        """Steps of one episode both segments of a pair come from (None: any two episodes)."""
+        if not self.config.same_episode_pairs:
+            return None
+        return SAME_EPISODE_SPAN * self.segment_length
 
     @property
     def _window(self) -> int:
@@ -172,7 +179,7 @@ class FeedbackLoop:
             self.segment_length,
             self.rng,
             self._window,
-            self.config.same_episode_pairs,
+            self._span,
         )
 
     def _within_budget(self, n: int) -> int:
