@@ -147,3 +147,19 @@ def test_label_refuses_a_second_opinion_share_out_of_range(
     assert "--second-opinions -0.1 is not accepted; it must lie in [0, 1]" in err
     assert err.count("\n") == 0 and "Traceback" not in err
     assert (run / "prefs.sqlite").read_bytes() == before
+
+
+def test_a_person_on_the_page_gets_the_recommended_preset_unless_a_method_is_given() -> None:
+    """--teacher web without --method: human-100's schedule (~100 labels), not the default
+    preset's 1,750; a --method given wins, and the teacher stays what was asked."""
+    from gapref.cli import _train_defaults
+    from gapref.presets import METHODS, PERSON_METHOD
+
+    person = _train_defaults(["train", "--teacher", "web"])
+    assert person.method == PERSON_METHOD == "human-100"
+    assert person.feedback.label_budget == METHODS["human-100"]["label_budget"] == 100
+    assert _train_defaults(["train", "--teacher=web"]).method == "human-100"
+    chosen = _train_defaults(["train", "--teacher", "web", "--method", "synthetic-175"])
+    assert chosen.method == "synthetic-175" and chosen.feedback.label_budget == 1750
+    assert _train_defaults(["train"]).method == "synthetic-175"
+    assert _train_defaults(["train", "--teacher", "oracle"]).method == "synthetic-175"

@@ -173,5 +173,10 @@ LEARNERS: dict[str, Preset] = {
 }
 
 
+#: The method a person on the labeling page gets when no --method is given: the one the 100k
+#: grid recommends to a person (docs/results.md, "Which preset to use").
+PERSON_METHOD = "human-100"
+
+
 #: The actor's objectives: SAC's, or SAC's with the paper's eq. 8 term on labeled pairs.
 ACTOR_OBJECTIVES = ("sac", "preference")
