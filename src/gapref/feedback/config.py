@@ -45,8 +45,8 @@ class FeedbackConfig:
     query_window: int = 50_000
     """Candidate segments come from the most recent this many env steps."""
     same_episode_pairs: bool = False
-    """Both segments of a query come from one episode, starting at two random steps within five
-    segment lengths of each other, instead of from any two episodes; the default segment is
+    """Both segments of a query come from one episode, starting at two random steps of one
+    stretch of five segment lengths, instead of from any two episodes; the default segment is
     then at most a fifth of an episode. Where each episode has its own goal (Reacher's target)
     and lasts one segment, two episodes' returns differ mostly by where the goal fell, which
     the policy cannot change; two stretches of one episode differ by what the policy did. On
@@ -144,8 +144,8 @@ def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None 
     """The segment length a run uses: ``segment_length``, else 50 steps, or ~1.5 s of
     simulated time (``dt`` seconds a step) for a person on the labeling page, and never more
     than the env's ``time_limit`` (its episodes' most steps; a fifth of it with same-episode
-    pairs, :data:`SAME_EPISODE_SPAN`): a segment never spans two
-    episodes, so a longer one could only be cut from an episode that fell."""
+    pairs, :data:`SAME_EPISODE_SPAN`): a segment never spans two episodes, so a longer one
+    could only be cut from an episode that fell."""
     if config.segment_length is not None:
         return config.segment_length
     if config.teacher == "web":
