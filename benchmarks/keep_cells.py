@@ -18,18 +18,12 @@ import argparse
 import shutil
 from pathlib import Path
 
-from gapref.metrics import DONE
-from gapref.rundir import RunDir
+from gapref.experiments.backends import run_state
 
 
 def finished_cells(root: Path) -> list[Path]:
     """The run folders under ``root`` whose last metrics row marks the run done."""
-    cells = []
-    for config in sorted(root.rglob("config.json")):
-        row = RunDir(config.parent).last_metrics_row()
-        if row is not None and row.get(DONE) is True:
-            cells.append(config.parent)
-    return cells
+    return [c.parent for c in sorted(root.rglob("config.json")) if run_state(c.parent) == "done"]
 
 
 def keep(src: Path, dst: Path, restore: bool = False) -> list[Path]:

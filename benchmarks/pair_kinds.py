@@ -104,6 +104,7 @@ def main() -> None:
     from same_episode_pairs import rollouts  # type: ignore[import-not-found]
 
     from gapref.build import load_policy
+    from gapref.envs import make_env
     from gapref.learn.reward_model import RewardModel
     from gapref.rundir import RunDir
 
@@ -111,8 +112,7 @@ def main() -> None:
     good = load_policy(args.reference)
     other = load_policy(args.other) if args.other else None
     rng = np.random.default_rng(args.seed)
-    probe = rollouts(env_id, lambda o: good.act(o[None], deterministic=True)[0], 1, 0)
-    act_dim = probe[0][1].shape[1]
+    act_dim = int(np.prod(make_env(env_id).action_space.shape))
 
     def noisy(scale: float) -> Any:
         return lambda o: np.clip(
@@ -149,10 +149,12 @@ def main() -> None:
         )
         results["kinds"][spec] = prefers
         print(f"  {spec:12s}: r̂ prefers the reference in {prefers:.2f}", flush=True)
-        for path in [where for what, where in args.save if what == kind]:
+        paths = [where for what, where in args.save if what == kind]
+        if paths:
             obs = np.concatenate([e[0] for e in eps])
             model.update_normalisation(obs, np.concatenate([e[1] for e in eps]))
             state = {"obs_dim": obs.shape[1], "act_dim": act_dim, "model": model.state_dict()}
+        for path in paths:
             Path(path).write_bytes(pickle.dumps(state))
             print(f"  saved {kind}'s r̂ to {path}")
     print(f"written: {save(f'pair_kinds_{env_id}', results)}")

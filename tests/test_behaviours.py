@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from types import SimpleNamespace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -91,6 +92,7 @@ def test_the_wrapped_env_returns_the_score_and_keeps_the_envs_reward_beside_it()
 
 
 USER_FILE = '''
+import gymnasium as gym
 import numpy as np
 
 def cart_left(obs, action, next_obs, data):
@@ -99,12 +101,17 @@ def cart_left(obs, action, next_obs, data):
 '''
 
 
-def test_a_users_function_from_a_file_scores_every_step(tmp_path: Path) -> None:
+def users_env(tmp_path: Path, env_id: str) -> gym.Env:
+    """``env_id`` scored by USER_FILE's ``cart_left``, loaded from a file as a user's is."""
     path = tmp_path / "mine.py"
     path.write_text(USER_FILE)
-    behaviour = load_behaviour_fn(f"{path}:cart_left", "InvertedPendulum-v5")
-    env = make_env("InvertedPendulum-v5", behaviour=behaviour)
+    env = make_env(env_id, behaviour=load_behaviour_fn(f"{path}:cart_left", env_id))
     env.reset(seed=0)
+    return env
+
+
+def test_a_users_function_from_a_file_scores_every_step(tmp_path: Path) -> None:
+    env = users_env(tmp_path, "InvertedPendulum-v5")
     for _ in range(5):
         _, score, _, _, info = env.step(np.array([0.3], np.float32))
         assert score == -float(env.unwrapped.data.qpos[0])  # type: ignore[attr-defined]
@@ -112,11 +119,7 @@ def test_a_users_function_from_a_file_scores_every_step(tmp_path: Path) -> None:
 
 
 def test_a_users_function_keeps_the_envs_own_episode_length(tmp_path: Path) -> None:
-    path = tmp_path / "mine.py"
-    path.write_text(USER_FILE)
-    behaviour = load_behaviour_fn(f"{path}:cart_left", "Reacher-v5")
-    env = make_env("Reacher-v5", behaviour=behaviour)
-    env.reset(seed=0)
+    env = users_env(tmp_path, "Reacher-v5")
     steps, truncated = 0, False
     while not truncated:
         _, _, terminated, truncated, _ = env.step(np.zeros(2, np.float32))

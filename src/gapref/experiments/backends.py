@@ -12,6 +12,7 @@ import signal
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from rich.console import Console
@@ -26,7 +27,12 @@ CellState = Literal["done", "partial", "new"]
 
 def cell_state(cell: TrainConfig) -> CellState:
     """done: the run logged its final row; partial: it started and did not; new: not started."""
-    out = RunDir(run_dir(cell))
+    return run_state(run_dir(cell))
+
+
+def run_state(folder: Path) -> CellState:
+    """:func:`cell_state` of the run in ``folder``."""
+    out = RunDir(folder)
     row = out.last_metrics_row()
     if row is not None and row.get(DONE) is True:
         return "done"
