@@ -163,3 +163,6 @@ def test_a_person_on_the_page_gets_the_recommended_preset_unless_a_method_is_giv
     assert chosen.method == "synthetic-175" and chosen.feedback.label_budget == 1750
     assert _train_defaults(["train"]).method == "synthetic-175"
     assert _train_defaults(["train", "--teacher", "oracle"]).method == "synthetic-175"
+    from gapref.config import train_config
+
+    assert train_config(teacher="web").method == "human-100"  # from Python, the same

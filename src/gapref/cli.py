@@ -222,7 +222,6 @@ def _train_defaults(argv: list[str]) -> TrainConfig:
     env of the behaviour its --behaviour names (the flags given win, as tyro parses them over
     these)."""
     from gapref.config import train_config
-    from gapref.presets import PERSON_METHOD
 
     if not argv or argv[0] != "train":
         return train_config()
@@ -230,9 +229,6 @@ def _train_defaults(argv: list[str]) -> TrainConfig:
     for flag in ("--method", "--nets", "--learner", "--behaviour", "--teacher"):
         chooser.add_argument(flag)
     chosen, _ = chooser.parse_known_args(argv[1:])
-    if chosen.teacher == "web" and chosen.method is None:
-        chosen.method = PERSON_METHOD  # a person's time: the schedule the evidence recommends
-    chosen.teacher = None  # tyro parses it over the preset, as every other flag
     return train_config(**{k: v for k, v in vars(chosen).items() if v is not None})
 
 

@@ -31,7 +31,7 @@ from gapref.feedback.router import RouterConfig
 from gapref.learn.discriminator import DiscriminatorConfig
 from gapref.learn.reward_model import RewardModelConfig
 from gapref.learn.spec import SACConfig
-from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS
+from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS, PERSON_METHOD
 from gapref.rundir import RunDir
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
 
@@ -202,12 +202,15 @@ def check_preset_names(method: str, nets: str, learner: str) -> None:
 
 def presets_of(values: dict[str, Any]) -> dict[str, object]:
     """The preset settings that the ``nets``, ``learner`` and ``method`` in ``values`` name
-    (the defaults where absent), merged in that order.
+    (the defaults where absent; :data:`gapref.presets.PERSON_METHOD` for ``teacher="web"``
+    without a method), merged in that order.
 
     Raises:
         ConfigError: for a preset name that is unknown.
     """
-    method = values.get("method") or TrainConfig.method
+    method = values.get("method") or (
+        PERSON_METHOD if values.get("teacher") == "web" else TrainConfig.method
+    )  # a person on the page without a --method: the schedule the evidence recommends
     nets = values.get("nets") or TrainConfig.nets
     learner = values.get("learner") or ("sac" if nets == "paper" else DEFAULT_LEARNER)
     check_preset_names(method, nets, learner)
