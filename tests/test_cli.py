@@ -26,6 +26,8 @@ from gapref.cli import main
         (["--audit-pairs", "newest"], "--audit-pairs 'newest' is unknown; accepted: confident"),
         (["--reward-denoise", "rime2"], "'rime2' is unknown; accepted: none, rime"),
         (["--same-episode-pairs", "--segment-length", "300"], "at most 200"),
+        (["--same-episode-pairs", "--same-episode-share", "1.5"], "--same-episode-share 1.5"),
+        (["--same-episode-share", "0.5"], "--same-episode-share 0.5 needs --same-episode-pairs"),
         (["--gamma", "1.5"], "--gamma 1.5"),
         (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper"),
         (["--critic-hidden", "64", "0"], "--critic-hidden [64, 0]"),

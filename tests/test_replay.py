@@ -65,6 +65,27 @@ def test_same_episode_pairs_start_at_two_random_steps_of_one_episode(
     assert np.mean(spans) > 0.5
 
 
+def test_a_same_episode_share_mixes_pairs_of_one_episode_with_pairs_of_two(
+    rng: np.random.Generator,
+) -> None:
+    """--same-episode-share 0.4: 40 of 100 pairs from one episode, the other 60 of 6-step
+    stretches of any two episodes (mostly two different ones)."""
+    buf = filled_buffer([30, 12, 40, 25], terminal=False)
+    episode = np.cumsum([0, 30, 12, 40, 25])
+    pairs = sample_pairs(buf, 100, 6, rng, None, span=30, share=0.4)
+    which = [
+        (
+            np.searchsorted(episode, a.obs[0, 0], "right"),
+            np.searchsorted(episode, b.obs[0, 0], "right"),
+        )
+        for a, b in pairs
+    ]
+    one = [first == second for first, second in which]
+    assert len(pairs) == 100 and all(one[:40])
+    assert np.mean(one[40:]) < 0.5
+    assert all(len(seg.obs) == 6 for pair in pairs for seg in pair)
+
+
 def test_segment_reaching_a_fall_is_padded_with_the_terminal_state(
     rng: np.random.Generator,
 ) -> None:

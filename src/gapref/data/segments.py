@@ -78,18 +78,25 @@ def sample_pairs(
     rng: np.random.Generator,
     window: int | None,
     span: int | None = None,
+    share: float = 1.0,
 ) -> list[Pair]:
     """``n`` random pairs of segments from the recent experience in ``buffer``; with
-    ``span``, both segments of a pair start at two different random steps of one ``span``-step
-    stretch of one episode: they share its goal, and neither is always the earlier (a stretch
-    that fell is padded as :meth:`ReplayBuffer.sample_segments` pads)."""
-    if span is None:
-        segments = buffer.sample_segments(2 * n, length, rng, window)
-        return list(zip(segments[:n], segments[n:], strict=True))
+    ``span``, ``share`` of them (rounded) have both segments start at two different random
+    steps of one ``span``-step stretch of one episode: they share its goal, and neither is
+    always the earlier (a stretch that fell is padded as :meth:`ReplayBuffer.sample_segments`
+    pads); the rest, and all without ``span``, pair segments of any two episodes. Same-episode
+    pairs come first."""
+    same = 0 if span is None else round(share * n)
+    across: list[Pair] = []
+    if n > same:
+        segments = buffer.sample_segments(2 * (n - same), length, rng, window)
+        across = list(zip(segments[: n - same], segments[n - same :], strict=True))
+    if span is None or same == 0:
+        return across
     if span <= length:
         raise ValueError(f"a same-episode span of {span} steps holds no two {length}-step segments")
     pairs = []
-    for whole in buffer.sample_segments(n, span, rng, window):
+    for whole in buffer.sample_segments(same, span, rng, window):
         first, second = rng.choice(span - length + 1, size=2, replace=False)
         pairs.append(
             (
@@ -97,7 +104,7 @@ def sample_pairs(
                 _stretch(whole, int(second), length, buffer.n_envs),
             )
         )
-    return pairs
+    return pairs + across
 
 
 def _stretch(segment: Segment, start: int, length: int, n_envs: int) -> Segment:
@@ -124,8 +131,10 @@ def select_queries(
     scorer: PairScorer | None,
     candidates_per_query: int,
     span: int | None = None,
+    share: float = 1.0,
 ) -> list[Pair]:
-    """Draw candidates (``candidates_per_query`` x ``n`` for informed selectors) and pick ``n``."""
+    """Draw candidates (``candidates_per_query`` x ``n`` for informed selectors) and pick ``n``;
+    ``span`` and ``share`` as :func:`sample_pairs` takes them."""
     n_candidates = n * candidates_per_query if selector.oversample and scorer else n
-    candidates = sample_pairs(buffer, n_candidates, length, rng, window, span)
+    candidates = sample_pairs(buffer, n_candidates, length, rng, window, span, share)
     return [candidates[i] for i in selector.select(candidates, n, scorer, rng)]

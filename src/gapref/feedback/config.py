@@ -12,6 +12,7 @@ from typing import Annotated, ClassVar
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range, check_ranges
+from gapref.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,10 @@ class FeedbackConfig:
     the policy cannot change; two stretches of one episode differ by what the policy did. On
     Reacher-v5 it taught an r̂ that ranks near-optimal policies far better, offline, but runs
     with it are not yet better (docs/experiments/reward-inputs.md); off by default."""
+    same_episode_share: float = 1.0
+    """With --same-episode-pairs, the share of each round's pairs cut from one episode, in
+    [0, 1]; the rest pair stretches of the same length from any two episodes, which compare
+    how close two episodes came to their own goals."""
     human_budget: int = 0
     """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
     discriminator: Annotated[bool, tyro.conf.Suppress] = False
@@ -102,6 +107,7 @@ class FeedbackConfig:
 
     RANGES: ClassVar[dict[str, Range]] = {
         "flag_threshold": Range(0.5, 1.0),
+        "same_episode_share": Range(0.0, 1.0),
         "gan_loss_weight": AT_LEAST_ZERO,
         "flagged_weight": AT_LEAST_ZERO,
         "reask": AT_LEAST_ZERO,
@@ -122,6 +128,11 @@ class FeedbackConfig:
             ("human_budget",) if self.discriminator else ()
         )
         check_ranges(self, dict.fromkeys(needed, POSITIVE))
+        if self.same_episode_share != 1.0 and not self.same_episode_pairs:
+            raise ConfigError(
+                f"--same-episode-share {self.same_episode_share} needs --same-episode-pairs; "
+                "without it every pair is of two episodes."
+            )
 
 
 #: Simulated seconds a clip shows a person by default (--teacher web).

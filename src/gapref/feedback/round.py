@@ -157,6 +157,7 @@ class FeedbackLoop:
             scorer,
             self.config.candidates_per_query,
             self._span,
+            self.config.same_episode_share,
         )
 
     @property
@@ -180,6 +181,7 @@ class FeedbackLoop:
             self.rng,
             self._window,
             self._span,
+            self.config.same_episode_share,
         )
 
     def _within_budget(self, n: int) -> int:
