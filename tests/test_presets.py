@@ -118,6 +118,25 @@ def test_a_person_sees_one_and_a_half_seconds_by_default(tmp_path: Path) -> None
         parts.envs.close()
 
 
+def test_envs_whose_episodes_are_one_segment_pair_stretches_of_one_episode() -> None:
+    """Reacher-v5's 50-step episodes would make every segment a whole episode from its reset:
+    its pairs are cut from one episode unless a flag says otherwise (--no-same-episode-pairs,
+    a --segment-length, a person on the page); the preset envs' 1,000-step episodes keep
+    pairs of any two episodes."""
+    from gapref.cli import _train_defaults
+
+    assert train_config(env="Reacher-v5").feedback.same_episode_pairs
+    assert not train_config(env="Hopper-v5").feedback.same_episode_pairs
+    assert not train_config().feedback.same_episode_pairs
+    assert not train_config(env="Reacher-v5", same_episode_pairs=False).feedback.same_episode_pairs
+    assert not train_config(env="Reacher-v5", segment_length=25).feedback.same_episode_pairs
+    assert not train_config(env="Reacher-v5", teacher="web").feedback.same_episode_pairs
+    assert not train_config(env="NoSuchEnv-v0").feedback.same_episode_pairs  # checked later
+    argv = ["train", "--env", "Reacher-v5", "--method", "oracle-700"]
+    assert _train_defaults(argv).feedback.same_episode_pairs
+    assert not _train_defaults([*argv, "--segment-length", "25"]).feedback.same_episode_pairs
+
+
 def test_rounds_come_every_hundred_episodes_on_short_episode_envs(tmp_path: Path) -> None:
     """The paper's "every 100 episodes": on Reacher-v5 (50-step episodes) synthetic-175's
     rounds come every 5,000 steps instead of 20,000, which would leave a 20k-step run one
@@ -140,7 +159,8 @@ def test_rounds_come_every_hundred_episodes_on_short_episode_envs(tmp_path: Path
     try:
         saved = json.loads((tmp_path / "run" / "config.json").read_text())
         assert saved["feedback_every"] == 5_000 == parts.cfg.feedback.feedback_every
-        assert saved["segment_length"] == 50
+        # Pairs of one episode (episodes one segment long), each a fifth of it.
+        assert saved["segment_length"] == 10 and saved["same_episode_pairs"] is True
     finally:
         parts.store.close()
         parts.envs.close()

@@ -218,16 +218,17 @@ def plot_grid(cfg: PlotConfig) -> int:
 
 def _train_defaults(argv: list[str]) -> TrainConfig:
     """The defaults of ``gapref train``: the presets its --nets, --learner and --method name
-    (:data:`gapref.presets.PERSON_METHOD` for ``--teacher web`` without a --method), and the
-    env of the behaviour its --behaviour names (the flags given win, as tyro parses them over
-    these)."""
+    (:data:`gapref.presets.PERSON_METHOD` for ``--teacher web`` without a --method), what its
+    --env implies (:func:`gapref.config.env_defaults`), and the env of the behaviour its
+    --behaviour names (the flags given win, as tyro parses them over these)."""
     from gapref.config import train_config
 
     if not argv or argv[0] != "train":
         return train_config()
     chooser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    for flag in ("--method", "--nets", "--learner", "--behaviour", "--teacher"):
+    for flag in ("--method", "--nets", "--learner", "--behaviour", "--teacher", "--env"):
         chooser.add_argument(flag)
+    chooser.add_argument("--segment-length", type=int)
     chosen, _ = chooser.parse_known_args(argv[1:])
     return train_config(**{k: v for k, v in vars(chosen).items() if v is not None})
 

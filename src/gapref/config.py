@@ -22,11 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple, get_type_hints
 
+import gymnasium
 import tyro
+from gymnasium.envs.registration import spec as gym_spec
 
 from gapref.behaviours import Behaviour, named, resolve
 from gapref.errors import ConfigError
-from gapref.feedback.config import FeedbackConfig
+from gapref.feedback.config import SCRIPTED_SEGMENT_STEPS, FeedbackConfig
 from gapref.feedback.router import RouterConfig
 from gapref.learn.discriminator import DiscriminatorConfig
 from gapref.learn.reward_model import RewardModelConfig
@@ -214,8 +216,26 @@ def presets_of(values: dict[str, Any]) -> dict[str, object]:
     nets = values.get("nets") or TrainConfig.nets
     learner = values.get("learner") or ("sac" if nets == "paper" else DEFAULT_LEARNER)
     check_preset_names(method, nets, learner)
-    merged = NETS[nets] | LEARNERS[learner] | METHODS[method]
+    merged = NETS[nets] | LEARNERS[learner] | METHODS[method] | env_defaults(values)
     return merged | {"method": method, "nets": nets, "learner": learner}
+
+
+def env_defaults(values: dict[str, Any]) -> dict[str, object]:
+    """Settings the env in ``values`` implies where no flag sets them: same-episode pairs
+    where every segment would be a whole episode, i.e. its time limit is at most the scripted
+    teachers' segment (Reacher-v5: 50 steps) and neither ``segment_length`` nor a person on
+    the page (whose clips would be a fifth of a second) is given. Two whole episodes with goals
+    of their own differ mostly by where the goal fell (docs/experiments/reward-inputs.md)."""
+    env = values.get("env") or TrainConfig.env
+    if values.get("segment_length") is not None or values.get("teacher") == "web":
+        return {}
+    try:
+        limit = gym_spec(env).max_episode_steps
+    except gymnasium.error.Error:
+        return {}  # an unknown env id: the run's checks name it
+    if limit is not None and limit <= SCRIPTED_SEGMENT_STEPS:
+        return {"same_episode_pairs": True}
+    return {}
 
 
 def train_config(**values: Any) -> TrainConfig:
