@@ -51,8 +51,10 @@ class FeedbackConfig:
     then at most a fifth of an episode. Where each episode has its own goal (Reacher's target)
     and lasts one segment, two episodes' returns differ mostly by where the goal fell, which
     the policy cannot change; two stretches of one episode differ by what the policy did. On
-    Reacher-v5 it taught an r̂ that ranks near-optimal policies far better, offline, but runs
-    with it are not yet better (docs/experiments/reward-inputs.md); off by default."""
+    by default where the env's episodes are no longer than a segment and no --segment-length
+    or person on the page is given (gapref.config.env_defaults: Reacher-v5, where it took
+    synthetic-175 from 0.68 to 0.84 of real-reward's normalised score at 40k steps,
+    docs/experiments/reward-inputs.md); off elsewhere."""
     same_episode_share: float = 1.0
     """With --same-episode-pairs, the share of each round's pairs cut from one episode, in
     [0, 1]; the rest pair stretches of the same length from any two episodes, which compare
