@@ -31,6 +31,7 @@ from gapref.build import load_policy
 from gapref.config import resume_config
 from gapref.envs import make_env
 from gapref.evaluation import evaluate
+from gapref.experiments.backends import run_state
 from gapref.learn.agent import SAC
 from gapref.metrics import EVAL_MEAN
 from gapref.rundir import read_metrics
@@ -45,16 +46,12 @@ def final_return(cell: Path, episodes: int | None = None) -> float | None:
     """A finished cell's R (None while it runs or never ran): its last logged evaluation, or
     with ``episodes`` its saved final policy evaluated anew on that many episodes from the
     starts R_0 is evaluated on (:data:`EVAL_SEED`), the same for every cell."""
-    metrics = cell / "metrics.jsonl"
-    if not metrics.is_file():
-        return None
-    rows = read_metrics(metrics)
-    if not any(row.get("done") for row in rows):
+    if run_state(cell) != "done":
         return None
     if episodes is not None:
         env = make_env(resume_config(cell).env)
         return evaluate(load_policy(cell), env, episodes, seed=EVAL_SEED)[EVAL_MEAN]
-    evals = [row[EVAL_MEAN] for row in rows if EVAL_MEAN in row]
+    evals = [row[EVAL_MEAN] for row in read_metrics(cell / "metrics.jsonl") if EVAL_MEAN in row]
     return float(evals[-1]) if evals else None
 
 
