@@ -25,7 +25,11 @@ import pytest  # noqa: E402
 
 import toy  # noqa: E402
 from gapref.learn import fit as F  # noqa: E402
-from gapref.learn.reward_fns import bradley_terry_loss, reward_fn  # noqa: E402
+from gapref.learn.reward_fns import (  # noqa: E402
+    bradley_terry_loss,
+    member_rewards_chunk,
+    reward_fn,
+)
 from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 
@@ -207,6 +211,36 @@ def test_relabel_equals_reward_on_the_same_rows(rng: np.random.Generator) -> Non
     direct = reward_fn(*model.reward_params(), obs_d, act_d)
     np.testing.assert_allclose(np.asarray(direct), expected, rtol=1e-5, atol=1e-5)
     assert abs(float(np.mean(expected))) < 1e-4
+
+
+def test_runes_bonus_adds_beta_times_the_members_spread_most_where_no_label_was(
+    rng: np.random.Generator,
+) -> None:
+    model = RewardModel(3, 1, config=CONFIG)
+    model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=5)
+    obs, act = transitions(500, rng)
+    model.update_normalisation(obs, act)
+    plain, off = model.reward(obs, act), model.reward(obs, act, bonus=0.0)
+    assert np.array_equal(plain, off)  # off adds exactly nothing: the default rows are as before
+    params, _, std = model.reward_params()
+    members = np.asarray(member_rewards_chunk(params, np.concatenate([obs, act], -1)))
+    spread = members.std(0) / float(std)
+    explored = model.reward(obs, act, bonus=0.5)
+    np.testing.assert_allclose(explored - plain, 0.5 * spread, rtol=1e-4, atol=1e-5)
+    # The device-side relabel adds the same bonus.
+    relabelled = model.relabel(jnp.asarray(obs), jnp.asarray(act), 0.5, chunk=128)
+    np.testing.assert_allclose(np.asarray(relabelled), explored, rtol=1e-5, atol=1e-5)
+    # The members disagree more on states far from every labeled segment's.
+    far = model.reward(10 * obs, act, bonus=0.5) - model.reward(10 * obs, act)
+    assert float(np.mean(far)) > 2 * float(np.mean(explored - plain)) > 0
+
+
+def test_runes_beta_decays_per_env_step_and_is_zero_when_off() -> None:
+    config = RewardModelConfig(exploration_bonus=0.1, exploration_decay=1e-5)
+    assert config.bonus_at(0) == pytest.approx(0.1)
+    assert config.bonus_at(100_000) == pytest.approx(0.1 * math.exp(-1), rel=1e-3)
+    assert config.bonus_at(200_000) < config.bonus_at(100_000)
+    assert RewardModelConfig().bonus_at(50_000) == 0.0
 
 
 def test_state_dict_round_trip_gives_identical_predictions(rng: np.random.Generator) -> None:

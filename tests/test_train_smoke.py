@@ -156,6 +156,23 @@ def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -
     assert pre and min(pre) > 0.5, pre
 
 
+def test_runes_bonus_is_logged_at_each_fit_and_decays_with_the_env_steps(
+    smoke_run: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rune"
+    flags = [*SMOKE, "--exploration-bonus", "0.5", "--exploration-decay", "1e-3"]
+    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--learner", "crossq"]
+    assert main(["train", *flags, "--out", str(out)]) == 0
+    fits = [r for r in rows(out) if "reward/exploration_bonus" in r]
+    assert [r["step"] for r in fits] == [400, 800, 1200]
+    for r in fits:
+        assert r["reward/exploration_bonus"] == pytest.approx(0.5 * (1 - 1e-3) ** r["step"])
+    # Off (the default), nothing is logged: the rows of every other run stay as they were.
+    assert not [r for r in rows(smoke_run) if "reward/exploration_bonus" in r]
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["exploration_bonus"] == 0.5 and saved["exploration_decay"] == 1e-3
+
+
 #: The smoke run's metrics rows as gapref wrote them before the component configs (495d250).
 PINNED = Path(__file__).parent / "data" / "smoke_rows_495d250.json"
 #: Keys that measure the machine, not the run.

@@ -32,6 +32,7 @@ HUMAN_SECONDS = "feedback/human_seconds"
 ORACLE_ACCURACY = "reward/oracle_accuracy"
 VAL_ACCURACY = "reward/val_accuracy"
 ABSORBING_REWARD = "reward/absorbing"
+EXPLORATION_BONUS = "reward/exploration_bonus"  # RUNE's beta at the last relabel
 # GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
 DENOISE_DROPPED = "denoise/dropped"  # labels a fit left out (--reward-denoise)
 DENOISE_FLIPPED = "denoise/flipped"  # labels a fit trained on flipped

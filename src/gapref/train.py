@@ -276,7 +276,7 @@ def train_loop(
             if reward_model is None:
                 reward = true_reward.astype(np.float32)
             else:
-                reward = reward_model.reward(obs, act)
+                reward = reward_model.reward(obs, act, cfg.reward.bonus_at(step))
                 if cfg.feedback.absorbing_states:
                     absorbing_reward[terminated] = held
             buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)

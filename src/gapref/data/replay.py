@@ -68,6 +68,11 @@ class ReplayBuffer:
         """Transitions currently held."""
         return self.size * self.n_envs
 
+    @property
+    def env_steps(self) -> int:
+        """Env steps ever added (every env copy's)."""
+        return self.steps_added * self.n_envs
+
     def add(
         self,
         obs: np.ndarray,

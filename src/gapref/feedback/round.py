@@ -26,6 +26,7 @@ from gapref.metrics import (
     DENOISE_PRECISION,
     DENOISE_RECALL,
     DENOISE_THROWN,
+    EXPLORATION_BONUS,
     FEEDBACK_ROUND,
     HUMAN_SECONDS,
     LABELS_TOTAL,
@@ -407,10 +408,15 @@ class FeedbackLoop:
         # Relabel the whole replay buffer with the normalised r̂.
         self.reward_model.update_normalisation(*self.buffer.sample_obs_act(50_000, self.rng))
         held = self.reward_model.absorbing_reward() if self.config.absorbing_states else None
-        self.buffer.relabel(self.reward_model.relabel, absorbing_reward=held)
+        beta = self.reward_model.config.bonus_at(self.buffer.env_steps)
+        self.buffer.relabel(
+            lambda obs, act: self.reward_model.relabel(obs, act, beta), absorbing_reward=held
+        )
+        explore = {EXPLORATION_BONUS: beta} if self.reward_model.config.exploration_bonus else {}
         return (
             fit.metrics()
             | denoised
+            | explore
             | {
                 ORACLE_ACCURACY: oracle_accuracy,
                 ABSORBING_REWARD: self.reward_model.absorbing_reward(),

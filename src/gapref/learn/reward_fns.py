@@ -154,19 +154,32 @@ def crop_masks(key: jax.Array, shape: tuple[int, int], h: int, crop_min: float) 
 
 
 def normalised_reward(
-    params: Params, mean: jax.Array | float, std: jax.Array | float, x: jax.Array
+    params: Params,
+    mean: jax.Array | float,
+    std: jax.Array | float,
+    x: jax.Array,
+    bonus: jax.Array | float = 0.0,
 ) -> jax.Array:
-    return (member_rewards_fn(params, x).mean(0) - mean) / std
+    """(ensemble-mean r̂ − mean) / std, plus ``bonus`` times the members' spread in the same
+    units (RUNE's exploration term; 0 adds exactly nothing)."""
+    members = member_rewards_fn(params, x)
+    return (members.mean(0) - mean) / std + bonus * members.std(0) / std
 
 
 @jax.jit
 def reward_fn(
-    params: Params, mean: jax.Array | float, std: jax.Array | float, obs: jax.Array, act: jax.Array
+    params: Params,
+    mean: jax.Array | float,
+    std: jax.Array | float,
+    obs: jax.Array,
+    act: jax.Array,
+    bonus: jax.Array | float = 0.0,
 ) -> jax.Array:
-    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std, for obs
-    ``[B, O]`` and act ``[B, A]``; ``(params, mean, std)`` from :meth:`RewardModel.reward_params`.
+    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std, plus
+    ``bonus`` · the members' std / std, for obs ``[B, O]`` and act ``[B, A]``;
+    ``(params, mean, std)`` from :meth:`RewardModel.reward_params`.
     """
-    return normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1))
+    return normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1), bonus)
 
 
 @partial(jax.jit, static_argnames=("chunk",))
@@ -176,6 +189,7 @@ def relabel_fn(
     std: jax.Array | float,
     obs: jax.Array,
     act: jax.Array,
+    bonus: jax.Array | float = 0.0,
     chunk: int = RELABEL_CHUNK,
 ) -> jax.Array:
     """:func:`reward_fn` over ``[C, O]``, ``[C, A]`` rows, ``chunk`` rows at a time (lax.map
@@ -190,10 +204,11 @@ def relabel_fn(
             obs[: whole * chunk].reshape(whole, chunk, -1),
             act[: whole * chunk].reshape(whole, chunk, -1),
         )
-        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa), chunks)
+        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa, bonus), chunks)
         parts.append(mapped.reshape(-1))
     if rest:
-        parts.append(reward_fn(params, mean, std, obs[whole * chunk :], act[whole * chunk :]))
+        tail = obs[whole * chunk :], act[whole * chunk :]
+        parts.append(reward_fn(params, mean, std, *tail, bonus))
     return jnp.concatenate(parts) if parts else jnp.zeros((0,), jnp.float32)
 
 

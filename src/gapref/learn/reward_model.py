@@ -105,7 +105,19 @@ class RewardModelConfig:
     vector its reward reads (std ~0.15) left 175 clean labels ordering 0.76 of fresh pairs
     (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as before."""
 
+    exploration_bonus: float = 0.0
+    """RUNE's exploration (Liang et al. 2022), its beta_0: the learner's reward adds beta times
+    the ensemble's standard deviation of r̂ (in the normalised reward's units), so the policy
+    seeks what the labels leave open; beta = this x (1 - exploration_decay)^(env steps).
+    0: off. A transition keeps the beta of when it was last given a reward (stored, or
+    relabelled after a fit)."""
+    exploration_decay: float = 1e-5
+    """RUNE's rho: beta's decay per env step, in [0, 1) (1e-5: to 37% of beta_0 at 100k
+    steps)."""
+
     RANGES: ClassVar[dict[str, Range]] = {
+        "exploration_bonus": AT_LEAST_ZERO,
+        "exploration_decay": Range(0.0, 1.0, high_in=False),
         "crop_min": Range(0.0, 1.0, low_in=False),
         "val_fraction": Range(0.0, 1.0, high_in=False),
         "pseudo_threshold": Range(0.5, 1.0),
@@ -119,6 +131,12 @@ class RewardModelConfig:
         "unlabeled_ratio": POSITIVE,
     }
     """What each number accepts (gapref.checks)."""
+
+    def bonus_at(self, env_steps: int) -> float:
+        """RUNE's beta after ``env_steps`` env steps (0 when the bonus is off)."""
+        if self.exploration_bonus == 0.0:
+            return 0.0
+        return self.exploration_bonus * (1.0 - self.exploration_decay) ** env_steps
 
 
 @dataclass(frozen=True)
@@ -218,14 +236,17 @@ class RewardModel:
             lambda c: segment_returns_chunk(self.params, c, self.act_dim), x, SEGMENT_CHUNK
         )
 
-    def reward(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+    def reward(self, obs: np.ndarray, act: np.ndarray, bonus: float = 0.0) -> np.ndarray:
         """The learner's reward ``[B]`` float32: normalised ensemble mean (0 before the first
-        fit), for ``obs`` ``[B, O]``, ``act`` ``[B, A]``."""
+        fit), for ``obs`` ``[B, O]``, ``act`` ``[B, A]``, plus ``bonus`` · the members'
+        normalised std (RUNE: :meth:`RewardModelConfig.bonus_at`)."""
         if not self.fitted:
             return np.zeros(np.shape(obs)[0], np.float32)
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         params, mean, std = self.reward_params()
-        return _chunked(lambda c: reward_chunk(params, mean, std, c)[None], x, RELABEL_CHUNK)[0]
+        beta = jnp.float32(bonus)
+        rows = _chunked(lambda c: reward_chunk(params, mean, std, c, beta)[None], x, RELABEL_CHUNK)
+        return rows[0]
 
     def absorbing_reward(self) -> float:
         """The learner's reward of the absorbing state a fall leads into: the ensemble mean of
@@ -244,10 +265,13 @@ class RewardModel:
         params = self.params if self.fitted else jax.tree.map(jnp.zeros_like, self.params)
         return params, jnp.float32(self.mean), jnp.float32(self.std)
 
-    def relabel(self, obs: jax.Array, act: jax.Array, chunk: int = RELABEL_CHUNK) -> jax.Array:
+    def relabel(
+        self, obs: jax.Array, act: jax.Array, bonus: float = 0.0, chunk: int = RELABEL_CHUNK
+    ) -> jax.Array:
         """The learner's reward ``[C]`` of device-held rows ``obs`` ``[C, O]``, ``act``
-        ``[C, A]``: one jitted call, ``chunk`` rows at a time inside."""
-        return relabel_fn(*self.reward_params(), obs, act, chunk=chunk)
+        ``[C, A]`` (with RUNE's ``bonus``, as :meth:`reward`): one jitted call, ``chunk`` rows
+        at a time inside."""
+        return relabel_fn(*self.reward_params(), obs, act, jnp.float32(bonus), chunk=chunk)
 
     def _label_probabilities(self, data: LabeledPairs) -> np.ndarray:
         """The ensemble-mean P̂(first ≻ second) ``[N]`` of labeled pairs."""
