@@ -168,8 +168,11 @@ def test_nan_in_the_reward_model_stops_the_run_with_a_diagnostic(
 
     real = RewardModel.reward
 
-    def poisoned(self: RewardModel, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
-        return real(self, obs, act) * float("nan") if self.fitted else real(self, obs, act)
+    def poisoned(
+        self: RewardModel, obs: np.ndarray, act: np.ndarray, bonus: float = 0.0
+    ) -> np.ndarray:
+        reward = real(self, obs, act, bonus)
+        return reward * float("nan") if self.fitted else reward
 
     monkeypatch.setattr(RewardModel, "reward", poisoned)
     run = tmp_path / "nan"
