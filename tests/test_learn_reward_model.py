@@ -213,26 +213,36 @@ def test_relabel_equals_reward_on_the_same_rows(rng: np.random.Generator) -> Non
     assert abs(float(np.mean(expected))) < 1e-4
 
 
-def test_runes_bonus_adds_beta_times_the_members_spread_most_where_no_label_was(
+def test_runes_bonus_is_beta_times_the_members_disagreement_most_where_no_label_was(
     rng: np.random.Generator,
 ) -> None:
-    model = RewardModel(3, 1, config=CONFIG)
+    model = RewardModel(3, 1, config=replace(CONFIG, exploration_bonus=0.5))
     model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=5)
     obs, act = transitions(500, rng)
     model.update_normalisation(obs, act)
-    plain, off = model.reward(obs, act), model.reward(obs, act, bonus=0.0)
-    assert np.array_equal(plain, off)  # off adds exactly nothing: the default rows are as before
-    params, _, std = model.reward_params()
-    members = np.asarray(member_rewards_chunk(params, np.concatenate([obs, act], -1)))
-    spread = members.std(0) / float(std)
+    plain = RewardModel(3, 1, config=CONFIG)
+    plain.load_state_dict(model.state_dict())
+    plain.spread = None  # the same members and scale, without RUNE's statistics
+    base = plain.reward(obs, act)
+    assert np.array_equal(model.reward(obs, act, bonus=0.0), base)  # beta 0 adds nothing
+    # By hand: each member standardised over the buffer, their std, less its mean there.
+    params, _, _ = model.reward_params()
+    members = np.asarray(member_rewards_chunk(params, np.concatenate([obs, act], -1)), np.float64)
+    z = (members - members.mean(1, keepdims=True)) / members.std(1, keepdims=True)
+    spread = z.std(0)
     explored = model.reward(obs, act, bonus=0.5)
-    np.testing.assert_allclose(explored - plain, 0.5 * spread, rtol=1e-4, atol=1e-5)
-    # The device-side relabel adds the same bonus.
+    np.testing.assert_allclose(explored - base, 0.5 * (spread - spread.mean()), atol=1e-4)
+    # Centred: the bonus moves no reward's mean over the buffer it was scaled on.
+    assert abs(float(np.mean(explored - base))) < 1e-4
+    # The device-side relabel adds the same, and a checkpoint keeps the scale.
     relabelled = model.relabel(jnp.asarray(obs), jnp.asarray(act), 0.5, chunk=128)
     np.testing.assert_allclose(np.asarray(relabelled), explored, rtol=1e-5, atol=1e-5)
+    restored = RewardModel(3, 1, config=model.config)
+    restored.load_state_dict(pickle.loads(pickle.dumps(model.state_dict())))
+    np.testing.assert_array_equal(restored.reward(obs, act, bonus=0.5), explored)
     # The members disagree more on states far from every labeled segment's.
-    far = model.reward(10 * obs, act, bonus=0.5) - model.reward(10 * obs, act)
-    assert float(np.mean(far)) > 2 * float(np.mean(explored - plain)) > 0
+    far = model.reward(10 * obs, act, bonus=0.5) - plain.reward(10 * obs, act)
+    assert float(np.mean(far)) > 0.1
 
 
 def test_runes_beta_decays_per_env_step_and_is_zero_when_off() -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
-from typing import cast
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -153,17 +153,34 @@ def crop_masks(key: jax.Array, shape: tuple[int, int], h: int, crop_min: float) 
     return ((t >= start[..., None]) & (t < (start + length)[..., None])).astype(jnp.float32)
 
 
+class Exploration(NamedTuple):
+    """RUNE's exploration term (Liang et al. 2022) as the learner's reward adds it: ``beta``
+    times the members' spread, each member first standardised by its own ``shift`` and
+    ``scale`` ``[n]`` over the buffer (a Bradley-Terry member's offset and scale are its own,
+    and would count as disagreement), less the spread's mean there (``spread_mean``), so that
+    the bonus moves no reward's mean: on an env that ends at a fall, a bonus above 0 on
+    average would pay the policy for standing still."""
+
+    beta: jax.Array
+    shift: jax.Array
+    scale: jax.Array
+    spread_mean: jax.Array
+
+
 def normalised_reward(
     params: Params,
     mean: jax.Array | float,
     std: jax.Array | float,
     x: jax.Array,
-    bonus: jax.Array | float = 0.0,
+    explore: Exploration | None = None,
 ) -> jax.Array:
-    """(ensemble-mean r̂ − mean) / std, plus ``bonus`` times the members' spread in the same
-    units (RUNE's exploration term; 0 adds exactly nothing)."""
+    """(ensemble-mean r̂ − mean) / std, plus RUNE's term where ``explore`` is given."""
     members = member_rewards_fn(params, x)
-    return (members.mean(0) - mean) / std + bonus * members.std(0) / std
+    reward = (members.mean(0) - mean) / std
+    if explore is None:
+        return reward
+    z = (members - explore.shift[:, None]) / explore.scale[:, None]
+    return reward + explore.beta * (z.std(0) - explore.spread_mean)
 
 
 @jax.jit
@@ -173,13 +190,13 @@ def reward_fn(
     std: jax.Array | float,
     obs: jax.Array,
     act: jax.Array,
-    bonus: jax.Array | float = 0.0,
+    explore: Exploration | None = None,
 ) -> jax.Array:
-    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std, plus
-    ``bonus`` · the members' std / std, for obs ``[B, O]`` and act ``[B, A]``;
-    ``(params, mean, std)`` from :meth:`RewardModel.reward_params`.
+    """The learner's reward ``[B]``: (ensemble-mean r̂(obs, act) − mean) / std (plus RUNE's
+    ``explore`` term), for obs ``[B, O]`` and act ``[B, A]``; ``(params, mean, std)`` from
+    :meth:`RewardModel.reward_params`.
     """
-    return normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1), bonus)
+    return normalised_reward(params, mean, std, jnp.concatenate([obs, act], -1), explore)
 
 
 @partial(jax.jit, static_argnames=("chunk",))
@@ -189,7 +206,7 @@ def relabel_fn(
     std: jax.Array | float,
     obs: jax.Array,
     act: jax.Array,
-    bonus: jax.Array | float = 0.0,
+    explore: Exploration | None = None,
     chunk: int = RELABEL_CHUNK,
 ) -> jax.Array:
     """:func:`reward_fn` over ``[C, O]``, ``[C, A]`` rows, ``chunk`` rows at a time (lax.map
@@ -204,11 +221,11 @@ def relabel_fn(
             obs[: whole * chunk].reshape(whole, chunk, -1),
             act[: whole * chunk].reshape(whole, chunk, -1),
         )
-        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa, bonus), chunks)
+        mapped = jax.lax.map(lambda oa: reward_fn(params, mean, std, *oa, explore), chunks)
         parts.append(mapped.reshape(-1))
     if rest:
         tail = obs[whole * chunk :], act[whole * chunk :]
-        parts.append(reward_fn(params, mean, std, *tail, bonus))
+        parts.append(reward_fn(params, mean, std, *tail, explore))
     return jnp.concatenate(parts) if parts else jnp.zeros((0,), jnp.float32)
 
 

@@ -39,6 +39,7 @@ from gapref.learn.fit import (
 )
 from gapref.learn.reward_fns import (
     RELABEL_CHUNK,
+    Exploration,
     RewardSpec,
     SemiSupervisedPairs,
     init_params,
@@ -107,10 +108,10 @@ class RewardModelConfig:
 
     exploration_bonus: float = 0.0
     """RUNE's exploration (Liang et al. 2022), its beta_0: the learner's reward adds beta times
-    the ensemble's standard deviation of r̂ (in the normalised reward's units), so the policy
-    seeks what the labels leave open; beta = this x (1 - exploration_decay)^(env steps).
-    0: off. A transition keeps the beta of when it was last given a reward (stored, or
-    relabelled after a fit)."""
+    the ensemble's disagreement (the std of its members, each standardised over the buffer,
+    less that std's mean there), so the policy seeks what the labels leave open;
+    beta = this x (1 - exploration_decay)^(env steps). 0: off. A transition keeps the beta
+    of when it was last given a reward (stored, or relabelled after a fit)."""
     exploration_decay: float = 1e-5
     """RUNE's rho: beta's decay per env step, in [0, 1) (1e-5: to 37% of beta_0 at 100k
     steps)."""
@@ -216,6 +217,9 @@ class RewardModel:
         )
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
+        # RUNE's scale of the members' spread: each member's mean and std over the buffer,
+        # then the spread's mean (set by update_normalisation where the bonus is on).
+        self.spread: tuple[list[float], list[float], float] | None = None
         self.fitted = False
         self.rime = RimeStats()
 
@@ -238,15 +242,27 @@ class RewardModel:
 
     def reward(self, obs: np.ndarray, act: np.ndarray, bonus: float = 0.0) -> np.ndarray:
         """The learner's reward ``[B]`` float32: normalised ensemble mean (0 before the first
-        fit), for ``obs`` ``[B, O]``, ``act`` ``[B, A]``, plus ``bonus`` · the members'
-        normalised std (RUNE: :meth:`RewardModelConfig.bonus_at`)."""
+        fit), for ``obs`` ``[B, O]``, ``act`` ``[B, A]``, plus RUNE's term at beta ``bonus``
+        (:meth:`RewardModelConfig.bonus_at`, :class:`Exploration`)."""
         if not self.fitted:
             return np.zeros(np.shape(obs)[0], np.float32)
         x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
         params, mean, std = self.reward_params()
-        beta = jnp.float32(bonus)
-        rows = _chunked(lambda c: reward_chunk(params, mean, std, c, beta)[None], x, RELABEL_CHUNK)
+        explore = self.exploration(bonus)
+        rows = _chunked(
+            lambda c: reward_chunk(params, mean, std, c, explore)[None], x, RELABEL_CHUNK
+        )
         return rows[0]
+
+    def exploration(self, beta: float) -> Exploration | None:
+        """RUNE's term at ``beta`` with the spread's scale of the last
+        :meth:`update_normalisation`; None (nothing added) at 0 or before that."""
+        if beta == 0.0 or self.spread is None:
+            return None
+        shift, scale, spread_mean = self.spread
+        return Exploration(
+            jnp.float32(beta), jnp.asarray(shift), jnp.asarray(scale), jnp.float32(spread_mean)
+        )
 
     def absorbing_reward(self) -> float:
         """The learner's reward of the absorbing state a fall leads into: the ensemble mean of
@@ -269,9 +285,9 @@ class RewardModel:
         self, obs: jax.Array, act: jax.Array, bonus: float = 0.0, chunk: int = RELABEL_CHUNK
     ) -> jax.Array:
         """The learner's reward ``[C]`` of device-held rows ``obs`` ``[C, O]``, ``act``
-        ``[C, A]`` (with RUNE's ``bonus``, as :meth:`reward`): one jitted call, ``chunk`` rows
-        at a time inside."""
-        return relabel_fn(*self.reward_params(), obs, act, jnp.float32(bonus), chunk=chunk)
+        ``[C, A]`` (with RUNE's term at ``bonus``, as :meth:`reward`): one jitted call,
+        ``chunk`` rows at a time inside."""
+        return relabel_fn(*self.reward_params(), obs, act, self.exploration(bonus), chunk=chunk)
 
     def _label_probabilities(self, data: LabeledPairs) -> np.ndarray:
         """The ensemble-mean P̂(first ≻ second) ``[N]`` of labeled pairs."""
@@ -383,6 +399,13 @@ class RewardModel:
         # torch's std is the unbiased one; kept so a checkpoint's scale means the same.
         std = float(r.std(ddof=1)) if r.size > 1 else 0.0
         self.std = std if std > 1e-8 else 1.0
+        if self.config.exploration_bonus > 0.0:
+            members = self.member_rewards(np.asarray(obs), np.asarray(act)).astype(np.float64)
+            shift = members.mean(1)
+            scale = members.std(1)
+            scale = np.where(scale > 1e-8, scale, 1.0)
+            z = (members - shift[:, None]) / scale[:, None]
+            self.spread = (shift.tolist(), scale.tolist(), float(z.std(0).mean()))
 
     def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
         """Share of pairs (true-return ties left out) the ensemble mean orders as the oracle."""
@@ -399,6 +422,7 @@ class RewardModel:
             "fitted": self.fitted,
             "config": asdict(self.config),
             "rime": self.rime.state_dict(),
+            "spread": self.spread,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -413,6 +437,8 @@ class RewardModel:
         self.mean, self.std = float(state["mean"]), float(state["std"])
         self.fitted = bool(state["fitted"])
         self.rime = RimeStats.from_state(state.get("rime"))  # absent from older checkpoints
+        spread = state.get("spread")  # likewise
+        self.spread = None if spread is None else (list(spread[0]), list(spread[1]), spread[2])
 
 
 # --- Helpers ------------------------------------------------------------------------------
