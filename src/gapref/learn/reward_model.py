@@ -217,9 +217,10 @@ class RewardModel:
         )
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
         self.mean, self.std = 0.0, 1.0
-        # RUNE's scale of the members' spread: each member's mean and std over the buffer,
-        # then the spread's mean (set by update_normalisation where the bonus is on).
-        self.spread: tuple[list[float], list[float], float] | None = None
+        # RUNE's scale of the members' spread, on the device and with beta left at 0: each
+        # member's mean and std over the buffer, then the spread's mean (set by
+        # update_normalisation where the bonus is on).
+        self.spread: Exploration | None = None
         self.fitted = False
         self.rime = RimeStats()
 
@@ -259,10 +260,7 @@ class RewardModel:
         :meth:`update_normalisation`; None (nothing added) at 0 or before that."""
         if beta == 0.0 or self.spread is None:
             return None
-        shift, scale, spread_mean = self.spread
-        return Exploration(
-            jnp.float32(beta), jnp.asarray(shift), jnp.asarray(scale), jnp.float32(spread_mean)
-        )
+        return self.spread._replace(beta=jnp.float32(beta))
 
     def absorbing_reward(self) -> float:
         """The learner's reward of the absorbing state a fall leads into: the ensemble mean of
@@ -390,22 +388,30 @@ class RewardModel:
     ) -> None:
         """Set the learner's reward scale from (a sample of) the buffer's transitions
         ``obs`` ``[B, O]``, ``act`` ``[B, A]`` (numpy, or device arrays as the buffer holds)."""
+        members = None
         if isinstance(obs, jax.Array):
             r = np.asarray(relabel_fn(self.params, 0.0, 1.0, obs, jnp.asarray(act)))
         else:
-            r = self.member_rewards(np.asarray(obs), np.asarray(act)).mean(0)
+            members = self.member_rewards(np.asarray(obs), np.asarray(act))
+            r = members.mean(0)
         r = r.astype(np.float64)
         self.mean = float(r.mean())
         # torch's std is the unbiased one; kept so a checkpoint's scale means the same.
         std = float(r.std(ddof=1)) if r.size > 1 else 0.0
         self.std = std if std > 1e-8 else 1.0
         if self.config.exploration_bonus > 0.0:
-            members = self.member_rewards(np.asarray(obs), np.asarray(act)).astype(np.float64)
-            shift = members.mean(1)
-            scale = members.std(1)
+            if members is None:
+                members = self.member_rewards(np.asarray(obs), np.asarray(act))
+            m = members.astype(np.float64)
+            shift, scale = m.mean(1), m.std(1)
             scale = np.where(scale > 1e-8, scale, 1.0)
-            z = (members - shift[:, None]) / scale[:, None]
-            self.spread = (shift.tolist(), scale.tolist(), float(z.std(0).mean()))
+            z = (m - shift[:, None]) / scale[:, None]
+            self.spread = Exploration(
+                jnp.float32(0.0),
+                jnp.asarray(shift, jnp.float32),
+                jnp.asarray(scale, jnp.float32),
+                jnp.float32(z.std(0).mean()),
+            )
 
     def oracle_accuracy(self, pairs: list[tuple[Segment, Segment]]) -> float:
         """Share of pairs (true-return ties left out) the ensemble mean orders as the oracle."""
@@ -422,7 +428,7 @@ class RewardModel:
             "fitted": self.fitted,
             "config": asdict(self.config),
             "rime": self.rime.state_dict(),
-            "spread": self.spread,
+            "spread": None if self.spread is None else [np.asarray(x) for x in self.spread[1:]],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -438,7 +444,9 @@ class RewardModel:
         self.fitted = bool(state["fitted"])
         self.rime = RimeStats.from_state(state.get("rime"))  # absent from older checkpoints
         spread = state.get("spread")  # likewise
-        self.spread = None if spread is None else (list(spread[0]), list(spread[1]), spread[2])
+        self.spread = (
+            None if spread is None else Exploration(jnp.float32(0.0), *map(jnp.asarray, spread))
+        )
 
 
 # --- Helpers ------------------------------------------------------------------------------
