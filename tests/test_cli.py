@@ -50,6 +50,7 @@ from gapref.cli import main
         (["--reward-label-noise", "-0.1"], "--reward-label-noise -0.1 is not accepted"),
         (["--exploration-bonus", "-0.1"], "--exploration-bonus -0.1 is not accepted"),
         (["--exploration-decay", "1"], "--exploration-decay 1.0 is not accepted"),
+        (["--reward-min-updates", "-1"], "--reward-min-updates -1 is not accepted"),
         # The router's drift test and reserve.
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),

@@ -183,6 +183,34 @@ def test_fit_loop_stops_after_patience_and_restores_the_best_parameters(
     assert math.isclose(outcome.best_loss, 0.08**2, rel_tol=1e-4)
 
 
+@pytest.mark.parametrize(("min_updates", "best", "epochs"), [(4, 3, 7), (20, 7, 8)])
+def test_a_burn_in_keeps_the_watched_loss_from_choosing_the_first_epochs(
+    min_updates: int, best: int, epochs: int
+) -> None:
+    # The watched loss is lowest after epoch 1; with a burn-in of 4 one-step epochs it may
+    # judge only from epoch 3 on (x = 1.7712), where it only rises: patience 3 stops after
+    # epoch 6. A burn-in past max_epochs keeps the last epoch's parameters.
+    objective = Quadratic()
+    params = {"x": jnp.float32(0.0)}
+    outcome = F.fit_early_stopped(
+        objective,
+        params,
+        objective.optimizer().init(params),
+        {"rows": jnp.zeros(1)},
+        np.array([0]),
+        np.array([0]),
+        np.random.default_rng(0),
+        jax.random.key(0),
+        max_epochs=8,
+        batch_size=1,
+        patience=3,
+        min_updates=min_updates,
+    )
+    assert outcome.best_epoch == best
+    assert outcome.epochs == epochs
+    assert math.isclose(float(outcome.params["x"]), 3 * (1 - 0.8 ** (best + 1)), rel_tol=1e-5)
+
+
 def test_epoch_minibatches_cover_each_label_once_per_member() -> None:
     perm = np.stack([np.random.default_rng(i).permutation(70) for i in range(3)])
     idx, mask, steps = F.epoch_minibatches(perm, batch_size=32, max_steps=5)

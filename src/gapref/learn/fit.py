@@ -9,9 +9,12 @@ minibatches of ``batch_size`` (the last one smaller); after each epoch measure t
 watched labels; keep the parameters of the epoch whose watched loss was lowest (an improvement
 must beat the best by :data:`MIN_IMPROVEMENT`); stop once ``patience`` epochs in a row brought
 none (counted from the best epoch, or from before the first if none improved: the torch
-discriminator's rule), or after ``max_epochs``. Only the parameters are restored: the
-optimiser's moments stay those of the last epoch run (as the torch fits did), and the next fit
-warm-starts from both.
+discriminator's rule), or after ``max_epochs``. With ``min_updates``, the epochs before that
+many minibatch steps are a burn-in: the watched loss neither stops the fit nor picks its
+parameters there (a small watched set's loss favours the near-untrained model, whose
+predictions sit at 1/2, over one that orders the pairs but is sure of a few wrong ones).
+Only the parameters are restored: the optimiser's moments stay those of the last epoch run
+(as the torch fits did), and the next fit warm-starts from both.
 
 The whole epoch (every minibatch step, the watched loss and the best-parameter bookkeeping) is
 one jitted call, :func:`run_epoch`; the Python loop around it reads back one boolean per epoch
@@ -262,6 +265,7 @@ def fit_early_stopped(
     batch_size: int,
     patience: int,
     members: int | None = None,
+    min_updates: int = 0,
 ) -> FitOutcome:
     """Fit ``objective`` from ``params``/``opt_state`` on rows ``train_idx`` of ``data``,
     early-stopped on the loss of rows ``watch_idx``.
@@ -270,15 +274,20 @@ def fit_early_stopped(
     ``[B]``). ``members=M``: each of an ensemble's M members walks its own permutation
     (indices ``[M, B]``), drawn one after the other from ``rng``. ``data`` must have at least
     ``len(train_idx)`` rows; its row count sets the padding of the minibatch steps. ``key``
-    drives dropout (see :func:`run_epoch`).
+    drives dropout (see :func:`run_epoch`). ``min_updates``: minibatch steps (per member)
+    before the watched loss may stop the fit or choose its parameters; ``max_epochs`` still
+    bounds the fit.
     """
     rows = jax.tree.leaves(data)[0].shape[0]
     max_steps = max(1, math.ceil(rows / batch_size))
     w_idx, w_mask = padded_indices(np.asarray(watch_idx), bucket(len(watch_idx), LEAST_WATCH))
     w_idx_d, w_mask_d = jnp.asarray(w_idx), jnp.asarray(w_mask)
-    state = FitState(params, opt_state, params, jnp.asarray(jnp.inf, jnp.float32))
-    best_epoch, epochs = -1, 0
+    unbeaten = jnp.asarray(jnp.inf, jnp.float32)
+    state = FitState(params, opt_state, params, unbeaten)
+    best_epoch, epochs, updates = -1, 0, 0
     for epoch in range(max_epochs):
+        if updates < min_updates:  # burn-in: this epoch's parameters count as the best
+            state = FitState(state.params, state.opt_state, state.best_params, unbeaten)
         epochs = epoch + 1
         if members is None:
             perm = rng.permutation(train_idx)
@@ -297,6 +306,7 @@ def fit_early_stopped(
             key,
             epoch,
         )
+        updates += steps
         if bool(improved):
             best_epoch = epoch
         elif epoch - best_epoch >= patience:

@@ -79,6 +79,13 @@ class RewardModelConfig:
     are trained on and the training loss is watched)."""
     patience: Annotated[int, tyro.conf.arg(name="reward_patience")] = 10
     """A reward fit stops after this many epochs without a lower held-out loss."""
+    min_updates: Annotated[int, tyro.conf.arg(name="reward_min_updates")] = 0
+    """Minibatch steps (per member) a reward fit takes before its held-out loss may stop it
+    or choose its parameters (max --reward-epochs still bounds it). On ~30 held-out labels
+    that loss favours a near-untrained r̂ (every prediction near 1/2) over one that orders the
+    pairs but is sure of a few wrong ones: on Reacher-v5, 345 clean labels, a fit kept its
+    second epoch and ordered 0.64 of fresh pairs, 0.84 with 500 updates first
+    (docs/experiments/reward-inputs.md). 0: the held-out loss judges from the first epoch."""
     crop_min: Annotated[float, tyro.conf.arg(name="temporal_crop")] = 1.0
     """SURF's temporal cropping: labeled pairs are compared on windows of one random length in
     [this x H, H], each segment's window at a random start, in (0, 1] (1: whole segments;
@@ -128,6 +135,7 @@ class RewardModelConfig:
         "max_epochs": POSITIVE,
         "batch_size": POSITIVE,
         "patience": POSITIVE,
+        "min_updates": AT_LEAST_ZERO,
         "ensemble_size": POSITIVE,
         "unlabeled_ratio": POSITIVE,
     }
@@ -357,6 +365,7 @@ class RewardModel:
             batch_size=cfg.batch_size if batch_size is None else batch_size,
             patience=cfg.patience if patience is None else patience,
             members=self.ensemble_size,
+            min_updates=cfg.min_updates,
         )
         self.params, self.opt_state = outcome.params, outcome.opt_state
         # Held-out and training numbers from one pass over every (real) pair.
