@@ -82,10 +82,11 @@ class RewardModelConfig:
     min_updates: Annotated[int, tyro.conf.arg(name="reward_min_updates")] = 0
     """Minibatch steps (per member) a reward fit takes before its held-out loss may stop it
     or choose its parameters (max --reward-epochs still bounds it). On ~30 held-out labels
-    that loss favours a near-untrained r̂ (every prediction near 1/2) over one that orders the
-    pairs but is sure of a few wrong ones: on Reacher-v5, 345 clean labels, a fit kept its
-    second epoch and ordered 0.64 of fresh pairs, 0.84 with 500 updates first
-    (docs/experiments/reward-inputs.md). 0: the held-out loss judges from the first epoch."""
+    that loss can favour a near-untrained r̂ (every prediction near 1/2) over one that orders
+    the pairs but is sure of a few wrong ones: of ten first fits on 345 clean Reacher-v5
+    labels one kept its third epoch (training accuracy 0.76, fresh pairs 0.68; 0.77 with 500
+    updates first), and over the ten fresh pairs were ordered 0.771 ± 0.040 against 0.799 ±
+    0.019 (docs/experiments/reward-inputs.md). 0: the held-out loss judges from the start."""
     crop_min: Annotated[float, tyro.conf.arg(name="temporal_crop")] = 1.0
     """SURF's temporal cropping: labeled pairs are compared on windows of one random length in
     [this x H, H], each segment's window at a random start, in (0, 1] (1: whole segments;
