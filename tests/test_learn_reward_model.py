@@ -157,13 +157,11 @@ class Quadratic:
         return jnp.square(params["x"] - self.watched)
 
 
-@pytest.mark.parametrize(("patience", "epochs"), [(3, 5), (100, 8)])
-def test_fit_loop_stops_after_patience_and_restores_the_best_parameters(
-    patience: int, epochs: int
-) -> None:
+def fit_quadratic(patience: int, min_updates: int = 0) -> F.FitOutcome:
+    """:class:`Quadratic` fitted from x = 0 for at most 8 one-step epochs."""
     objective = Quadratic()
     params = {"x": jnp.float32(0.0)}
-    outcome = F.fit_early_stopped(
+    return F.fit_early_stopped(
         objective,
         params,
         objective.optimizer().init(params),
@@ -175,7 +173,15 @@ def test_fit_loop_stops_after_patience_and_restores_the_best_parameters(
         max_epochs=8,
         batch_size=1,
         patience=patience,
+        min_updates=min_updates,
     )
+
+
+@pytest.mark.parametrize(("patience", "epochs"), [(3, 5), (100, 8)])
+def test_fit_loop_stops_after_patience_and_restores_the_best_parameters(
+    patience: int, epochs: int
+) -> None:
+    outcome = fit_quadratic(patience)
     # Best after epoch 1; patience 3 stops once epoch 4 brought no improvement either.
     assert outcome.best_epoch == 1
     assert outcome.epochs == epochs
@@ -190,22 +196,7 @@ def test_a_burn_in_keeps_the_watched_loss_from_choosing_the_first_epochs(
     # The watched loss is lowest after epoch 1; with a burn-in of 4 one-step epochs it may
     # judge only from epoch 3 on (x = 1.7712), where it only rises: patience 3 stops after
     # epoch 6. A burn-in past max_epochs keeps the last epoch's parameters.
-    objective = Quadratic()
-    params = {"x": jnp.float32(0.0)}
-    outcome = F.fit_early_stopped(
-        objective,
-        params,
-        objective.optimizer().init(params),
-        {"rows": jnp.zeros(1)},
-        np.array([0]),
-        np.array([0]),
-        np.random.default_rng(0),
-        jax.random.key(0),
-        max_epochs=8,
-        batch_size=1,
-        patience=3,
-        min_updates=min_updates,
-    )
+    outcome = fit_quadratic(3, min_updates)
     assert outcome.best_epoch == best
     assert outcome.epochs == epochs
     assert math.isclose(float(outcome.params["x"]), 3 * (1 - 0.8 ** (best + 1)), rel_tol=1e-5)
