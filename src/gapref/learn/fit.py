@@ -11,7 +11,7 @@ must beat the best by :data:`MIN_IMPROVEMENT`); stop once ``patience`` epochs in
 none (counted from the best epoch, or from before the first if none improved: the torch
 discriminator's rule), or after ``max_epochs``. With ``min_updates``, the epochs before that
 many minibatch steps are a burn-in: the watched loss neither stops the fit nor picks its
-parameters there (a small watched set's loss favours the near-untrained model, whose
+parameters there (a small watched set's loss can favour the near-untrained model, whose
 predictions sit at 1/2, over one that orders the pairs but is sure of a few wrong ones).
 Only the parameters are restored: the optimiser's moments stay those of the last epoch run
 (as the torch fits did), and the next fit warm-starts from both.
