@@ -22,9 +22,10 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 from reward_inputs import labeled, random_buffer  # type: ignore[import-not-found]
 
+from gapref.config import train_config
 from gapref.data.segments import sample_pairs
 from gapref.envs import make_env
-from gapref.feedback.config import SAME_EPISODE_SPAN, FeedbackConfig, segment_length_of
+from gapref.feedback.config import SAME_EPISODE_SPAN, segment_length_of
 from gapref.learn.reward_model import RewardModel, RewardModelConfig
 
 
@@ -50,8 +51,9 @@ def main() -> None:
         parser.error("--seeds must be >= 1, --labels >= 10 and every --min-updates >= 0")
     env = make_env(args.env)
     limit = env.spec.max_episode_steps if env.spec else None
-    same = limit is not None and limit <= 50  # the trainer's default (gapref.config)
-    length = segment_length_of(FeedbackConfig(same_episode_pairs=same), env.unwrapped.dt, limit)  # type: ignore[attr-defined]
+    feedback = train_config(env=args.env).feedback  # the trainer's pair kind for this env
+    same = feedback.same_episode_pairs
+    length = segment_length_of(feedback, env.unwrapped.dt, limit)  # type: ignore[attr-defined]
     span = SAME_EPISODE_SPAN * length if same else None
     print(f"{args.env}: {args.labels} labels of {length}-step segments, same episode: {same}")
     results: dict[str, object] = {"env": args.env, "labels": args.labels, "segment": length}
