@@ -16,8 +16,9 @@ DEMO_OUT := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 # Debian packages: Chromium for the browser test, Mesa's EGL for MuJoCo's offscreen clips.
 DEB_PACKAGES := chromium libegl1 libegl-mesa0 libgl1-mesa-dri
 
-# gapref itself: JAX's CPU wheels and the rest of pyproject.toml's dependencies.
-$(RUNTIME): pyproject.toml
+# gapref itself: JAX's CPU wheels and the rest of pyproject.toml's dependencies, at the
+# versions constraints.txt names (those the docs' figures were measured with).
+$(RUNTIME): pyproject.toml constraints.txt
 	@if ! command -v chromium >/dev/null 2>&1 || ! ldconfig -p | grep -q libEGL_mesa; then \
 		if [ "$$(id -u)" = 0 ]; then \
 			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEB_PACKAGES); \
@@ -27,13 +28,13 @@ $(RUNTIME): pyproject.toml
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e .
+	$(PY) -m pip install --quiet -c constraints.txt -e .
 	touch $(RUNTIME)
 
 # The tests and benchmarks: pytest, linters, and torch with SB3 and SBX to compare against.
 $(STAMP): $(RUNTIME)
 	$(PY) -m pip install --quiet $(TORCH)
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
 
 ## demo: Hopper-v5 taught by a simulated person's ~70 labels (human-100, the preset the grid

@@ -96,6 +96,7 @@ def test_label_in_a_real_browser(labeling_run: tuple[Path, int]) -> None:
                 timeout=20_000,
             )
             assert "hop forward fast" in page.inner_text("#task")
+            page.wait_for_selector("button[data-choice='right']:enabled", timeout=10_000)
             time.sleep(0.3)  # the person watches for a moment
             if shot := os.environ.get("GAPREF_SCREENSHOT"):
                 page.screenshot(path=shot)
@@ -155,10 +156,9 @@ def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
     server, thread = run_in_thread(
         run, "127.0.0.1", port, token, "hop forward fast", second_opinions=1.0
     )
-    playing = (
-        "() => { const v = document.getElementById('video-a');"
-        " return v && !v.paused && v.currentTime > 0; }"
-    )
+    # The page takes an answer once both clips have started together and it has enabled its
+    # buttons; a clip can be playing a moment before that, and a key pressed then is ignored.
+    answerable = "button[data-choice='right']:enabled"
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
@@ -169,11 +169,7 @@ def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
                 page.wait_for_selector("#name-input:focus", timeout=10_000)  # first keystroke
                 page.keyboard.type(name)
                 page.keyboard.press("Enter")
-                page.wait_for_function(
-                    "() => { const v = document.getElementById('video-a');"
-                    " return v && !v.paused && v.currentTime > 0; }",
-                    timeout=20_000,
-                )
+                page.wait_for_selector(answerable, timeout=20_000)
                 pages.append(page)
             for page in pages:
                 page.keyboard.press("ArrowLeft")
@@ -188,7 +184,7 @@ def test_two_people_label_one_run_from_the_keyboard(tmp_path: Path) -> None:
             assert all(label.p == 1.0 for label in labels.values())
             for page in pages:  # now each is shown the other's pair, as a second look
                 page.wait_for_selector("#second-look:not([hidden])", timeout=10_000)
-                page.wait_for_function(playing, timeout=20_000)
+                page.wait_for_selector(answerable, timeout=20_000)
                 page.keyboard.press("ArrowRight")
             deadline = time.monotonic() + 10.0
             with PreferenceStore(run / "prefs.sqlite") as store:
