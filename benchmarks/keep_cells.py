@@ -1,4 +1,5 @@
-"""Keep a grid's finished cells: copy each done cell's config.json and metrics.jsonl.
+"""Keep a grid's finished cells: copy each done cell's config.json, metrics.jsonl and
+versions.json.
 
 A grid's output folder (``results/``) is not committed, and its checkpoints are large; what a
 table or plot needs from a finished cell is its config and its metrics. This copies those of
@@ -34,8 +35,9 @@ def keep(src: Path, dst: Path, restore: bool = False) -> list[Path]:
         if restore and (target / "config.json").exists():
             continue
         target.mkdir(parents=True, exist_ok=True)
-        for name in ("config.json", "metrics.jsonl"):
-            shutil.copy2(cell / name, target / name)
+        for name in ("config.json", "metrics.jsonl", "versions.json"):
+            if (cell / name).is_file():  # versions.json: runs from before it was written lack it
+                shutil.copy2(cell / name, target / name)
         copied.append(target)
     return copied
 

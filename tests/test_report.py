@@ -171,6 +171,14 @@ def test_report_on_a_run_with_almost_nothing(tmp_path: Path) -> None:
     assert "| Wall time | 0 s (last logged row) |" in text
     assert "reward_accuracy.png" not in text
     assert not (run_dir / "reward_accuracy.png").exists()
+    assert "## Ran on" not in text  # a run from before versions.json
+
+
+def test_report_ends_with_the_versions_the_run_started_on(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run", make_rows())
+    RunDir(run_dir).write_versions({"mujoco": "4.0.1", "jax": "0.10.2"})
+    text = write_report(run_dir).read_text()
+    assert text.rstrip().endswith("| mujoco | 4.0.1 |\n| jax | 0.10.2 |")
 
 
 def test_a_run_on_the_envs_reward_says_no_one_was_asked_for_labels(tmp_path: Path) -> None:

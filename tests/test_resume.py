@@ -10,6 +10,7 @@ import subprocess
 import sys
 import warnings
 from collections.abc import Callable
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +95,9 @@ KILL_POINTS: dict[str, Callable[[Path], bool]] = {
 
 
 @pytest.mark.parametrize("moment", list(KILL_POINTS))
-def test_kill_9_then_resume_keeps_every_label(tmp_path: Path, moment: str) -> None:
+def test_kill_9_then_resume_keeps_every_label(
+    tmp_path: Path, moment: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     run = tmp_path / "run"
     proc = start(run)
     hit = wait_for(lambda: KILL_POINTS[moment](run), proc)
@@ -104,8 +107,14 @@ def test_kill_9_then_resume_keeps_every_label(tmp_path: Path, moment: str) -> No
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     before = labels(run)
+    # The run recorded what it started on; resumed under another MuJoCo, it says so.
+    started_on = RunDir(run).read_versions()
+    assert started_on["mujoco"] == metadata.version("mujoco")
+    RunDir(run).write_versions(started_on | {"mujoco": "3.0.0"})
 
     assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    said = " ".join(capsys.readouterr().err.split())  # rich wraps long lines
+    assert f"mujoco 3.0.0 -> {started_on['mujoco']}" in said
 
     after = labels(run)
     assert all(after[i] == before[i] for i in before), "a stored label changed or vanished"

@@ -28,6 +28,7 @@ from gapref.learn.discriminator import Discriminator
 from gapref.learn.reward_model import RewardModel
 from gapref.rundir import RunDir
 from gapref.teachers import TeacherContext, make_teacher
+from gapref.versions import changed_versions, installed_versions
 
 
 @dataclass
@@ -83,6 +84,12 @@ def build(
     if not resume:
         # Every setting, presets resolved: a resumed run keeps them whatever a later default says.
         rundir.write_config(to_json(cfg))
+        rundir.write_versions(installed_versions())
+    elif changed := changed_versions(rundir.read_versions(), installed_versions()):
+        console.print(
+            f"[yellow]{out} started on other versions ({', '.join(changed)}): "
+            "its later steps run on a different simulator or learner than its first."
+        )
     rng = np.random.default_rng(cfg.seed)
     obs_dim = int(np.prod(envs.single_observation_space.shape or ()))
     act_space = envs.single_action_space

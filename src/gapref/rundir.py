@@ -36,6 +36,7 @@ from gapref.metrics import DONE
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 STATUS = "status.json"
+VERSIONS = "versions.json"
 PREFS = "prefs.sqlite"
 CHECKPOINTS = "checkpoints"
 CHECKPOINT_SUFFIX = ".ckpt"
@@ -106,6 +107,10 @@ class RunDir:
     @property
     def flagged_labels(self) -> Path:
         return self.path / FLAGGED_LABELS
+
+    @property
+    def versions(self) -> Path:
+        return self.path / VERSIONS
 
     @property
     def report(self) -> Path:
@@ -241,6 +246,23 @@ class RunDir:
         except (OSError, ValueError):
             return {}
         return status if isinstance(status, dict) else {}
+
+    # --- versions.json ---
+
+    def write_versions(self, versions: dict[str, str]) -> None:
+        """What the run started on (:mod:`gapref.versions`)."""
+        _write_atomic(self.versions, json.dumps(versions, indent=2) + "\n")
+
+    def read_versions(self) -> dict[str, str]:
+        """``versions.json``; ``{}`` for a run from before it was written, or one unreadable
+        (it informs a warning, it decides nothing)."""
+        try:
+            versions = json.loads(self.versions.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+        if not isinstance(versions, dict):
+            return {}
+        return {str(k): str(v) for k, v in versions.items()}
 
     # --- flagged_labels.json ---
 

@@ -390,7 +390,8 @@ def write_report(run_dir: Path) -> Path:
     the plots and the config. A GAN-assisted run (one that logged ``gan/…`` metrics) also
     gets a "GAN-assisted labeling" section: who answered, the human time saved, the
     discriminator's accuracy, ``gan_test.png`` (paper Fig. 3, if the GAN-test was logged)
-    and the human labels it flagged (from ``flagged_labels.json``, if present).
+    and the human labels it flagged (from ``flagged_labels.json``, if present). The versions
+    the run started on (``versions.json``) close it.
 
     Args:
         run_dir: the run's directory, e.g. ``runs/hopper-gan-175``.
@@ -445,6 +446,9 @@ def write_report(run_dir: Path) -> Path:
         lines += ["## Who labeled", "", *markdown_table(header, people), ""]
     flat = _flatten(config)
     lines += ["## Config", "", *markdown_table(("key", "value"), list(flat.items())), ""]
+    if versions := run.read_versions():
+        table = markdown_table(("package", "version"), list(versions.items()))
+        lines += ["## Ran on", "", *table, ""]
 
     report = run.report
     report.write_text("\n".join(lines), encoding="utf-8")
