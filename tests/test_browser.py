@@ -112,6 +112,56 @@ def test_label_in_a_real_browser(labeling_run: tuple[Path, int]) -> None:
         stop(server, thread)
 
 
+def test_a_key_pressed_before_the_clips_start_says_so_and_stores_nothing(
+    labeling_run: tuple[Path, int],
+) -> None:
+    """The right clip is held back, so the clips cannot start together: the answer key
+    tells the person to wait, nothing reaches the store, and once the clip arrives and both
+    play the message goes and the same key is taken."""
+    from playwright.sync_api import Route, sync_playwright
+
+    from gapref.web.app import run_in_thread, stop
+
+    run, query_id = labeling_run
+    port, token = free_port(), "t0ken-for-the-early-key"
+    server, thread = run_in_thread(run, "127.0.0.1", port, token, "hop forward fast")
+    held: list[Route] = []
+    holding = [True]
+
+    def hold_back(route: Route) -> None:
+        if holding[0]:
+            held.append(route)
+        else:
+            route.continue_()
+
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+            page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page.route(f"**/clips/{query_id}/b*", hold_back)
+            page.goto(f"http://127.0.0.1:{port}/?token={token}")
+            page.fill("#name-input", "Ada")
+            page.click("#name-form button[type=submit]")
+            page.wait_for_function(
+                f"() => document.getElementById('video-b').src.includes('/clips/{query_id}/b')"
+            )
+            page.keyboard.press("ArrowLeft")
+            page.wait_for_selector("#message.info", timeout=10_000)
+            assert "have not started yet" in page.inner_text("#message")
+            with PreferenceStore(run / "prefs.sqlite") as store:
+                assert store.active_labels([query_id]) == {}
+            holding[0] = False
+            for route in held:
+                route.continue_()
+            page.wait_for_selector("button[data-choice='left']:enabled", timeout=20_000)
+            assert page.inner_text("#message") == ""
+            page.keyboard.press("ArrowLeft")
+            assert wait_for_label(run, query_id).p == 1.0
+            browser.close()
+    finally:
+        stop(server, thread)
+
+
 def wait_for_label(run: Path, query_id: int, timeout: float = 10.0):  # type: ignore[no-untyped-def]
     deadline = time.monotonic() + timeout
     with PreferenceStore(run / "prefs.sqlite") as store:

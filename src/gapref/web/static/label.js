@@ -70,9 +70,15 @@
     return data;
   }
 
+  const NOT_STARTED = "the clips have not started yet: answer once both play (click one to start them).";
+
+  function capitalised(text) {
+    return text ? text.charAt(0).toUpperCase() + text.slice(1) : "";
+  }
+
   function showMessage(text, kind = "error") {
     const line = $("message");
-    line.textContent = text ? text.charAt(0).toUpperCase() + text.slice(1) : "";
+    line.textContent = capitalised(text);
     line.className = text ? `message ${kind}` : "message";
   }
 
@@ -144,6 +150,7 @@
       .then(() => {
         if (query !== current || startedAt !== null) return;
         startedAt = performance.now();
+        if ($("message").textContent === capitalised(NOT_STARTED)) showMessage("");
         updateButtons();
       })
       .catch((err) => {
@@ -224,7 +231,12 @@
   }
 
   async function sendAnswer(choice) {
-    if (busy || current === null || startedAt === null) return;
+    if (busy || current === null) return;
+    if (startedAt === null) {
+      // An answer is timed from the clips' start, and one given before it saw nothing.
+      showMessage(NOT_STARTED, "info");
+      return;
+    }
     const seconds = Math.min((performance.now() - startedAt) / 1000, MAX_SECONDS);
     const queryId = current.query_id;
     busy = true;
