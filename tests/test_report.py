@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from gapref.experiments.gan_section import has_gan_data
 from gapref.experiments.markdown import format_duration
 from gapref.experiments.plots import (
     _person_asked_points,
@@ -18,7 +19,7 @@ from gapref.experiments.plots import (
     plot_reward_accuracy,
     series,
 )
-from gapref.experiments.report import has_gan_data, write_report
+from gapref.experiments.report import write_report
 from gapref.metrics import run_seconds
 from gapref.rundir import RunDir, read_metrics
 

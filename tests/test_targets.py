@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gapref.experiments.report import discriminator_answers
+from gapref.experiments.gan_section import discriminator_answers
 from gapref.experiments.targets import (
     gan_test_after_trust,
     targets_lines,

@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from gapref.experiments.gan_section import discriminator_answers
 from gapref.experiments.markdown import markdown_table
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
-from gapref.experiments.report import discriminator_answers, label_counts
+from gapref.experiments.report import label_counts
 from gapref.experiments.targets import (
     gan_test_after_trust,
     targets_lines,
@@ -103,7 +104,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         ``reward_accuracy`` (the reward model's agreement with the true return on fresh
         pairs, the mean over its fits; None without one), ``wall_hours`` (the wall time of
         its processes, :func:`gapref.metrics.run_seconds`), ``answers`` (how right the
-        discriminator's answers were, :func:`gapref.experiments.report.discriminator_answers`)
+        discriminator's answers were, :func:`gapref.experiments.gan_section.discriminator_answers`)
         ``final_measure`` and ``final_env_return`` (a behaviour's success measure and the env's
         own return over the same evaluations; None for a run on the env's reward) and
         ``done`` (the run logged its final ``done`` row).

@@ -69,7 +69,7 @@ def time_saved(human_labels: float, discriminator_labels: float) -> float | None
 
 def _seeds(answers: Sequence[Mapping[str, Any]], key: str) -> str:
     """Per seed, ``key`` of each run's answers
-    (:func:`gapref.experiments.report.discriminator_answers`; "—" where none)."""
+    (:func:`gapref.experiments.gan_section.discriminator_answers`; "—" where none)."""
     return ", ".join(f"{a[key]:.2f}" for a in answers if a.get(key) is not None) or "—"
 
 
