@@ -481,3 +481,19 @@ def test_the_report_sets_each_second_look_against_the_first_answer(tmp_path: Pat
     assert "| second looks | agreement |" in section
     assert "| Ada | 5 | 0 | 2.0 | 100.0% | 0 | 2/3 (66.7%) |" in section
     assert "| Bob | 0 | 0 | – | 0.0% | 4 | 2/3 (66.7%) |" in section
+
+
+def test_plot_writes_one_runs_report_again(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gapref.cli import main
+
+    run_dir = write_run(tmp_path / "run", make_rows())
+    assert main(["plot", str(run_dir)]) == 0
+    assert capsys.readouterr().out.strip() == str(run_dir / "report.md")
+    assert (run_dir / "report.md").read_text().startswith("# Hopper-v5 — gan-175")
+    (run_dir / "metrics.jsonl").write_text('{"step": 1, "time": 0.1}\n{"time": 0.2}\n')
+    assert main(["plot", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"gapref: error: no report for {run_dir}: ") and "metrics.jsonl:2" in err
+    assert "Traceback" not in err

@@ -315,6 +315,10 @@ def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
     assert {p.name for p in paths} >= {"table.md", "summary.json", "curves_InvertedPendulum-v5.png"}
     metrics = {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)}
     assert all(cell_state(c) == "done" for c in cells(cfg))
+    # Each cell has its report, as a gapref train run does.
+    for c in cells(cfg):
+        report = (run_dir(c) / "report.md").read_text()
+        assert report.startswith(f"# InvertedPendulum-v5 — {c.method} (seed 0)")
 
     log = io.StringIO()
     reproduce(cfg, console=Console(file=log, width=200))

@@ -76,16 +76,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> int:
 def _policy_pictures(run: Path, env_id: str) -> None:
     """The final policy's saved episode as the report's clip and strip of frames; a run
     whose clip cannot be drawn (no OpenGL) keeps its report without one."""
-    from gapref.render import write_policy_pictures
+    from gapref.render import policy_pictures
 
-    rundir = RunDir(run)
-    states = rundir.read_policy_states()
-    if states is None:
-        return
-    try:
-        write_policy_pictures(env_id, states, rundir.policy_clip, rundir.policy_strip)
-    except (RuntimeError, OSError) as err:
-        print(f"gapref: note: no clip of the learned policy in the report ({err})", file=sys.stderr)
+    if note := policy_pictures(RunDir(run), env_id):
+        print(f"gapref: note: {note}", file=sys.stderr)
 
 
 def evaluate(cfg: EvalConfig) -> int:
@@ -212,6 +206,17 @@ def reproduce_grid(cfg: ReproduceConfig) -> int:
 def plot_grid(cfg: PlotConfig) -> int:
     from gapref.experiments.reproduce import plot
 
+    run = RunDir(cfg.grid)
+    if run.config.is_file():  # one run's folder: its report (and pictures) again
+        from gapref.experiments.report import write_report
+
+        try:
+            if not run.policy_strip.is_file():
+                _policy_pictures(run.path, str(run.read_config().get("env", "")))
+            print(write_report(run.path))
+        except (FileNotFoundError, ValueError) as err:  # a file named, with its bad line
+            return _fail(f"no report for {run.path}: {err}")
+        return 0
     print("\n".join(str(p) for p in plot(cfg.grid)))
     return 0
 

@@ -53,6 +53,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gapref.envs import set_sim_state  # noqa: E402
+from gapref.rundir import RunDir  # noqa: E402
 
 # imageio starts ffmpeg with subprocess (fork, then exec at once), which is safe beside JAX's
 # threads; JAX warns about every fork all the same, once per clip writer.
@@ -255,3 +256,17 @@ def write_policy_pictures(
     strip.parent.mkdir(parents=True, exist_ok=True)
     matplotlib.image.imsave(strip, row)
     return clip, strip
+
+
+def policy_pictures(run: RunDir, env_id: str) -> str | None:
+    """Draw a finished run's saved episode (``policy_states.npy``) as its report's clip and
+    strip of frames. None when drawn or when the run saved no episode; else why it could
+    not be drawn (no OpenGL), for a note: the run keeps its report without them."""
+    states = run.read_policy_states()
+    if states is None:
+        return None
+    try:
+        write_policy_pictures(env_id, states, run.policy_clip, run.policy_strip)
+    except (RuntimeError, OSError) as err:
+        return f"no clip of the learned policy in the report ({err})"
+    return None

@@ -59,14 +59,31 @@ def run_cell(cell: TrainConfig) -> str:
         try:
             if state == "partial":
                 run(resume_config(out), console=console, resume=True)
+                _report(RunDir(out), cell.env, console)
                 return "resumed and finished"
             run(cell, console=console)
+            _report(RunDir(out), cell.env, console)
             return "trained"
         except KeyboardInterrupt:
             if _GRID_PARENT is not None and os.getppid() != _GRID_PARENT:
                 log.flush()
                 os._exit(130)  # the checkpoint is written; there is no grid left to tell
             raise
+
+
+def _report(run: RunDir, env_id: str, console: Console) -> None:
+    """A finished cell's report, as ``gapref train`` writes one: its policy's clip and strip
+    where they can be drawn, then report.md. A failure is a note in the cell's console.log:
+    the cell is done either way (its metrics say so), and ``gapref plot CELL`` tries again."""
+    from gapref.experiments.report import write_report
+    from gapref.render import policy_pictures
+
+    try:
+        if note := policy_pictures(run, env_id):
+            console.print(f"note: {note}")
+        console.print(f"report: {write_report(run.path)}")
+    except (OSError, ValueError) as err:
+        console.print(f"note: no report for this cell ({err}); gapref plot {run.path} retries.")
 
 
 class Backend(Protocol):

@@ -67,10 +67,13 @@ class ReproduceConfig:
 
 @dataclass(frozen=True)
 class PlotConfig:
-    """Tabulate and plot a grid of runs again (table.md, summary.json, PNGs), without training."""
+    """Tabulate and plot a grid of runs again (table.md, summary.json, PNGs), or write one
+    run's report again, without training."""
 
     grid: Annotated[Path, tyro.conf.Positional]
-    """Grid directory written by gapref reproduce (cells under GRID/<env>/<method>/s<seed>)."""
+    """Grid directory written by gapref reproduce (cells under GRID/<env>/<method>/s<seed>),
+    or one run's directory (its report.md, with the policy's clip and strip where they can
+    be drawn)."""
 
 
 # --------------------------------------------------------------------------------------
