@@ -27,9 +27,10 @@ from gapref.experiments.aggregate import (
     table_lines,
     write_outputs,
 )
-from gapref.experiments.backends import _init_worker, cell_state
+from gapref.experiments.backends import _init_worker, _report, cell_state
 from gapref.experiments.plots import on_common_grid
 from gapref.experiments.reproduce import ReproduceConfig, cells, parse_extra, plot, reproduce
+from gapref.rundir import RunDir
 from procs import wait_for
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -325,6 +326,20 @@ def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
     assert log.getvalue().count(": skipped (done)") == 2, log.getvalue()
     assert ": trained" not in log.getvalue()
     assert {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)} == metrics
+
+
+def test_a_cell_whose_report_fails_says_so_and_is_still_done(tmp_path: Path) -> None:
+    """The report comes after training: a damaged file costs the cell its report, with a
+    note naming what to run, never the cell itself."""
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    (cell / "config.json").write_text('{"env": "Hopper-v5", "method": "human-100"}')
+    (cell / "metrics.jsonl").write_text('{"step": 1, "time": 0.1}\n{"time": 0.2}\n')
+    log = io.StringIO()
+    _report(RunDir(cell), "Hopper-v5", Console(file=log, width=300))
+    assert "note: no report for this cell" in log.getvalue()
+    assert f"gapref plot {cell} retries" in log.getvalue()
+    assert not (cell / "report.md").exists()
 
 
 def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path: Path) -> None:

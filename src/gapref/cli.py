@@ -211,8 +211,9 @@ def plot_grid(cfg: PlotConfig) -> int:
         from gapref.experiments.report import write_report
 
         try:
-            if not run.policy_strip.is_file():
-                _policy_pictures(run.path, str(run.read_config().get("env", "")))
+            env_id = run.read_config().get("env")
+            if env_id and not run.policy_strip.is_file():
+                _policy_pictures(run.path, str(env_id))
             print(write_report(run.path))
         except (FileNotFoundError, ValueError) as err:  # a file named, with its bad line
             return _fail(f"no report for {run.path}: {err}")

@@ -82,7 +82,7 @@ def _report(run: RunDir, env_id: str, console: Console) -> None:
         if note := policy_pictures(run, env_id):
             console.print(f"note: {note}")
         console.print(f"report: {write_report(run.path)}")
-    except (OSError, ValueError) as err:
+    except Exception as err:  # noqa: BLE001  # the cell trained: a picture must not fail it
         console.print(f"note: no report for this cell ({err}); gapref plot {run.path} retries.")
 
 
