@@ -20,6 +20,7 @@ import shutil
 from pathlib import Path
 
 from gapref.experiments.backends import run_state
+from gapref.rundir import CONFIG, METRICS, VERSIONS
 
 
 def finished_cells(root: Path) -> list[Path]:
@@ -35,7 +36,7 @@ def keep(src: Path, dst: Path, restore: bool = False) -> list[Path]:
         if restore and (target / "config.json").exists():
             continue
         target.mkdir(parents=True, exist_ok=True)
-        for name in ("config.json", "metrics.jsonl", "versions.json"):
+        for name in (CONFIG, METRICS, VERSIONS):
             if (cell / name).is_file():  # versions.json: runs from before it was written lack it
                 shutil.copy2(cell / name, target / name)
         copied.append(target)
