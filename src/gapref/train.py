@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -45,6 +45,7 @@ from gapref.metrics import (
     MetricsLogger,
     check_finite,
 )
+from gapref.resume import LoopState, restore, training_state
 from gapref.rundir import RunDir
 
 POLICY_EPISODE_SEED = 12_345
@@ -175,50 +176,6 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
     with stop:
         step = train_loop(parts, loop, logger, labeled, stop, console, started)
     return finish(parts, loop, logger, step, started)
-
-
-@dataclass
-class LoopState:
-    """What the loop carries between vector steps, and a checkpoint with it."""
-
-    counters: dict[str, int]
-    recent_returns: list[float] = field(default_factory=list)
-    last_eval: float = float("nan")
-
-
-def training_state(parts: Parts, loop: LoopState) -> dict[str, object]:
-    """Everything a resumed run needs, at the end of a vector step."""
-    return parts.policy_state() | {
-        "step": loop.counters["vstep"] * parts.cfg.num_envs,
-        "counters": dict(loop.counters),
-        "last_eval": loop.last_eval,
-        "recent_returns": loop.recent_returns[-100:],
-        "buffer": parts.buffer.state_dict(),
-        "feedback": parts.feedback.state_dict() if parts.feedback else None,
-        "rng": parts.rng.bit_generator.state,
-    }
-
-
-def restore(parts: Parts, loop: LoopState, console: Console) -> None:
-    """Continue from the newest complete checkpoint (or from step 0, keeping every label, if
-    none is usable); the metrics logged after it are dropped, to be logged again."""
-    try:
-        state, path = checkpoint.load(parts.rundir.checkpoints)
-    except checkpoint.IncompatibleCheckpoint:
-        raise  # another gapref's run: say so rather than train it again from step 0
-    except checkpoint.CheckpointError as err:
-        console.print(f"[yellow]{err} Starting from step 0; the store's labels are kept.")
-    else:
-        loop.counters.update(state["counters"])  # type: ignore[arg-type]
-        loop.last_eval = float(state.get("last_eval", float("nan")))  # type: ignore[arg-type]
-        loop.recent_returns.extend(state["recent_returns"])  # type: ignore[arg-type]
-        parts.sac.load_state_dict(state["sac"])  # type: ignore[arg-type]
-        parts.buffer.load_state_dict(state["buffer"])  # type: ignore[arg-type]
-        if parts.feedback is not None:
-            parts.feedback.load_state_dict(state["feedback"])  # type: ignore[arg-type]
-        parts.rng.bit_generator.state = state["rng"]
-        console.print(f"resuming {parts.rundir.path} from step {state['step']} ({path.name})")
-    parts.rundir.truncate_metrics(loop.counters["vstep"] * parts.cfg.num_envs)
 
 
 def train_loop(
