@@ -9,11 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from gapref.config import ConfigError, settings, to_flat, train_config
+from gapref.config import ConfigError, settings, to_flat, to_json, train_config
+from gapref.feedback.config import segment_length_of
 from gapref.learn.spec import SACConfig
 from gapref.presets import LEARNERS, METHODS, NETS
 
 #: What every method resolved to at 495d250, by ``method/nets`` (tests/data).
+REPO = Path(__file__).parents[1]
 BEFORE = json.loads((Path(__file__).parent / "data" / "presets_495d250.json").read_text())
 
 
@@ -216,3 +218,24 @@ def test_each_oracle_row_is_its_person_row_without_the_mistakes(
     assert differ == {"teacher"}
     assert oracle.feedback.label_budget == int(oracle_row.split("-")[1])
     assert oracle.sac == human.sac
+
+
+def test_the_250_label_preset_is_the_setting_its_grid_cells_ran() -> None:
+    """human-250 is what docs/results.md measured as "human-100 with RIME at 250 labels": the
+    kept grid cells' saved settings, but for the method's name and where the cell ran."""
+    cells = sorted(
+        (REPO / "benchmarks/results/robust100k-reward-denoise-rime-250").glob("*/*/s*/config.json")
+    )
+    assert len(cells) >= 3
+    for path in cells:
+        saved = json.loads(path.read_text())
+        cfg = train_config(
+            method="human-250",
+            **{k: saved[k] for k in ("env", "steps", "seed", "eval_every", "eval_episodes")},
+            checkpoint_every=saved["checkpoint_every"],
+            progress=saved["progress"],
+        )
+        now = to_json(cfg)
+        assert saved["segment_length"] == segment_length_of(cfg.feedback, dt=0.008) == 50
+        differ = {k for k in saved if now.get(k) != saved[k]}
+        assert differ == {"method", "out", "segment_length"}, (path, differ)

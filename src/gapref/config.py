@@ -57,7 +57,7 @@ class TrainConfig:
     """Gymnasium MuJoCo env id (presets: Swimmer, Hopper, HalfCheetah, Ant, Walker2d; -v5)."""
     method: str = "synthetic-175"
     """Method preset: real-reward, behaviour-reward, synthetic-175, human-175, human-345,
-    oracle-700, human-100, oracle-100, christiano, pebble, surf, gan-50, gan-175
+    oracle-700, human-100, human-250, oracle-100, christiano, pebble, surf, gan-50, gan-175
     (docs/method.md); its settings are the defaults below, and a flag given wins over them."""
     steps: int = 200_000
     """Env steps to train for, summed over all env copies."""

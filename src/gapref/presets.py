@@ -109,6 +109,16 @@ METHODS: dict[str, Preset] = {
     # The control of human-100: its schedule, budget and actor objective, answered by the
     # oracle (no mistakes). The gap between the two is the person's noise, not the count.
     "oracle-100": _PERSON_100 | {"teacher": "oracle", "actor_objective": "preference"},
+    # A person with ~21 minutes: 250 labels (100 first, then 17 every 10k steps), RIME's label
+    # selection on: the highest mean of the person-taught rows on all three envs (docs/results.md).
+    "human-250": _PERSON_100
+    | {
+        "actor_objective": "preference",
+        "reward_denoise": "rime",
+        "labels_initial": 100,
+        "labels_per_round": 17,
+        "label_budget": 250,
+    },
     # PEBBLE (Lee et al. 2021): unsupervised pre-training on the k-NN state entropy, then
     # queries chosen by the ensemble's disagreement, the buffer relabelled after every fit.
     # The person's budget and schedule are human-100's, so the three rows compare at 100.
