@@ -20,6 +20,7 @@ from gapref.data.store import PreferenceStore  # noqa: E402
 from gapref.learn.denoise import (  # noqa: E402
     RimeStats,
     label_divergence,
+    out_of_fold_select,
     rime_select,
     score_selection,
 )
@@ -107,6 +108,49 @@ def test_rime_finds_the_flipped_labels_well_above_chance(tmp_path: Path) -> None
             float(segments[2].true_return - segments[3].true_return),
         ]
         assert np.allclose(store.true_return_differences(queries), expected, atol=1e-4)
+
+
+def test_out_of_fold_judges_never_saw_the_labels_they_judge() -> None:
+    """Each label is judged by fits without it; the second pass's fits also leave out what
+    the first pass doubted, and a label the second doubts past the bar sits the fit out."""
+    p = np.array([1.0, 0.0] * 10 + [0.5, 0.5], np.float32)  # 20 decided, 2 "equal"
+    wrong = {3, 8, 20}  # the judge disagrees with these (20 is "equal": never dropped)
+    calls: list[tuple[set[int], set[int]]] = []
+
+    def judge(train: np.ndarray, held: np.ndarray) -> np.ndarray:
+        calls.append((set(train.tolist()), set(held.tolist())))
+        agree = np.where(p[held] == 0.0, 0.05, 0.95)  # P(first) that agrees with each answer
+        return np.where(np.isin(held, list(wrong)), 1.0 - agree, agree)
+
+    selection = out_of_fold_select(p, judge, np.random.default_rng(0), splits=5)
+    assert len(calls) == 10  # 5 folds, twice
+    for train, held in calls:
+        assert not train & held
+    held_all = [held for _, held in calls]
+    assert set().union(*held_all[:5]) == set(range(len(p)))  # every label judged once a pass
+    for train, _ in calls[5:]:  # the second pass leaves out the first pass's doubted labels
+        assert not train & {3, 8}
+    assert sorted(selection.dropped) == [3, 8] and len(selection.flipped) == 0
+    assert 20 in selection.trusted and 21 in selection.trusted
+
+
+def test_out_of_fold_finds_the_flipped_labels_well_above_chance() -> None:
+    rng = np.random.default_rng(2)
+    data, flipped, diff = flipped_labels(200, rng)
+    model = RewardModel(3, 1, seed=1, config=replace(CONFIG, denoise="out-of-fold"))
+    fit = model.fit(data, np.random.default_rng(0))
+    selection = fit.selection
+    assert selection is not None  # it judges from the first fit on
+    aside = np.zeros(len(data), bool)
+    aside[selection.dropped] = True
+    score = score_selection(data.p, diff, aside, np.ones(len(data), bool))
+    assert score.wrong == int((flipped & (diff != 0)).sum())
+    # Chance would set aside flipped labels at the flip rate (0.2): its bar (0.1) is
+    # cautious, precise far above that, and it finds a third of the flips at the first fit.
+    assert score.precision >= 0.8, score
+    assert score.recall >= 0.3, score
+    assert fit.metrics()["denoise/dropped"] == len(selection.dropped)
+    assert fit.num_labels == len(data) - len(selection.dropped)
 
 
 def test_the_selection_statistics_survive_a_checkpoint() -> None:

@@ -125,6 +125,15 @@ class LabeledPairs:
             query_ids=np.arange(len(pairs)),
         )
 
+    def take(self, idx: np.ndarray) -> LabeledPairs:
+        """The pairs at the indices ``idx``, in that order."""
+        return LabeledPairs(
+            *(
+                getattr(self, f)[idx]
+                for f in ("obs1", "act1", "obs2", "act2", "p", "sources", "query_ids")
+            )
+        )
+
     def newest(self, n: int) -> LabeledPairs:
         """The last ``n`` pairs (the store orders them by when they were answered)."""
         return LabeledPairs(

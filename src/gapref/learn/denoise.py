@@ -18,18 +18,29 @@ RIME's epoch updates would move them on the same divergences (an exponential ave
 ``lr`` applied ``epochs`` times). The first fit trains on every label and sets the statistics
 from the divergences under the model it made. "Equal" answers (p = 0.5) carry no order to
 flip and are always kept.
+
+``out-of-fold`` judges each label by fits that never saw it. The labels are split into
+:data:`OOF_SPLITS` folds; a fresh ensemble fitted on the other folds gives each held-out label
+the probability of the answer it carries. A second pass fits the folds again without the
+labels the first gave under :data:`OOF_FIRST_PASS`, so the judges learn less from the wrong
+labels they have found, and a decided label whose answer the second pass gives under
+:data:`OOF_BELOW` sits the fit out. It judges from the first fit on and keeps no statistics;
+it costs ``2 x OOF_SPLITS`` extra fits from scratch a fit. On the final stores of nine runs of
+250 person labels, offline, it caught 60% of the wrong labels at 0.78 precision where the
+ensemble that had trained on them caught 36% at 0.84 (docs/experiments/noise.md).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from gapref.types import LabeledPairs
 
-DENOISERS = ("none", "rime")
+DENOISERS = ("none", "rime", "out-of-fold")
 """What ``--reward-denoise`` accepts."""
 
 
@@ -189,4 +200,65 @@ def score_selection(
         wrong=int(wrong.sum()),
         caught=int((wrong & set_aside).sum()),
         thrown=int((right & set_aside).sum()),
+    )
+
+
+OOF_SPLITS = 5
+"""Folds of the out-of-fold judge."""
+OOF_FIRST_PASS = 0.3
+"""Labels the first pass gives their answer a probability under this are left out of the
+second pass's fits."""
+OOF_BELOW = 0.1
+"""A decided label the second pass gives its answer a probability under this sits the fit
+out."""
+
+Judge = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""``judge(train, held)``: fit a fresh reward model on the labels ``train`` (indices) and
+return its P̂(first preferred) ``[len(held)]`` of the labels ``held``."""
+
+
+def answer_probability(p_hat: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The probability ``[N]`` that the prediction ``p_hat`` (P(first preferred)) gives the
+    answer ``p`` carries: ``p_hat`` for "first", ``1 - p_hat`` for "second", 0.5 for "equal"."""
+    p_hat = np.asarray(p_hat, np.float64)
+    return np.where(p == 0.5, 0.5, np.where(p > 0.5, p_hat, 1.0 - p_hat))
+
+
+def out_of_fold_select(
+    p: np.ndarray,
+    judge: Judge,
+    rng: np.random.Generator,
+    splits: int = OOF_SPLITS,
+    first_pass: float = OOF_FIRST_PASS,
+    below: float = OOF_BELOW,
+) -> Selection:
+    """The out-of-fold selection of labels ``p`` ``[N]`` (module docstring); with fewer than
+    two labels a fold, every label is trusted."""
+    n = len(p)
+    if n < 2 * splits:
+        return Selection(
+            trusted=np.arange(n),
+            flipped=np.zeros(0, np.int64),
+            dropped=np.zeros(0, np.int64),
+            threshold=-math.log(below),
+            divergence=np.zeros(n),
+        )
+    folds = np.array_split(rng.permutation(n), splits)
+    rests = [np.sort(np.concatenate(folds[:k] + folds[k + 1 :])) for k in range(splits)]
+
+    def judged(left_out: np.ndarray) -> np.ndarray:
+        prob = np.empty(n)
+        for held, rest in zip(folds, rests, strict=True):
+            prob[held] = answer_probability(judge(rest[~left_out[rest]], held), p[held])
+        return prob
+
+    first = judged(np.zeros(n, bool))
+    second = judged(first < first_pass)
+    dropped = (p != 0.5) & (second < below)
+    return Selection(
+        trusted=np.flatnonzero(~dropped),
+        flipped=np.zeros(0, np.int64),
+        dropped=np.flatnonzero(dropped),
+        threshold=-math.log(below),
+        divergence=-np.log(np.clip(second, 1e-8, 1.0)),
     )

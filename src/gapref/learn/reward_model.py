@@ -26,7 +26,15 @@ import numpy as np
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
-from gapref.learn.denoise import RimeStats, Selection, label_divergence, rime_select, update
+from gapref.learn.denoise import (
+    Judge,
+    RimeStats,
+    Selection,
+    label_divergence,
+    out_of_fold_select,
+    rime_select,
+    update,
+)
 from gapref.learn.fit import (
     PairData,
     Params,
@@ -103,10 +111,12 @@ class RewardModelConfig:
     P̂ = (1 - this) sigma(R1 - R2) + this/2 (Christiano et al. 2017 assume 0.1), so a few
     slips cannot drag r̂ far. 0: plain Bradley-Terry (eq. 5)."""
     denoise: Annotated[str, tyro.conf.arg(name="reward_denoise")] = "none"
-    """none, or rime: before each fit after the first, labels the ensemble as it stands
+    """none; rime: before each fit after the first, labels the ensemble as it stands
     contradicts past a moving threshold sit the fit out and those it is near-certain are wrong
-    are trained on flipped (RIME, Cheng et al. 2024; gapref.learn.denoise). The store keeps
-    every answer; each fit judges them all again."""
+    are trained on flipped (RIME, Cheng et al. 2024); or out-of-fold: labels that ensembles
+    fitted on the other labels (5 folds, twice) give their answer under 0.1 sit the fit out,
+    at 10 extra fits a fit (gapref.learn.denoise). The store keeps every answer; each fit
+    judges them all again."""
     input_norm: Annotated[bool, tyro.conf.arg(name="reward_input_norm")] = True
     """Standardise each input (observation and action entry) by its mean and standard
     deviation over the labeled segments, set again at every fit. Without it the largest raw
@@ -308,6 +318,19 @@ class RewardModel:
         r2 = self.segment_returns(_stack(pairs, 1, "obs"), _stack(pairs, 1, "act"))
         return sigmoid(r1 - r2).astype(np.float32)
 
+    def _fold_judge(self, data: LabeledPairs, rng: np.random.Generator) -> Judge:
+        """The out-of-fold judge of ``data``: a fresh ensemble of this one's settings (no
+        denoising of its own), fitted on some of the labels, predicts others."""
+        config = replace(self.config, denoise="none")
+
+        def judge(train: np.ndarray, held: np.ndarray) -> np.ndarray:
+            seed = int(rng.integers(2**31))
+            model = RewardModel(self.obs_dim, self.act_dim, seed=seed, config=config)
+            model.fit(data.take(train), rng)
+            return model._label_probabilities(data.take(held))
+
+        return judge
+
     # --- training ----------------------------------------------------------------------
     def fit(
         self,
@@ -337,6 +360,9 @@ class RewardModel:
         selection, given = None, data
         if cfg.denoise == "rime" and self.fitted:
             selection = rime_select(self._label_probabilities(data), np.asarray(data.p), self.rime)
+        elif cfg.denoise == "out-of-fold":
+            selection = out_of_fold_select(np.asarray(data.p), self._fold_judge(data, rng), rng)
+        if selection is not None:
             data, weights = selection.apply(data, weights)
         n = len(data)
         val_fraction = cfg.val_fraction if val_fraction is None else val_fraction
