@@ -86,6 +86,17 @@ def verdicts(
     }
 
 
+def gaps(p: np.ndarray, diff: np.ndarray) -> dict[str, float]:
+    """The median |true return difference| of the pairs the person answered wrong and of
+    those answered right (decided answers, pairs of unequal return)."""
+    decided = (p != 0.5) & (diff != 0)
+    wrong = decided & ((p > 0.5) != (diff > 0))
+    return {
+        "wrong": float(np.median(np.abs(diff[wrong]))) if wrong.any() else float("nan"),
+        "right": float(np.median(np.abs(diff[decided & ~wrong]))),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", type=Path, nargs="+", help="finished runs of a simulated person")
@@ -105,7 +116,11 @@ def main() -> None:
         data, diff = labeled_with_truth(run)
         person = np.ones(len(data), bool)
         judged = verdicts(data, diff, args.splits, args.first_pass)
-        row: dict[str, object] = {"run": str(run), "labels": len(data)}
+        gap = gaps(np.asarray(data.p), diff)
+        row: dict[str, object] = {"run": str(run), "labels": len(data), "median_gap": gap}
+        print(
+            f"{run}: median |return difference| {gap['wrong']:.1f} wrong, {gap['right']:.1f} right"
+        )
         for judge, prob in judged.items():
             for below in args.below:
                 score = score_selection(np.asarray(data.p), diff, prob < below, person)
@@ -121,21 +136,33 @@ def main() -> None:
                     flush=True,
                 )
         runs.append(row)
-    totals: dict[str, dict[str, int]] = {}
-    for row in runs:
-        for key, value in row.items():
-            if isinstance(value, dict):
-                total = totals.setdefault(key, {"wrong": 0, "caught": 0, "thrown": 0})
-                for k in total:
-                    total[k] += value[k]
+    totals = summarise(runs)
     for key, t in totals.items():
-        judged = t["caught"] + t["thrown"]
         print(
-            f"all runs, {key}: precision {t['caught'] / max(judged, 1):.2f},"
-            f" recall {t['caught'] / max(t['wrong'], 1):.2f} ({t['caught']} of {t['wrong']})"
+            f"all runs, {key}: precision {t['precision']:.2f}, recall {t['recall']:.2f}"
+            f" ({t['caught']} of {t['wrong']}); the bar met on {t['bar_met']} of {len(runs)} runs"
         )
     settings = {"splits": args.splits, "below": args.below, "first_pass": args.first_pass}
     print(f"saved {save(args.name, {'settings': settings, 'runs': runs, 'totals': totals})}")
+
+
+def summarise(runs: list[dict[str, object]]) -> dict[str, dict[str, float]]:
+    """Per judge and bar: the runs' counts summed, the pooled precision and recall, and on
+    how many runs the bar (>= 50% caught at >= 80% precision) was met."""
+    totals: dict[str, dict[str, float]] = {}
+    for row in runs:
+        for key, value in row.items():
+            if isinstance(value, dict):
+                total = totals.setdefault(key, {"wrong": 0, "caught": 0, "thrown": 0, "bar_met": 0})
+                for k in ("wrong", "caught", "thrown"):
+                    total[k] += value[k]
+                judged = value["caught"] + value["thrown"]
+                met = judged and value["caught"] >= 0.8 * judged
+                total["bar_met"] += int(bool(met) and value["caught"] >= 0.5 * value["wrong"])
+    for t in totals.values():
+        t["precision"] = t["caught"] / max(t["caught"] + t["thrown"], 1)
+        t["recall"] = t["caught"] / max(t["wrong"], 1)
+    return totals
 
 
 if __name__ == "__main__":
