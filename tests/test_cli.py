@@ -24,7 +24,7 @@ from gapref.cli import main
         (["--teacher-eps-mistake", "1.5"], "--teacher-eps-mistake 1.5"),
         (["--query-selection", "best"], "'best' is unknown"),
         (["--audit-pairs", "newest"], "--audit-pairs 'newest' is unknown; accepted: confident"),
-        (["--reward-denoise", "rime2"], "'rime2' is unknown; accepted: none, rime, out-of-fold"),
+        (["--reward-denoise", "rime2"], "'rime2' is unknown; accepted: none, out-of-fold, rime"),
         (["--same-episode-pairs", "--segment-length", "300"], "at most 200"),
         (["--same-episode-pairs", "--same-episode-share", "1.5"], "--same-episode-share 1.5"),
         (["--same-episode-share", "0.5"], "--same-episode-share 0.5 needs --same-episode-pairs"),
