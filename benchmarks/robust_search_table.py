@@ -10,7 +10,8 @@ precision and recall against the person's wrong labels. Unfinished cells are cou
 
     python benchmarks/robust_search_table.py human-100=results/search50k \\
         rime=results/search50k-rime noise=results/search50k-noise \\
-        oracle-100=results/search50k:oracle-100 [--name robust_search50k]
+        oracle-100=results/search50k:oracle-100 [--seeds 3] [--envs Hopper-v5,...] \\
+        [--name robust_search50k]
 """
 
 from __future__ import annotations
@@ -66,7 +67,16 @@ def main() -> None:
     parser.add_argument("variants", nargs="+", help="name=folder[:method]")
     parser.add_argument("--at", type=int, default=50_000, help="env steps to read each run at")
     parser.add_argument("--name", default="robust_search50k")
+    parser.add_argument(
+        "--seeds", type=int, default=3, help="read seeds 0 to this - 1 (the grid's 3)"
+    )
+    parser.add_argument("--envs", default=",".join(ENVS), help="comma-separated env ids")
     args = parser.parse_args()
+    if args.seeds < 1:
+        parser.error(f"--seeds {args.seeds} is too few; it must be an integer >= 1")
+    envs = [e for e in args.envs.split(",") if e]
+    if unknown := [e for e in envs if e not in ENVS]:
+        parser.error(f"--envs {','.join(unknown)} is not accepted; use {', '.join(ENVS)}")
     table: dict[str, dict[str, object]] = {}
     lines = [
         f"| env | variant | return at {args.at:,} steps, per seed | mean ± std | "
@@ -74,11 +84,12 @@ def main() -> None:
         " last fit's precision / recall | unfinished |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for env in ENVS:
+    for env in envs:
         reference = None
         for spec in args.variants:
             name, folder, method = variant_cells(spec)
-            seeds = sorted((folder / env / method).glob("s*"))
+            wanted = {f"s{k}" for k in range(args.seeds)}
+            seeds = sorted(c for c in (folder / env / method).glob("s*") if c.name in wanted)
             if not seeds:
                 continue
             done, unfinished, accuracy, selection = {}, [], [], []
@@ -113,7 +124,8 @@ def main() -> None:
                 "selection": selection,
             }
     print("\n".join(lines))
-    save(args.name, {"variants": args.variants, "at": args.at, "table": table, "markdown": lines})
+    settings = {"variants": args.variants, "at": args.at, "seeds": args.seeds, "envs": envs}
+    save(args.name, settings | {"table": table, "markdown": lines})
 
 
 if __name__ == "__main__":
