@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -64,10 +65,9 @@ def labeled_with_truth(
 
 
 def take(data: LabeledPairs, idx: np.ndarray, p: np.ndarray | None = None) -> LabeledPairs:
-    return LabeledPairs(
-        data.obs1[idx], data.act1[idx], data.obs2[idx], data.act2[idx],
-        data.p[idx] if p is None else p[idx], data.sources[idx], data.query_ids[idx],
-    )  # fmt: skip
+    """The pairs at ``idx``, with the answers ``p`` (indexed as ``data``) in place of theirs."""
+    subset = data.take(idx)
+    return subset if p is None else replace(subset, p=p[idx])
 
 
 def variants(

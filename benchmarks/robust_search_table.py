@@ -77,6 +77,7 @@ def main() -> None:
     envs = [e for e in args.envs.split(",") if e]
     if unknown := [e for e in envs if e not in ENVS]:
         parser.error(f"--envs {','.join(unknown)} is not accepted; use {', '.join(ENVS)}")
+    wanted = {f"s{k}" for k in range(args.seeds)}
     table: dict[str, dict[str, object]] = {}
     lines = [
         f"| env | variant | return at {args.at:,} steps, per seed | mean ± std | "
@@ -88,7 +89,6 @@ def main() -> None:
         reference = None
         for spec in args.variants:
             name, folder, method = variant_cells(spec)
-            wanted = {f"s{k}" for k in range(args.seeds)}
             seeds = sorted(c for c in (folder / env / method).glob("s*") if c.name in wanted)
             if not seeds:
                 continue

@@ -125,8 +125,8 @@ class LabeledPairs:
             query_ids=np.arange(len(pairs)),
         )
 
-    def take(self, idx: np.ndarray) -> LabeledPairs:
-        """The pairs at the indices ``idx``, in that order."""
+    def take(self, idx: np.ndarray | slice) -> LabeledPairs:
+        """The pairs at the indices (or slice) ``idx``, in that order."""
         return LabeledPairs(
             *(
                 getattr(self, f)[idx]
@@ -136,12 +136,7 @@ class LabeledPairs:
 
     def newest(self, n: int) -> LabeledPairs:
         """The last ``n`` pairs (the store orders them by when they were answered)."""
-        return LabeledPairs(
-            *(
-                getattr(self, f)[-n:]
-                for f in ("obs1", "act1", "obs2", "act2", "p", "sources", "query_ids")
-            )
-        )
+        return self.take(slice(-n, None))
 
 
 def oracle_agreement(pairs: list[tuple[Segment, Segment]], predicts_first: np.ndarray) -> float:

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -94,15 +94,7 @@ class Selection:
         keep = np.concatenate([self.trusted, self.flipped])
         p = np.asarray(data.p, np.float32).copy()
         p[self.flipped] = 1.0 - p[self.flipped]
-        kept = LabeledPairs(
-            data.obs1[keep],
-            data.act1[keep],
-            data.obs2[keep],
-            data.act2[keep],
-            p[keep],
-            data.sources[keep],
-            data.query_ids[keep],
-        )
+        kept = replace(data.take(keep), p=p[keep])
         return kept, None if weights is None else np.asarray(weights)[keep]
 
     def trusted_divergences(self, p: np.ndarray) -> np.ndarray:
