@@ -46,6 +46,26 @@ def test_a_torso_turned_once_backward_counts_one_backflip_and_forward_counts_min
     assert episode_measure("walker-flip", walker_q, walker_v, steps) == pytest.approx(-1.0)
 
 
+def test_rocking_the_walkers_torso_back_and_forth_scores_under_standing_still() -> None:
+    # The rocking that URLB's one-sided score paid for: forward at 8 rad/s for 13 steps,
+    # snapped back at 26 rad/s for 4, no turn at all. A forward flip still scores above both.
+    flip = BEHAVIOURS["walker-flip"]
+    qpos = np.zeros(9)
+    qpos[1] = 1.25
+
+    def summed(rates: list[float]) -> float:
+        total = 0.0
+        for rate in rates:
+            qvel = np.zeros(9)
+            qvel[2] = rate
+            total += flip.score(NO_OBS, np.zeros(6), NO_OBS, SimpleNamespace(qpos=qpos, qvel=qvel))
+        return total
+
+    rocking, still, flipping = [8.0] * 13 + [-26.0] * 4, [0.0] * 17, [5.0] * 17
+    assert sum(rocking) == 0.0
+    assert summed(rocking) < summed(still) < summed(flipping)
+
+
 def test_standing_still_runs_no_metres_backward_and_a_second_at_one_metre_a_second_runs_one() -> (
     None
 ):

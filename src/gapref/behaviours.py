@@ -127,8 +127,12 @@ def _walker_flip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data
     standing = min(1.0, max(0.0, (height - 0.6) / 0.6))
     upright = (1.0 + math.cos(pitch)) / 2.0
     stand = (3.0 * standing + upright) / 4.0
-    spin = min(1.0, max(0.0, _pitch_rate(data) / _SPIN))
-    return stand * (5.0 * spin + 1.0) / 6.0
+    # URLB's stand * (1 + 5 * spin) / 6 with spin clipped to [0, 1] pays for rocking: at 100k
+    # steps its own ceiling swung the torso forward at ~8 rad/s and snapped it back at ~23,
+    # for no turn at all (docs/behaviours.md). Here backward spin costs what forward spin
+    # pays, and the two terms are added, so an episode's spin term is at most its net turn.
+    spin = min(1.0, _pitch_rate(data) / _SPIN)
+    return (stand + 5.0 * spin) / 6.0
 
 
 def _forward_flips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
@@ -178,8 +182,8 @@ BEHAVIOURS: dict[str, Behaviour] = {
             measure="forward flips per episode",
             progress=_forward_flips,
             env_settings=_NO_FALLING,
-            source="URLB's walker flip (Laskin et al. 2021): standing x (1 + 5 x spin) / 6, "
-            "spin the pitch rate over 5 rad/s capped at 1",
+            source="URLB's walker flip (Laskin et al. 2021), its terms added and backward spin "
+            "counted: (stand + 5 x spin) / 6, spin the pitch rate over 5 rad/s capped at 1",
         ),
     )
 }
