@@ -37,18 +37,28 @@ def test_a_torso_turned_once_backward_counts_one_backflip_and_forward_counts_min
     qpos = np.array([0.0, 1.25, 0.0, 0.0, 0.0, 0.0])
     assert episode_measure("hopper-backflip", qpos, turning, steps) == pytest.approx(1.0)
     assert episode_measure("hopper-backflip", qpos, -turning, steps) == pytest.approx(-1.0)
-    # The same turn lying on the floor is a roll: no backflip.
+    # A turn back while up, then one forward lying on the floor: the torso has not turned,
+    # and neither the measure nor the score counts a backflip.
     lying = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
-    assert episode_measure("hopper-backflip", lying, turning, steps) == 0.0
+    rocked = episode_measure("hopper-backflip", qpos, turning, steps) + episode_measure(
+        "hopper-backflip", lying, -turning, steps
+    )
+    assert rocked == pytest.approx(0.0)
+    score = BEHAVIOURS["hopper-backflip"].score
+    paid = [
+        score(NO_OBS, np.zeros(3), NO_OBS, SimpleNamespace(qpos=q, qvel=v))
+        for q, v in [(qpos, turning), (lying, -turning)]
+    ]
+    assert steps * sum(paid) <= 1e-9
     # The walker's flip is forward: the same backward turn counts minus one.
     walker_q, walker_v = np.zeros(9), np.zeros(9)
     walker_q[1], walker_v[2] = 1.25, turning[2]
     assert episode_measure("walker-flip", walker_q, walker_v, steps) == pytest.approx(-1.0)
 
 
-def test_rocking_the_walkers_torso_back_and_forth_scores_under_standing_still() -> None:
-    # The rocking that URLB's one-sided score paid for: forward at 8 rad/s for 13 steps,
-    # snapped back at 26 rad/s for 4, no turn at all. A forward flip still scores above both.
+def test_rocking_the_walkers_torso_scores_no_more_than_standing_still_and_a_flip_more() -> None:
+    # The rocking URLB's one-sided score paid its own ceiling for: forward at 8 rad/s for 13
+    # steps, snapped back at 26 rad/s for 4, no turn at all.
     flip = BEHAVIOURS["walker-flip"]
     qpos = np.zeros(9)
     qpos[1] = 1.25
@@ -63,7 +73,31 @@ def test_rocking_the_walkers_torso_back_and_forth_scores_under_standing_still() 
 
     rocking, still, flipping = [8.0] * 13 + [-26.0] * 4, [0.0] * 17, [5.0] * 17
     assert sum(rocking) == 0.0
-    assert summed(rocking) < summed(still) < summed(flipping)
+    assert summed(rocking) <= summed(still) < summed(flipping)
+
+
+@pytest.mark.parametrize("name", ["hopper-backflip", "walker-flip"])
+def test_no_sequence_of_poses_that_ends_unturned_outscores_holding_those_poses_still(
+    name: str,
+) -> None:
+    # A flip score must pay for turning, not for rocking: whatever the heights and pitches
+    # along the way, spin that sums to no turn scores at most what the same poses held still
+    # score. (Paying backward spin only while the hopper is up fails this.)
+    behaviour, rng = BEHAVIOURS[name], np.random.default_rng(0)
+    width = 6 if name.startswith("hopper") else 9
+    for _ in range(200):
+        steps = int(rng.integers(4, 40))
+        rates = rng.normal(0.0, 10.0, steps)
+        rates -= rates.mean()
+        spun = still = 0.0
+        for rate in rates:
+            qpos, qvel = np.zeros(width), np.zeros(width)
+            qpos[1], qpos[2], qvel[2] = rng.uniform(0.1, 1.4), rng.uniform(-math.pi, math.pi), rate
+            act = np.zeros(width - 3)
+            spun += behaviour.score(NO_OBS, act, NO_OBS, SimpleNamespace(qpos=qpos, qvel=qvel))
+            qvel[2] = 0.0
+            still += behaviour.score(NO_OBS, act, NO_OBS, SimpleNamespace(qpos=qpos, qvel=qvel))
+        assert spun <= still + 1e-9
 
 
 def test_standing_still_runs_no_metres_backward_and_a_second_at_one_metre_a_second_runs_one() -> (

@@ -77,8 +77,7 @@ class Behaviour:
 _HOPPER_DT = 0.008  # Hopper-v5's and Walker2d-v5's step: frame_skip 4 x 0.002 s
 _CHEETAH_DT = 0.05  # HalfCheetah-v5's: frame_skip 5 x 0.01 s
 _HOPPER_STAND_Z = 1.25  # the torso's height at reset
-_FLIP_MIN_Z = 0.7  # below it the hopper's torso lies on the floor (~0.2-0.4 m when fallen)
-_SPIN = 5.0  # rad/s at which the walker's flip score saturates (URLB's _SPIN_SPEED)
+_FLIP_MIN_Z = 0.7  # below it the torso lies on the floor (the hopper's: ~0.2-0.4 m fallen)
 
 
 def _pitch_rate(data: Any) -> float:
@@ -86,16 +85,24 @@ def _pitch_rate(data: Any) -> float:
 
 
 def _up(data: Any) -> bool:
-    """The hopper's torso is off the floor: a turn made lying down is a roll, not a flip."""
+    """The torso is off the floor: a turn made lying down is a roll, not a flip."""
     return float(data.qpos[1]) > _FLIP_MIN_Z
 
 
 def _backflip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return -_pitch_rate(data) if _up(data) else 0.0
+    # Backward spin pays while the torso is up; forward spin costs wherever it is. Paying
+    # backward spin only while up and nothing down (the first form) paid a hopper that rocked
+    # back standing and forward lying 5.5 "backflips" an episode for half a turn. Now an
+    # episode's summed score is at most its net backward turn.
+    backward = -_pitch_rate(data)
+    return backward if _up(data) else min(0.0, backward)
 
 
 def _backflips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return _backflip(obs, action, next_obs, data) * _HOPPER_DT / (2 * math.pi)
+    # The torso's net backward turn, wherever it is: summed over an episode, whole turns. (A
+    # count of the turns the score pays would count a torso rocked back while up and forward
+    # while down as flips: docs/behaviours.md.)
+    return -_pitch_rate(data) * _HOPPER_DT / (2 * math.pi)
 
 
 def _airborne_near_start(data: Any) -> bool:
@@ -123,16 +130,12 @@ def _metres_backward(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, 
 
 
 def _walker_flip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    height, pitch = float(data.qpos[1]), float(data.qpos[2])
-    standing = min(1.0, max(0.0, (height - 0.6) / 0.6))
-    upright = (1.0 + math.cos(pitch)) / 2.0
-    stand = (3.0 * standing + upright) / 4.0
-    # URLB's stand * (1 + 5 * spin) / 6 with spin clipped to [0, 1] pays for rocking: at 100k
-    # steps its own ceiling swung the torso forward at ~8 rad/s and snapped it back at ~23,
-    # for no turn at all (docs/behaviours.md). Here backward spin costs what forward spin
-    # pays, and the two terms are added, so an episode's spin term is at most its net turn.
-    spin = min(1.0, _pitch_rate(data) / _SPIN)
-    return (stand + 5.0 * spin) / 6.0
+    # The backflip's form, forward. URLB's standing x spin forms were tried first and dropped:
+    # with spin counted forward only, the ceiling rocked the torso for no turn at all; with
+    # backward spin counted, it fell forward once and lay there on most seeds
+    # (docs/behaviours.md, benchmarks/flip_scores.py).
+    forward = _pitch_rate(data)
+    return forward if _up(data) else min(0.0, forward)
 
 
 def _forward_flips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
@@ -152,8 +155,8 @@ BEHAVIOURS: dict[str, Behaviour] = {
             measure="backflips per episode",
             progress=_backflips,
             env_settings=_NO_FALLING,
-            source="the torso's backward pitch rate (rad/s) while its centre is above 0.7 m, "
-            "the task of Christiano et al. 2017",
+            source="the torso's backward pitch rate (rad/s) while its centre is above 0.7 m "
+            "(forward spin costs anywhere), the task of Christiano et al. 2017",
         ),
         Behaviour(
             "hopper-jump-in-place",
@@ -182,8 +185,9 @@ BEHAVIOURS: dict[str, Behaviour] = {
             measure="forward flips per episode",
             progress=_forward_flips,
             env_settings=_NO_FALLING,
-            source="URLB's walker flip (Laskin et al. 2021), its terms added and backward spin "
-            "counted: (stand + 5 x spin) / 6, spin the pitch rate over 5 rad/s capped at 1",
+            source="the torso's forward pitch rate (rad/s) while its centre is above 0.7 m "
+            "(backward spin costs anywhere): the backflip's score, forward, on URLB's walker "
+            "flip task (Laskin et al. 2021)",
         ),
     )
 }
