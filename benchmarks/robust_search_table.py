@@ -53,13 +53,16 @@ def return_at(cell: Path, step: int) -> float | None:
     return float(np.mean(values[-WINDOW:])) if values else None
 
 
-def last_selection(cell: Path, step: int) -> tuple[float, float] | None:
+def last_selection(cell: Path, step: int) -> tuple[float | None, float] | None:
+    """The last fit's precision and recall of the person's wrong labels; precision None
+    where that fit set no label aside (the discriminator's flags, under gan-50)."""
     rows = [
         r for r in RunDir(cell).read_metrics() if DENOISE_PRECISION in r and int(r["step"]) <= step
     ]
     if not rows:
         return None
-    return float(rows[-1][DENOISE_PRECISION]), float(rows[-1][DENOISE_RECALL])
+    precision = rows[-1][DENOISE_PRECISION]
+    return None if precision is None else float(precision), float(rows[-1][DENOISE_RECALL])
 
 
 def main() -> None:
@@ -92,7 +95,9 @@ def main() -> None:
             seeds = sorted(c for c in (folder / env / method).glob("s*") if c.name in wanted)
             if not seeds:
                 continue
-            done, unfinished, accuracy, selection = {}, [], [], []
+            done, unfinished = {}, []
+            accuracy: list[float] = []
+            selection: list[tuple[float | None, float]] = []
             for cell in seeds:
                 value = return_at(cell, args.at)
                 if value is None:
@@ -112,7 +117,10 @@ def main() -> None:
                 reference = float(finals.mean())
             share = f"{finals.mean() / reference:.0%}" if reference and len(finals) else "—"
             acc = f"{np.mean(accuracy):.2f}" if accuracy else "—"
-            sel = ", ".join(f"{p:.2f} / {r:.2f}" for p, r in selection) if selection else "—"
+            sel = (
+                ", ".join(f"{'—' if p is None else f'{p:.2f}'} / {r:.2f}" for p, r in selection)
+                or "—"
+            )
             lines.append(
                 f"| {env} | {name} | {per_seed} | {mean} | {share} | {acc} | {sel} | "
                 f"{', '.join(unfinished) or '—'} |"
