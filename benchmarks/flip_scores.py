@@ -15,14 +15,13 @@ forward. Every one's success measure is the torso's net forward turn.
 from __future__ import annotations
 
 import math
-from types import MappingProxyType
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from gapref.behaviours import Behaviour
+from gapref.behaviours import BEHAVIOURS, Behaviour
 
-DT = 0.008  # Walker2d-v5's step: frame_skip 4 x 0.002 s
 SPIN = 5.0  # rad/s at which the spin term saturates (URLB's _SPIN_SPEED)
 
 
@@ -45,20 +44,9 @@ def _product(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: An
     return _stand(data) * (1.0 + 5.0 * min(1.0, float(data.qvel[2]) / SPIN)) / 6.0
 
 
-def _forward_turns(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return float(data.qvel[2]) * DT / (2 * math.pi)
-
-
 def _flip(name: str, score: Any) -> Behaviour:
-    return Behaviour(
-        f"walker-flip-{name}",
-        "Walker2d-v5",
-        score,
-        task="do forward flips: rotate forward (top of the body to the right), again and again",
-        measure="forward flips per episode",
-        progress=_forward_turns,
-        env_settings=MappingProxyType({"terminate_when_unhealthy": False}),
-    )
+    """The named walker flip (its env, settings, task and net-turn measure) with ``score``."""
+    return replace(BEHAVIOURS["walker-flip"], name=f"walker-flip-{name}", score=score, source="")
 
 
 one_sided = _flip("one-sided", _one_sided)

@@ -89,20 +89,27 @@ def _up(data: Any) -> bool:
     return float(data.qpos[1]) > _FLIP_MIN_Z
 
 
+def _spin_while_up(spin: float, data: Any) -> float:
+    """A flip's score: ``spin`` (rad/s, the flip's direction positive) pays while the torso is
+    up, and spin the other way costs wherever it is, so an episode's summed score is at most
+    its net turn. Paying spin only while up and nothing down (the backflip's first form) paid a
+    hopper that rocked back standing and forward lying 5.5 "backflips" an episode for half a
+    turn (docs/behaviours.md)."""
+    return spin if _up(data) else min(0.0, spin)
+
+
 def _backflip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    # Backward spin pays while the torso is up; forward spin costs wherever it is. Paying
-    # backward spin only while up and nothing down (the first form) paid a hopper that rocked
-    # back standing and forward lying 5.5 "backflips" an episode for half a turn. Now an
-    # episode's summed score is at most its net backward turn.
-    backward = -_pitch_rate(data)
-    return backward if _up(data) else min(0.0, backward)
+    return _spin_while_up(-_pitch_rate(data), data)
+
+
+def _forward_flips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
+    # The torso's net forward turn, wherever it is: summed over an episode, whole turns. (A
+    # count of the turns the score pays would count rocking as flips.)
+    return _pitch_rate(data) * _HOPPER_DT / (2 * math.pi)
 
 
 def _backflips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    # The torso's net backward turn, wherever it is: summed over an episode, whole turns. (A
-    # count of the turns the score pays would count a torso rocked back while up and forward
-    # while down as flips: docs/behaviours.md.)
-    return -_pitch_rate(data) * _HOPPER_DT / (2 * math.pi)
+    return -_forward_flips(obs, action, next_obs, data)
 
 
 def _airborne_near_start(data: Any) -> bool:
@@ -134,12 +141,7 @@ def _walker_flip(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data
     # with spin counted forward only, the ceiling rocked the torso for no turn at all; with
     # backward spin counted, it fell forward once and lay there on most seeds
     # (docs/behaviours.md, benchmarks/flip_scores.py).
-    forward = _pitch_rate(data)
-    return forward if _up(data) else min(0.0, forward)
-
-
-def _forward_flips(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data: Any) -> float:
-    return _pitch_rate(data) * _HOPPER_DT / (2 * math.pi)
+    return _spin_while_up(_pitch_rate(data), data)
 
 
 _NO_FALLING = MappingProxyType({"terminate_when_unhealthy": False})
