@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
+import gapref.experiments.reproduce as reproduce_module
 from gapref.config import ConfigError, resume_config, run_dir, to_json, train_config
 from gapref.experiments.aggregate import (
     PAPER_HEADING,
@@ -29,7 +30,14 @@ from gapref.experiments.aggregate import (
 )
 from gapref.experiments.backends import _init_worker, _report, cell_state
 from gapref.experiments.plots import on_common_grid
-from gapref.experiments.reproduce import ReproduceConfig, cells, parse_extra, plot, reproduce
+from gapref.experiments.reproduce import (
+    ReproduceConfig,
+    cell_name,
+    cells,
+    parse_extra,
+    plot,
+    reproduce,
+)
 from gapref.rundir import RunDir
 from procs import wait_for
 
@@ -299,7 +307,9 @@ TINY = (
 )
 
 
-def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
+def test_tiny_grid_trains_then_skips_on_restart(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     cfg = ReproduceConfig(
         envs="InvertedPendulum-v5",
         methods="real-reward,synthetic-175",
@@ -326,6 +336,18 @@ def test_tiny_grid_trains_then_skips_on_restart(tmp_path: Path) -> None:
     assert log.getvalue().count(": skipped (done)") == 2, log.getvalue()
     assert ": trained" not in log.getvalue()
     assert {run_dir(c): (run_dir(c) / "metrics.jsonl").read_bytes() for c in cells(cfg)} == metrics
+
+    # A finished cell of other gapref code is still skipped, and the restart names both commits.
+    first, second = cells(cfg)
+    RunDir(run_dir(first)).write_versions({"gapref_commit": "0123456789abcdef"})
+    RunDir(run_dir(second)).write_versions({"gapref_commit": "fedcba9876543210"})
+    monkeypatch.setattr(reproduce_module, "source_commit", lambda: "fedcba9876543210")
+    log = io.StringIO()
+    reproduce(cfg, console=Console(file=log, width=200))
+    assert (
+        f"{cell_name(first)}: skipped (done, on gapref 0123456, not this fedcba9;" in log.getvalue()
+    )
+    assert f"{cell_name(second)}: skipped (done)\n" in log.getvalue(), log.getvalue()
 
 
 def test_a_cell_whose_report_fails_says_so_and_is_still_done(tmp_path: Path) -> None:

@@ -36,6 +36,7 @@ from gapref.experiments.aggregate import cell_summary, find_cells, write_outputs
 from gapref.experiments.backends import BACKENDS, cell_state
 from gapref.rundir import RunDir, read_config
 from gapref.validate import validate_train
+from gapref.versions import source_commit
 
 
 @dataclass(frozen=True)
@@ -195,6 +196,25 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
     return grid
 
 
+def skip_note(cell: TrainConfig, code: str | None) -> str:
+    """What a restart says of a finished cell: ``skipped (done)``, and where the cell ran on
+    other gapref code than ``code`` (:func:`gapref.versions.source_commit`), both commits. A
+    finished cell is never rerun, so a grid restarted after a fix would otherwise mix cells
+    of the old code into the new table without a word."""
+    ran_on = RunDir(run_dir(cell)).read_versions().get("gapref_commit")
+    if not ran_on or not code or ran_on == code:
+        return "skipped (done)"
+    return (
+        f"skipped (done, on gapref {_short(ran_on)}, not this {_short(code)}; "
+        "move the cell's folder away to run it again)"
+    )
+
+
+def _short(commit: str) -> str:
+    head, plus, changes = commit.partition("+")
+    return head[:7] + plus + changes
+
+
 def cell_name(cell: TrainConfig) -> str:
     return f"{cell.env}/{cell.method}/s{cell.seed}"
 
@@ -288,9 +308,10 @@ def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path
     console.print(f"grid {cfg.out}: {len(grid)} cells, {backend.slots} at a time ({cfg.backend})")
     done = 0
     todo: deque[TrainConfig] = deque()
+    code = source_commit()
     for cell in grid:
         if cell_state(cell) == "done":
-            console.print(f"{cell_name(cell)}: skipped (done)")
+            console.print(f"{cell_name(cell)}: {skip_note(cell, code)}")
             done += 1
         else:
             todo.append(cell)
