@@ -161,7 +161,7 @@ def test_the_selection_statistics_survive_a_checkpoint() -> None:
     model.fit(data, np.random.default_rng(0))
     again = RewardModel(3, 1, seed=5, config=replace(CONFIG, denoise="rime"))
     again.load_state_dict(model.state_dict())
-    assert again.rime == model.rime and again.rime.fits == 2
+    assert again.denoiser == model.denoiser and again.denoiser.stats.fits == 2  # type: ignore[attr-defined]
 
 
 def test_a_denoised_run_marks_each_label_with_its_verdict_and_asks_the_doubted_again(

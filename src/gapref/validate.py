@@ -78,7 +78,7 @@ def _check_names(cfg: TrainConfig) -> None:
         "--discriminator-label": (cfg.discriminator.label_form, LABEL_FORMS),
         "--query-selection": (fb.query_selection, tuple(SELECTORS)),
         "--audit-pairs": (cfg.router.audit_pairs, AUDIT_PAIRS),
-        "--reward-denoise": (cfg.reward.denoise, DENOISERS),
+        "--reward-denoise": (cfg.reward.denoise, tuple(DENOISERS)),
     }
     for flag, (chosen, accepted) in choices.items():
         if chosen is not None and chosen not in accepted:

@@ -34,14 +34,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Protocol
 
 import numpy as np
 
 from gapref.types import LabeledPairs
-
-DENOISERS = ("none", "rime", "out-of-fold")
-"""What ``--reward-denoise`` accepts."""
 
 
 @dataclass(frozen=True)
@@ -254,3 +252,125 @@ def out_of_fold_select(
         threshold=-math.log(below),
         divergence=-np.log(np.clip(second, 1e-8, 1.0)),
     )
+
+
+# --- The choices of --reward-denoise ------------------------------------------------------
+
+
+class Denoiser(Protocol):
+    """One ``--reward-denoise`` choice: which labels a reward fit trains on, and what it
+    keeps from one fit to the next (saved with the reward model)."""
+
+    def select(
+        self,
+        p: np.ndarray,
+        predict: Callable[[], np.ndarray] | None,
+        judge: Judge,
+        rng: np.random.Generator,
+    ) -> Selection | None:
+        """Before a fit of the labels ``p`` ``[N]``: its verdict on them, or None to train on
+        every label as given. ``predict()`` gives the ensemble as it stands' P̂(first
+        preferred) ``[N]`` of them (None before the first fit); ``judge`` fits fresh
+        ensembles on some of them (:data:`Judge`)."""
+        ...
+
+    def after_fit(
+        self,
+        p: np.ndarray,
+        selection: Selection | None,
+        fitted: Callable[[], np.ndarray],
+        epochs: int,
+    ) -> None:
+        """After the fit ``select`` chose for (``epochs`` epochs): ``fitted()`` gives the new
+        ensemble's P̂ ``[N]`` of the labels it trained on."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None: ...
+
+
+class KeepAll:
+    """``none``: every label is trained on as given."""
+
+    def select(
+        self,
+        p: np.ndarray,
+        predict: Callable[[], np.ndarray] | None,
+        judge: Judge,
+        rng: np.random.Generator,
+    ) -> Selection | None:
+        return None
+
+    def after_fit(
+        self,
+        p: np.ndarray,
+        selection: Selection | None,
+        fitted: Callable[[], np.ndarray],
+        epochs: int,
+    ) -> None:
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None:
+        return None
+
+
+@dataclass
+class Rime:
+    """``rime``: :func:`rime_select` before each fit after the first, by the statistics of
+    the trusted labels' KL that :func:`update` moves after every fit."""
+
+    stats: RimeStats = field(default_factory=RimeStats)
+    config: RimeConfig = RimeConfig()
+
+    def select(
+        self,
+        p: np.ndarray,
+        predict: Callable[[], np.ndarray] | None,
+        judge: Judge,
+        rng: np.random.Generator,
+    ) -> Selection | None:
+        return None if predict is None else rime_select(predict(), p, self.stats, self.config)
+
+    def after_fit(
+        self,
+        p: np.ndarray,
+        selection: Selection | None,
+        fitted: Callable[[], np.ndarray],
+        epochs: int,
+    ) -> None:
+        if selection is not None:
+            trusted = selection.trusted_divergences(p)
+        else:  # the first fit trained on every label: judge them by the model it made
+            trusted = label_divergence(fitted(), p)[p != 0.5]
+        update(self.stats, trusted, epochs, self.config)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.stats.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None:
+        self.stats = RimeStats.from_state(state or None)
+
+
+class OutOfFold(KeepAll):
+    """``out-of-fold``: :func:`out_of_fold_select` before every fit; nothing is kept."""
+
+    def select(
+        self,
+        p: np.ndarray,
+        predict: Callable[[], np.ndarray] | None,
+        judge: Judge,
+        rng: np.random.Generator,
+    ) -> Selection | None:
+        return out_of_fold_select(p, judge, rng)
+
+
+DENOISERS: dict[str, Callable[[], Denoiser]] = {
+    "none": KeepAll,
+    "rime": Rime,
+    "out-of-fold": OutOfFold,
+}
+"""What ``--reward-denoise`` accepts, each name's :class:`Denoiser`."""

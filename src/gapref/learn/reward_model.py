@@ -26,15 +26,7 @@ import numpy as np
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
-from gapref.learn.denoise import (
-    Judge,
-    RimeStats,
-    Selection,
-    label_divergence,
-    out_of_fold_select,
-    rime_select,
-    update,
-)
+from gapref.learn.denoise import DENOISERS, Judge, Selection
 from gapref.learn.fit import (
     PairData,
     Params,
@@ -241,7 +233,7 @@ class RewardModel:
         # update_normalisation where the bonus is on).
         self.spread: Exploration | None = None
         self.fitted = False
-        self.rime = RimeStats()
+        self.denoiser = DENOISERS[config.denoise]()
 
     @property
     def ensemble_size(self) -> int:
@@ -357,11 +349,9 @@ class RewardModel:
         cfg = self.config
         if len(data) == 0:
             raise ValueError("the reward model needs at least one labeled pair to fit")
-        selection, given = None, data
-        if cfg.denoise == "rime" and self.fitted:
-            selection = rime_select(self._label_probabilities(data), np.asarray(data.p), self.rime)
-        elif cfg.denoise == "out-of-fold":
-            selection = out_of_fold_select(np.asarray(data.p), self._fold_judge(data, rng), rng)
+        given = np.asarray(data.p)
+        predict = (lambda: self._label_probabilities(data)) if self.fitted else None
+        selection = self.denoiser.select(given, predict, self._fold_judge(data, rng), rng)
         if selection is not None:
             data, weights = selection.apply(data, weights)
         n = len(data)
@@ -399,13 +389,8 @@ class RewardModel:
         r1 = self.segment_returns(data.obs1, data.act1)
         r2 = self.segment_returns(data.obs2, data.act2)
         p = np.asarray(data.p, np.float32)
-        if cfg.denoise == "rime":
-            if selection is not None:
-                trusted = selection.trusted_divergences(np.asarray(given.p))
-            else:  # the first fit trained on every label: judge them by the model it made
-                kl = label_divergence(sigmoid(r1 - r2).mean(0), p)
-                trusted = kl[p != 0.5]
-            update(self.rime, trusted, outcome.epochs)
+        fitted = lambda: np.asarray(sigmoid(r1 - r2).mean(0))  # noqa: E731
+        self.denoiser.after_fit(given, selection, fitted, outcome.epochs)
         w = np.ones(n, np.float32) if weights is None else np.asarray(weights, np.float32)
         train_loss, train_acc = _evaluate(r1, r2, p, w, train_idx)
         _, val_acc = _evaluate(r1, r2, p, w, val_idx) if n_val else (train_loss, train_acc)
@@ -463,7 +448,7 @@ class RewardModel:
             "std": self.std,
             "fitted": self.fitted,
             "config": asdict(self.config),
-            "rime": self.rime.state_dict(),
+            "rime": self.denoiser.state_dict(),  # the key of when RIME was the one denoiser
             "spread": None if self.spread is None else [np.asarray(x) for x in self.spread[1:]],
         }
 
@@ -478,7 +463,7 @@ class RewardModel:
         )
         self.mean, self.std = float(state["mean"]), float(state["std"])
         self.fitted = bool(state["fitted"])
-        self.rime = RimeStats.from_state(state.get("rime"))  # absent from older checkpoints
+        self.denoiser.load_state_dict(state.get("rime"))  # absent from older checkpoints
         spread = state.get("spread")  # likewise
         self.spread = (
             None if spread is None else Exploration(jnp.float32(0.0), *map(jnp.asarray, spread))
