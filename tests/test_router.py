@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -324,6 +325,35 @@ def test_the_reserve_is_never_spent_before_trust() -> None:
     assert router.human_batch_size(first=False) == 25
     audits = router.route(np.array([0.95, 0.72, 0.1, 0.8, 0.05, 0.99]))
     assert list(audits.audits) == [0, 2, 4, 5]  # its four most confident answers
+
+
+@pytest.mark.parametrize(
+    ("steps", "learning_starts", "every", "num_envs", "pretrain"),
+    [
+        (1000, 200, 200, 1, 0),  # a round on the last step
+        (1000, 200, 300, 1, 0),
+        (100_000, 5000, 10_000, 6, 0),  # the presets' schedule
+        (105_000, 5000, 10_000, 1, 0),  # ... ended on a round
+        (1000, 0, 100, 3, 0),  # no step 0: the first check is at n
+        (1000, 100, 2, 4, 0),  # rounds closer than n fall behind
+        (1000, 100, 200, 2, 300),  # PEBBLE's pre-training first
+        (100, 200, 50, 1, 0),  # over before the first round
+    ],
+)
+def test_the_rounds_a_run_holds_are_the_rounds_its_loop_runs(
+    steps: int, learning_starts: int, every: int, num_envs: int, pretrain: int
+) -> None:
+    """The count gan's router plans its reserve by, against the loop's own ``due`` asked as
+    the training loop asks it: after each step of ``num_envs`` envs, until the run's end."""
+    fb = replace(train_config(env="Hopper-v5", method="human-100").feedback, feedback_every=every)
+    fb = replace(fb, label_budget=10**9, pretrain_steps=pretrain)
+    loop = FeedbackLoop(fb, learning_starts, *([None] * 6))  # type: ignore[arg-type]
+    ran = 0
+    for step in range(num_envs, math.ceil(steps / num_envs) * num_envs + 1, num_envs):
+        if loop.due(step):
+            loop.round_index += 1
+            ran += 1
+    assert fb.rounds_in(steps, learning_starts, num_envs) == ran
 
 
 def test_a_discriminator_never_trusted_leaves_the_budget_to_the_person() -> None:

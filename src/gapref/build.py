@@ -140,7 +140,7 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
             parts.obs_dim, act_dim, seed=cfg.seed + 2, config=cfg.discriminator
         )
         fb = cfg.feedback
-        rounds = fb.rounds_in(cfg.steps, cfg.learning_starts)
+        rounds = fb.rounds_in(cfg.steps, cfg.learning_starts, cfg.num_envs)
         router = LabelerRouter(cfg.router, fb.labels_initial, fb.human_budget, rounds)
     parts.feedback = FeedbackLoop(
         config=cfg.feedback,

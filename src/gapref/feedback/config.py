@@ -100,12 +100,20 @@ class FeedbackConfig:
         pre-training, if any."""
         return learning_starts + self.pretrain_steps
 
-    def rounds_in(self, steps: int, learning_starts: int) -> int:
+    def rounds_in(self, steps: int, learning_starts: int, num_envs: int = 1) -> int:
         """Feedback rounds a run of ``steps`` env steps holds (the label budget may end them
-        sooner)."""
-        return max(
-            0, math.ceil((steps - self.first_round_step(learning_starts)) / self.feedback_every)
-        )
+        sooner). The training loop asks whether a round is due after each step of its
+        ``num_envs`` envs, at env steps n, 2n, ... up to the first multiple of n at or past
+        ``steps``, and runs at most one round a time: so a round falls on the last step when
+        the rounds' spacing divides what follows the first, and the rounds fall behind when
+        the spacing is under n."""
+        start = self.first_round_step(learning_starts)
+        final = math.ceil(steps / num_envs) * num_envs
+        if final < start:
+            return 0
+        due = (final - start) // self.feedback_every + 1
+        checks = final // num_envs - max(math.ceil(start / num_envs), 1) + 1
+        return min(due, checks)
 
     RANGES: ClassVar[dict[str, Range]] = {
         "flag_threshold": Range(0.5, 1.0),
