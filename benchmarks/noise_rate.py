@@ -15,8 +15,8 @@ ensemble mean orders as the true return does. Every ε sees the same folds, so t
 comparison is paired; the table gives each ε's mean over every run's folds and its paired
 difference from ε = 0.1.
 
-    python benchmarks/noise_rate.py results/robust100k/*/human-100/s* [--splits 5] \\
-        [--eps 0 0.05 0.1 0.2 0.3] [--name noise_rate]
+    python benchmarks/noise_rate.py results/robust100k-reward-label-noise-0-1/*/human-100/s[012] \\
+        [--splits 5] [--eps 0 0.05 0.1 0.2 0.3] [--name noise_rate]
 """
 
 from __future__ import annotations
