@@ -349,9 +349,9 @@ class RewardModel:
         cfg = self.config
         if len(data) == 0:
             raise ValueError("the reward model needs at least one labeled pair to fit")
-        given = np.asarray(data.p)
-        predict = (lambda: self._label_probabilities(data)) if self.fitted else None
-        selection = self.denoiser.select(given, predict, self._fold_judge(data, rng), rng)
+        labels, given = data, np.asarray(data.p)
+        predict = (lambda: self._label_probabilities(labels)) if self.fitted else None
+        selection = self.denoiser.select(given, predict, self._fold_judge(labels, rng), rng)
         if selection is not None:
             data, weights = selection.apply(data, weights)
         n = len(data)
