@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -257,9 +257,10 @@ def out_of_fold_select(
 # --- The choices of --reward-denoise ------------------------------------------------------
 
 
-class Denoiser(Protocol):
+class Denoiser:
     """One ``--reward-denoise`` choice: which labels a reward fit trains on, and what it
-    keeps from one fit to the next (saved with the reward model)."""
+    keeps from one fit to the next (saved with the reward model). This base is ``none``:
+    every label is trained on as given, and nothing is kept."""
 
     def select(
         self,
@@ -272,7 +273,7 @@ class Denoiser(Protocol):
         every label as given. ``predict()`` gives the ensemble as it stands' P̂(first
         preferred) ``[N]`` of them (None before the first fit); ``judge`` fits fresh
         ensembles on some of them (:data:`Judge`)."""
-        ...
+        return None
 
     def after_fit(
         self,
@@ -283,32 +284,6 @@ class Denoiser(Protocol):
     ) -> None:
         """After the fit ``select`` chose for (``epochs`` epochs): ``fitted()`` gives the new
         ensemble's P̂ ``[N]`` of the labels it trained on."""
-        ...
-
-    def state_dict(self) -> dict[str, Any]: ...
-
-    def load_state_dict(self, state: dict[str, Any] | None) -> None: ...
-
-
-class KeepAll:
-    """``none``: every label is trained on as given."""
-
-    def select(
-        self,
-        p: np.ndarray,
-        predict: Callable[[], np.ndarray] | None,
-        judge: Judge,
-        rng: np.random.Generator,
-    ) -> Selection | None:
-        return None
-
-    def after_fit(
-        self,
-        p: np.ndarray,
-        selection: Selection | None,
-        fitted: Callable[[], np.ndarray],
-        epochs: int,
-    ) -> None:
         return None
 
     def state_dict(self) -> dict[str, Any]:
@@ -319,7 +294,7 @@ class KeepAll:
 
 
 @dataclass
-class Rime:
+class Rime(Denoiser):
     """``rime``: :func:`rime_select` before each fit after the first, by the statistics of
     the trusted labels' KL that :func:`update` moves after every fit."""
 
@@ -355,7 +330,7 @@ class Rime:
         self.stats = RimeStats.from_state(state or None)
 
 
-class OutOfFold(KeepAll):
+class OutOfFold(Denoiser):
     """``out-of-fold``: :func:`out_of_fold_select` before every fit; nothing is kept."""
 
     def select(
@@ -368,8 +343,8 @@ class OutOfFold(KeepAll):
         return out_of_fold_select(p, judge, rng)
 
 
-DENOISERS: dict[str, Callable[[], Denoiser]] = {
-    "none": KeepAll,
+DENOISERS: dict[str, type[Denoiser]] = {
+    "none": Denoiser,
     "rime": Rime,
     "out-of-fold": OutOfFold,
 }
