@@ -51,6 +51,13 @@ from gapref.cli import main
         (["--exploration-bonus", "-0.1"], "--exploration-bonus -0.1 is not accepted"),
         (["--exploration-decay", "1"], "--exploration-decay 1.0 is not accepted"),
         (["--reward-min-updates", "-1"], "--reward-min-updates -1 is not accepted"),
+        # RIME's warm start fits r̂ to PEBBLE's pre-training reward: it needs pre-training.
+        (["--reward-warm-start", "-5"], "--reward-warm-start -5 is not accepted"),
+        (["--reward-warm-start", "500"], "--reward-warm-start 500 fits r̂ to PEBBLE's"),
+        (
+            ["--method", "real-reward", "--pretrain-steps", "500", "--reward-warm-start", "500"],
+            "needs a preference-taught run with --pretrain-steps above 0",
+        ),
         # The router's drift test and reserve.
         (["--drift-threshold", "0"], "--drift-threshold 0.0"),
         (["--person-mistake-rate", "0.5"], "--person-mistake-rate 0.5"),

@@ -25,6 +25,7 @@ import pytest  # noqa: E402
 
 import toy  # noqa: E402
 from gapref.learn import fit as F  # noqa: E402
+from gapref.learn.pebble import intrinsic_targets  # noqa: E402
 from gapref.learn.reward_fns import (  # noqa: E402
     bradley_terry_loss,
     member_rewards_chunk,
@@ -415,3 +416,33 @@ def test_clean_labels_teach_the_order_of_whole_episode_segments(input_norm: bool
         assert accuracy >= 0.9, accuracy
     else:
         assert accuracy < 0.85, accuracy  # the failure standardisation mends
+
+
+def test_intrinsic_targets_span_minus_one_to_one_and_are_highest_where_states_are_rare() -> None:
+    rng = np.random.default_rng(0)
+    crowd = rng.normal(scale=0.1, size=(600, 2))
+    lone = np.array([[5.0, 5.0], [-4.0, 3.0]])
+    target = intrinsic_targets(np.concatenate([crowd, lone]).astype(np.float32), rng)
+    assert target.dtype == np.float32 and target.shape == (602,)
+    assert np.abs(target).max() == pytest.approx(1.0) and abs(float(target.mean())) < 1e-4
+    assert target[-2:].min() > target[:-2].max()  # far from every other state: rarest
+
+
+def test_a_warm_start_teaches_each_member_the_intrinsic_reward_and_leaves_r_hat_unfitted(
+    rng: np.random.Generator,
+) -> None:
+    obs, act = transitions(1500, rng)
+    model = RewardModel(3, 1, config=replace(CONFIG, warm_start=400))
+    before = model.member_rewards(obs, act)
+    loss = model.warm_start(obs, act, obs, rng)
+    target = intrinsic_targets(obs, rng)  # every state is in the reference: no draw matters
+    after = model.member_rewards(obs, act)
+    corr = lambda r: [float(np.corrcoef(m, target)[0, 1]) for m in r]  # noqa: E731
+    assert max(abs(c) for c in corr(before)) < 0.5
+    assert min(corr(after)) > 0.8, corr(after)
+    assert loss < 0.5 * float(target.var())
+    # Unfitted still: the learner's reward is 0 until the first preference fit.
+    assert not model.fitted and not model.reward(obs, act).any()
+    pairs = toy_pairs(60, rng)
+    model.fit(labeled(pairs, rng), rng)  # and that fit goes on from here
+    assert model.fitted and model.oracle_accuracy(toy_pairs(200, rng)) > 0.7

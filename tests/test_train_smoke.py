@@ -9,6 +9,7 @@ import pytest
 
 from gapref.cli import main
 from gapref.data.store import PreferenceStore
+from gapref.learn.agent import SAC
 
 # Its module fixtures are costly: every test of this file runs in one test process.
 pytestmark = pytest.mark.xdist_group("smoke")
@@ -136,12 +137,16 @@ def test_eval_writes_a_video_of_the_policy(smoke_run: Path, tmp_path: Path) -> N
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
 
 
-def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -> None:
+def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # surf is PEBBLE's pre-training plus SURF's reward fit: every piece of both runs here.
+    resets = count_critic_resets(monkeypatch)
     out = tmp_path / "surf"
     flags = [*SMOKE, "--method", "surf", "--steps", "1200", "--pretrain-steps", "400"]
     flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--learner", "crossq"]
     assert main(["train", *flags, "--out", str(out)]) == 0
+    assert resets == [1]  # the critics of the intrinsic reward go when pre-training ends
     metrics = rows(out)
     feedback = [r for r in metrics if "feedback/round" in r]
     # No label during the random warm-up (400) and the pre-training (400 more).
@@ -154,6 +159,38 @@ def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(tmp_path: Path) -
     # well above 0), not from the unfitted reward model's r̂, which is exactly 0.
     pre = [r["sac/reward_mean"] for r in metrics if "sac/reward_mean" in r and r["step"] <= 800]
     assert pre and min(pre) > 0.5, pre
+
+
+def count_critic_resets(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """One entry per reset of the run's critics, filled in as it trains."""
+    resets: list[int] = []
+    reset = SAC.reset_critics
+
+    def counted(self: SAC) -> None:
+        resets.append(1)
+        reset(self)
+
+    monkeypatch.setattr(SAC, "reset_critics", counted)
+    return resets
+
+
+def test_a_warm_start_fits_r_hat_to_the_pre_training_reward_and_keeps_the_critics(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    resets = count_critic_resets(monkeypatch)
+    out = tmp_path / "warm"
+    flags = [*SMOKE, "--method", "pebble", "--steps", "1200", "--pretrain-steps", "400"]
+    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--labels-initial", "20"]
+    flags += ["--reward-denoise", "rime", "--reward-warm-start", "300"]
+    assert main(["train", *flags, "--out", str(out)]) == 0
+    assert resets == []
+    metrics = rows(out)
+    warm = [i for i, r in enumerate(metrics) if "reward/warm_start_loss" in r]
+    first_fit = next(i for i, r in enumerate(metrics) if "feedback/round" in r)
+    assert len(warm) == 1 and metrics[warm[0]]["step"] == 800  # when pre-training ends,
+    assert warm[0] < first_fit  # before the first labels are fitted
+    # The targets lie in [-1, 1] with most of their spread near 0; 300 steps fit them well.
+    assert 0.0 < metrics[warm[0]]["reward/warm_start_loss"] < 0.05
 
 
 def test_runes_bonus_is_logged_at_each_fit_and_decays_with_the_env_steps(

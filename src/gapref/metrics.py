@@ -33,6 +33,7 @@ ORACLE_ACCURACY = "reward/oracle_accuracy"
 VAL_ACCURACY = "reward/val_accuracy"
 ABSORBING_REWARD = "reward/absorbing"
 EXPLORATION_BONUS = "reward/exploration_bonus"  # RUNE's beta at the last relabel
+WARM_START_LOSS = "reward/warm_start_loss"  # r̂'s error to the intrinsic reward (RIME)
 # GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
 DENOISE_DROPPED = "denoise/dropped"  # labels a fit left out (--reward-denoise)
 DENOISE_FLIPPED = "denoise/flipped"  # labels a fit trained on flipped

@@ -157,6 +157,12 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"({cfg.learning_starts} + {fb.pretrain_steps}): no label would ever be "
             f"asked; pass more --steps or fewer --pretrain-steps."
         )
+    if cfg.reward.warm_start and not (fb.uses_preferences and fb.pretrain_steps):
+        raise ConfigError(
+            f"--reward-warm-start {cfg.reward.warm_start} fits r̂ to PEBBLE's pre-training "
+            "reward, so it needs a preference-taught run with --pretrain-steps above 0 (the "
+            "pebble and surf presets pre-train 5000 steps); pass --pretrain-steps or drop it."
+        )
     check_page(cfg.page)
     if cfg.page.second_opinions > 0 and fb.teacher != "web":
         raise ConfigError(

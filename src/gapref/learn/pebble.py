@@ -1,9 +1,13 @@
-"""PEBBLE's unsupervised pre-training reward (Lee et al. 2021): k-NN state entropy."""
+"""PEBBLE's unsupervised pre-training reward (Lee et al. 2021): k-NN state entropy; and the
+same reward as the target of RIME's warm start of the reward model (Cheng et al. 2024)."""
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 KNN_K = 5
 """The k of PEBBLE's k-nearest-neighbour state entropy (Lee et al. 2021 use 5)."""
@@ -27,3 +31,40 @@ def state_entropy_reward(obs: jax.Array, reference: jax.Array, k: int = KNN_K) -
     kth = -jax.lax.top_k(-d2, k)[0][:, -1]  # the k-th smallest squared distance
     reward = jnp.log1p(jnp.sqrt(jnp.maximum(kth, 0.0)))
     return jax.lax.stop_gradient(reward / (reward.std() + 1e-6))
+
+
+WARM_START_REFERENCE = 8192
+"""Most stored states the warm start's k-NN distances are measured against (a uniform draw)."""
+
+
+@partial(jax.jit, static_argnames=("k",))
+def _kth_distance(obs: jax.Array, reference: jax.Array, k: int) -> jax.Array:
+    d2 = (
+        jnp.square(obs).sum(-1, keepdims=True)
+        - 2.0 * obs @ reference.T
+        + jnp.square(reference).sum(-1)[None, :]
+    )
+    # k + 1: a state among the reference (all of them, up to its size) is its own nearest.
+    return jnp.sqrt(jnp.maximum(-jax.lax.top_k(-d2, k + 1)[0][:, -1], 0.0))
+
+
+def intrinsic_targets(
+    next_obs: np.ndarray, rng: np.random.Generator, k: int = KNN_K, chunk: int = 1024
+) -> np.ndarray:
+    """The pre-training's intrinsic reward of each stored transition, as RIME's warm start
+    regresses r̂ onto it (Cheng et al. 2024): the k-NN state entropy log(1 + distance to the
+    k-th nearest other state) of each of ``next_obs`` ``[N, O]`` among (up to
+    :data:`WARM_START_REFERENCE` of) the stored ones, standardised over them and divided by
+    its largest magnitude, so ``[N]`` float32 in [-1, 1]."""
+    states = np.asarray(next_obs, np.float32)
+    pick = rng.permutation(len(states))[:WARM_START_REFERENCE]
+    reference = jnp.asarray(states[np.sort(pick)])
+    kth = np.concatenate(
+        [
+            np.asarray(_kth_distance(jnp.asarray(states[i : i + chunk]), reference, k))
+            for i in range(0, len(states), chunk)
+        ]
+    )
+    entropy = np.log1p(kth.astype(np.float64))
+    z = (entropy - entropy.mean()) / max(entropy.std(), 1e-8)
+    return (z / max(np.abs(z).max(), 1e-8)).astype(np.float32)

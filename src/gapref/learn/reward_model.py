@@ -37,6 +37,7 @@ from gapref.learn.fit import (
     sigmoid,
     to_numpy,
 )
+from gapref.learn.pebble import intrinsic_targets
 from gapref.learn.reward_fns import (
     RELABEL_CHUNK,
     Exploration,
@@ -44,6 +45,7 @@ from gapref.learn.reward_fns import (
     SemiSupervisedPairs,
     init_params,
     member_rewards_chunk,
+    regress_steps,
     relabel_fn,
     reward_chunk,
     segment_returns_chunk,
@@ -54,6 +56,9 @@ from gapref.types import LabeledPairs, Segment, oracle_agreement
 
 CONSTANT_FEATURE = 1e-6
 """Standard deviation under which an input feature counts as constant (not rescaled)."""
+
+WARM_START_BATCH = 256
+"""Transitions per member in each minibatch of the warm start (``--reward-warm-start``)."""
 
 SEGMENT_CHUNK = 256
 """Segments per chunk when predicting segment returns (padding below it goes by buckets)."""
@@ -109,6 +114,13 @@ class RewardModelConfig:
     fitted on the other labels (5 folds, twice) give their answer under 0.1 sit the fit out,
     at 10 extra fits a fit (gapref.learn.denoise). The store keeps every answer; each fit
     judges them all again."""
+    warm_start: Annotated[int, tyro.conf.arg(name="reward_warm_start")] = 0
+    """RIME's warm start (Cheng et al. 2024), with PEBBLE's pre-training (--pretrain-steps):
+    when it ends, r̂ takes this many Adam steps (minibatches of 256 per member) toward the
+    pre-training's intrinsic reward of every stored transition, scaled into [-1, 1], and the
+    critics, which learned that reward's value, are kept instead of reset, so the first
+    preference fit starts from a reward the critics already know. 0: off (the critics are
+    reset, as PEBBLE does)."""
     input_norm: Annotated[bool, tyro.conf.arg(name="reward_input_norm")] = True
     """Standardise each input (observation and action entry) by its mean and standard
     deviation over the labeled segments, set again at every fit. Without it the largest raw
@@ -139,6 +151,7 @@ class RewardModelConfig:
         "batch_size": POSITIVE,
         "patience": POSITIVE,
         "min_updates": AT_LEAST_ZERO,
+        "warm_start": AT_LEAST_ZERO,
         "ensemble_size": POSITIVE,
         "unlabeled_ratio": POSITIVE,
     }
@@ -404,6 +417,32 @@ class RewardModel:
             selection=selection,
         )
 
+    def warm_start(
+        self, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray, rng: np.random.Generator
+    ) -> float:
+        """RIME's warm start (``--reward-warm-start`` steps): regress every member's r̂ on
+        the stored transitions ``obs`` ``[N, O]``, ``act`` ``[N, A]`` toward the intrinsic
+        reward of their ``next_obs`` (:func:`~gapref.learn.pebble.intrinsic_targets`); with
+        input standardisation, the inputs are first standardised over these rows. Leaves the
+        model unfitted (its reward stays 0 until the first preference fit, which starts from
+        these parameters). Returns the mean squared error of the last of these steps (per
+        member, averaged)."""
+        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+        target = intrinsic_targets(next_obs, rng)
+        if self.config.input_norm:
+            self.params = {**self.params, **rows_scale(x)}
+        shape = (self.config.warm_start, self.ensemble_size, WARM_START_BATCH)
+        idx = rng.integers(0, len(x), size=shape, dtype=np.int32)
+        self.params, self.opt_state, losses = regress_steps(
+            self._spec,
+            self.params,
+            self.opt_state,
+            jnp.asarray(x),
+            jnp.asarray(target),
+            jnp.asarray(idx),
+        )
+        return float(losses[-1]) / self.ensemble_size
+
     def update_normalisation(
         self, obs: np.ndarray | jax.Array, act: np.ndarray | jax.Array
     ) -> None:
@@ -479,7 +518,12 @@ def input_scale(data: LabeledPairs) -> dict[str, jax.Array]:
     the labeled segments. A feature that does not vary there (std under
     :data:`CONSTANT_FEATURE`) is shifted only, so that it cannot blow up where it later does."""
     steps = [np.concatenate([data.obs1, data.act1], -1), np.concatenate([data.obs2, data.act2], -1)]
-    x = np.concatenate([s.reshape(-1, s.shape[-1]) for s in steps]).astype(np.float64)
+    return rows_scale(np.concatenate([s.reshape(-1, s.shape[-1]) for s in steps]))
+
+
+def rows_scale(x: np.ndarray) -> dict[str, jax.Array]:
+    """:func:`input_scale` of state-action rows ``x`` ``[N, O + A]``."""
+    x = np.asarray(x, np.float64)
     std = x.std(0)
     inv = np.where(std > CONSTANT_FEATURE, 1.0 / np.maximum(std, CONSTANT_FEATURE), 1.0)
     return {
