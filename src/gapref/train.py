@@ -214,6 +214,11 @@ def train_loop(
         for vstep in range(counters["vstep"], total_vsteps):
             step = vstep * n
 
+            # ---- PEBBLE: pre-training ends; critics of the intrinsic reward are dropped ----
+            if pretrain_end and step >= pretrain_end and not counters.get("pretrained"):
+                sac.reset_critics()
+                counters["pretrained"] = 1
+
             # ---- Act in the envs: the true reward goes aside, never to the learner ----
             if step < cfg.learning_starts:
                 act = np.stack([act_space.sample() for _ in range(n)])
@@ -263,20 +268,18 @@ def train_loop(
             states = vec_sim_states(envs)
             step += n
 
-            # ---- PEBBLE: pre-training ends; critics of the intrinsic reward are dropped,
-            # ---- or (RIME's warm start) r̂ learns that reward and the critics are kept ----
-            if pretrain_end and step >= pretrain_end and not counters.get("pretrained"):
-                if reward_model is not None and cfg.reward.warm_start:
-                    progress.update(task, phase="warm start")
-                    rows = slice(0, len(buffer))
-                    loss = reward_model.warm_start(
-                        buffer.obs[rows], buffer.act[rows], buffer.next_obs[rows], parts.rng
-                    )
-                    logger.log(step, {WARM_START_LOSS: loss})
-                    progress.update(task, phase="")
-                else:
-                    sac.reset_critics()
+            # ---- RIME's warm start, when pre-training ends and before the first fit: r̂
+            # ---- learns the intrinsic reward, and the critics that learned its value stay ----
+            pretrain_ends = pretrain_end and step >= pretrain_end and not counters.get("pretrained")
+            if pretrain_ends and reward_model is not None and cfg.reward.warm_start > 0:
+                progress.update(task, phase="warm start")
+                rows = slice(0, len(buffer))
+                loss = reward_model.warm_start(
+                    buffer.obs[rows], buffer.act[rows], buffer.next_obs[rows], parts.rng
+                )
+                logger.log(step, {WARM_START_LOSS: loss})
                 counters["pretrained"] = 1
+                progress.update(task, phase="")
 
             # ---- Feedback round: queries -> who answers -> store -> discriminator (eq. 1)
             # ---- -> reward model (eqs. 5-6) -> relabel the replay buffer with r̂ ----
