@@ -137,28 +137,12 @@ def test_eval_writes_a_video_of_the_policy(smoke_run: Path, tmp_path: Path) -> N
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
 
 
-def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    # surf is PEBBLE's pre-training plus SURF's reward fit: every piece of both runs here.
-    resets = count_critic_resets(monkeypatch)
-    out = tmp_path / "surf"
-    flags = [*SMOKE, "--method", "surf", "--steps", "1200", "--pretrain-steps", "400"]
-    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--learner", "crossq"]
-    assert main(["train", *flags, "--out", str(out)]) == 0
-    assert resets == [1]  # the critics of the intrinsic reward go when pre-training ends
-    metrics = rows(out)
-    feedback = [r for r in metrics if "feedback/round" in r]
-    # No label during the random warm-up (400) and the pre-training (400 more).
-    assert [r["step"] for r in feedback] == [800, 1200]
-    assert [r["reward/num_labels"] for r in feedback] == [20, 30]
-    saved = json.loads((out / "config.json").read_text())
-    assert saved["pretrain_steps"] == 400 and saved["pseudo_label_threshold"] == 0.99
-    assert saved["temporal_crop"] == 0.9 and saved["query_selection"] == "disagreement"
-    # Pre-training learned from the state entropy (normalised to unit spread, so its mean is
-    # well above 0), not from the unfitted reward model's r̂, which is exactly 0.
-    pre = [r["sac/reward_mean"] for r in metrics if "sac/reward_mean" in r and r["step"] <= 800]
-    assert pre and min(pre) > 0.5, pre
+def pre_trained_run(out: Path, method: str, *flags: str) -> Path:
+    """A smoke run of ``method`` with 400 steps of PEBBLE's pre-training after the warm-up."""
+    small = ["--reward-hidden", "32", "32", "--nets", "paper"]
+    run = [*SMOKE, "--method", method, "--steps", "1200", "--pretrain-steps", "400", *small]
+    assert main(["train", *run, *flags, "--out", str(out)]) == 0
+    return out
 
 
 def count_critic_resets(monkeypatch: pytest.MonkeyPatch) -> list[int]:
@@ -174,15 +158,33 @@ def count_critic_resets(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     return resets
 
 
+def test_surf_pre_trains_then_asks_and_fits_with_pseudo_labels(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # surf is PEBBLE's pre-training plus SURF's reward fit: every piece of both runs here.
+    resets = count_critic_resets(monkeypatch)
+    out = pre_trained_run(tmp_path / "surf", "surf", "--learner", "crossq")
+    assert resets == [1]  # the critics of the intrinsic reward go when pre-training ends
+    metrics = rows(out)
+    feedback = [r for r in metrics if "feedback/round" in r]
+    # No label during the random warm-up (400) and the pre-training (400 more).
+    assert [r["step"] for r in feedback] == [800, 1200]
+    assert [r["reward/num_labels"] for r in feedback] == [20, 30]
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["pretrain_steps"] == 400 and saved["pseudo_label_threshold"] == 0.99
+    assert saved["temporal_crop"] == 0.9 and saved["query_selection"] == "disagreement"
+    # Pre-training learned from the state entropy (normalised to unit spread, so its mean is
+    # well above 0), not from the unfitted reward model's r̂, which is exactly 0.
+    pre = [r["sac/reward_mean"] for r in metrics if "sac/reward_mean" in r and r["step"] <= 800]
+    assert pre and min(pre) > 0.5, pre
+
+
 def test_a_warm_start_fits_r_hat_to_the_pre_training_reward_and_keeps_the_critics(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     resets = count_critic_resets(monkeypatch)
-    out = tmp_path / "warm"
-    flags = [*SMOKE, "--method", "pebble", "--steps", "1200", "--pretrain-steps", "400"]
-    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--labels-initial", "20"]
-    flags += ["--reward-denoise", "rime", "--reward-warm-start", "300"]
-    assert main(["train", *flags, "--out", str(out)]) == 0
+    warm = ["--reward-denoise", "rime", "--reward-warm-start", "300"]
+    out = pre_trained_run(tmp_path / "warm", "pebble", *warm)
     assert resets == []
     metrics = rows(out)
     warm = [i for i, r in enumerate(metrics) if "reward/warm_start_loss" in r]
