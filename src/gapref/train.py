@@ -204,6 +204,11 @@ def train_loop(
     # PEBBLE's pre-training: from --learning-starts, this many steps on the state entropy.
     pretrain = cfg.feedback.pretrain_steps
     pretrain_end = cfg.learning_starts + pretrain if pretrain else 0
+
+    def pre_training_ends(at: int) -> bool:
+        """Whether env step ``at`` ends a pre-training not yet marked over."""
+        return bool(pretrain_end) and at >= pretrain_end and not counters.get("pretrained")
+
     # The absorbing state's r̂ (DESIGN.md), read once per fit rather than every step.
     held = reward_model.absorbing_reward() if reward_model is not None else 0.0
     tick, tick_step = time.monotonic(), counters["vstep"] * n
@@ -215,7 +220,7 @@ def train_loop(
             step = vstep * n
 
             # ---- PEBBLE: pre-training ends; critics of the intrinsic reward are dropped ----
-            if pretrain_end and step >= pretrain_end and not counters.get("pretrained"):
+            if pre_training_ends(step):
                 sac.reset_critics()
                 counters["pretrained"] = 1
 
@@ -270,8 +275,7 @@ def train_loop(
 
             # ---- RIME's warm start, when pre-training ends and before the first fit: r̂
             # ---- learns the intrinsic reward, and the critics that learned its value stay ----
-            pretrain_ends = pretrain_end and step >= pretrain_end and not counters.get("pretrained")
-            if pretrain_ends and reward_model is not None and cfg.reward.warm_start > 0:
+            if pre_training_ends(step) and reward_model is not None and cfg.reward.warm_start:
                 progress.update(task, phase="warm start")
                 rows = slice(0, len(buffer))
                 loss = reward_model.warm_start(

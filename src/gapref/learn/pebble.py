@@ -1,5 +1,6 @@
-"""PEBBLE's unsupervised pre-training reward (Lee et al. 2021): k-NN state entropy; and the
-same reward as the target of RIME's warm start of the reward model (Cheng et al. 2024)."""
+"""PEBBLE's unsupervised pre-training reward (Lee et al. 2021): k-NN state entropy; and RIME's
+warm start of the reward model toward that reward (Cheng et al. 2024): its targets and its
+regression."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
+
+from gapref.learn.fit import Params
+from gapref.learn.reward_fns import RewardSpec, member_rewards_fn
 
 KNN_K = 5
 """The k of PEBBLE's k-nearest-neighbour state entropy (Lee et al. 2021 use 5)."""
@@ -23,29 +28,27 @@ def state_entropy_reward(obs: jax.Array, reference: jax.Array, k: int = KNN_K) -
     deviation over the batch (PEBBLE divides by a running one). It is high where states are
     rare, so maximising it spreads the states the policy visits (a particle estimate of the
     state entropy, Singh et al. 2003; Liu & Abbeel 2021)."""
+    reward = jnp.log1p(kth_distance(obs, reference, k))
+    return jax.lax.stop_gradient(reward / (reward.std() + 1e-6))
+
+
+def kth_distance(obs: jax.Array, reference: jax.Array, k: int) -> jax.Array:
+    """The distance ``[B]`` from each of ``obs`` ``[B, O]`` to its k-th nearest neighbour among
+    ``reference`` ``[K, O]``."""
     d2 = (
         jnp.square(obs).sum(-1, keepdims=True)
         - 2.0 * obs @ reference.T
         + jnp.square(reference).sum(-1)[None, :]
     )
     kth = -jax.lax.top_k(-d2, k)[0][:, -1]  # the k-th smallest squared distance
-    reward = jnp.log1p(jnp.sqrt(jnp.maximum(kth, 0.0)))
-    return jax.lax.stop_gradient(reward / (reward.std() + 1e-6))
+    return jnp.sqrt(jnp.maximum(kth, 0.0))
 
 
 WARM_START_REFERENCE = 8192
 """Most stored states the warm start's k-NN distances are measured against (a uniform draw)."""
 
 
-@partial(jax.jit, static_argnames=("k",))
-def _kth_distance(obs: jax.Array, reference: jax.Array, k: int) -> jax.Array:
-    d2 = (
-        jnp.square(obs).sum(-1, keepdims=True)
-        - 2.0 * obs @ reference.T
-        + jnp.square(reference).sum(-1)[None, :]
-    )
-    # k + 1: a state among the reference (all of them, up to its size) is its own nearest.
-    return jnp.sqrt(jnp.maximum(-jax.lax.top_k(-d2, k + 1)[0][:, -1], 0.0))
+_kth_distance = jax.jit(kth_distance, static_argnames=("k",))
 
 
 def intrinsic_targets(
@@ -61,10 +64,41 @@ def intrinsic_targets(
     reference = jnp.asarray(states[np.sort(pick)])
     kth = np.concatenate(
         [
-            np.asarray(_kth_distance(jnp.asarray(states[i : i + chunk]), reference, k))
+            # k + 1: a state among the reference (all, up to its size) is its own nearest.
+            np.asarray(_kth_distance(jnp.asarray(states[i : i + chunk]), reference, k + 1))
             for i in range(0, len(states), chunk)
         ]
     )
     entropy = np.log1p(kth.astype(np.float64))
     z = (entropy - entropy.mean()) / max(entropy.std(), 1e-8)
     return (z / max(np.abs(z).max(), 1e-8)).astype(np.float32)
+
+
+@partial(jax.jit, static_argnums=(0,), donate_argnums=(1, 2))
+def regress_steps(
+    spec: RewardSpec,
+    params: Params,
+    opt_state: optax.OptState,
+    x: jax.Array,
+    target: jax.Array,
+    idx: jax.Array,
+) -> tuple[Params, optax.OptState, jax.Array]:
+    """Adam steps of each member's squared error between its r̂(s, a) and ``target`` ``[N]``
+    of state-actions ``x`` ``[N, O + A]``, step t on rows ``idx[t]`` ``[n, B]`` (a minibatch
+    per member); RIME's warm start. Returns the parameters, the optimiser state and each
+    step's loss (the members' summed mean squared errors) ``[T]``."""
+    optimizer = spec.optimizer()
+
+    def loss(p: Params, rows: jax.Array) -> jax.Array:
+        return jnp.square(member_rewards_fn(p, x[rows]) - target[rows]).mean(-1).sum()
+
+    def step(
+        carry: tuple[Params, optax.OptState], rows: jax.Array
+    ) -> tuple[tuple[Params, optax.OptState], jax.Array]:
+        p, state = carry
+        value, grads = jax.value_and_grad(loss)(p, rows)
+        updates, state = optimizer.update(grads, state, p)
+        return (optax.apply_updates(p, updates), state), value
+
+    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
+    return params, opt_state, losses

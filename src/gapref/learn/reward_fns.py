@@ -367,36 +367,6 @@ def init_params(spec: RewardSpec, key: jax.Array) -> tuple[Params, optax.OptStat
     return params, spec.optimizer().init(params)
 
 
-@partial(jax.jit, static_argnums=(0,), donate_argnums=(1, 2))
-def regress_steps(
-    spec: RewardSpec,
-    params: Params,
-    opt_state: optax.OptState,
-    x: jax.Array,
-    target: jax.Array,
-    idx: jax.Array,
-) -> tuple[Params, optax.OptState, jax.Array]:
-    """Adam steps of each member's squared error between its r̂(s, a) and ``target`` ``[N]``
-    of state-actions ``x`` ``[N, O + A]``, step t on rows ``idx[t]`` ``[n, B]`` (a minibatch
-    per member); RIME's warm start. Returns the parameters, the optimiser state and each
-    step's loss (the members' summed mean squared errors) ``[T]``."""
-    optimizer = spec.optimizer()
-
-    def loss(p: Params, rows: jax.Array) -> jax.Array:
-        return jnp.square(member_rewards_fn(p, x[rows]) - target[rows]).mean(-1).sum()
-
-    def step(
-        carry: tuple[Params, optax.OptState], rows: jax.Array
-    ) -> tuple[tuple[Params, optax.OptState], jax.Array]:
-        p, state = carry
-        value, grads = jax.value_and_grad(loss)(p, rows)
-        updates, state = optimizer.update(grads, state, p)
-        return (optax.apply_updates(p, updates), state), value
-
-    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
-    return params, opt_state, losses
-
-
 def semi_supervised(
     labeled: PairData,
     unlabeled: tuple[np.ndarray, np.ndarray] | None,

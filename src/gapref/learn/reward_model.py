@@ -37,7 +37,7 @@ from gapref.learn.fit import (
     sigmoid,
     to_numpy,
 )
-from gapref.learn.pebble import intrinsic_targets
+from gapref.learn.pebble import intrinsic_targets, regress_steps
 from gapref.learn.reward_fns import (
     RELABEL_CHUNK,
     Exploration,
@@ -45,7 +45,6 @@ from gapref.learn.reward_fns import (
     SemiSupervisedPairs,
     init_params,
     member_rewards_chunk,
-    regress_steps,
     relabel_fn,
     reward_chunk,
     segment_returns_chunk,
