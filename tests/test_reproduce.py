@@ -342,8 +342,13 @@ def test_tiny_grid_trains_then_skips_on_restart(
     RunDir(run_dir(first)).write_versions({"gapref_commit": "0123456789abcdef"})
     RunDir(run_dir(second)).write_versions({"gapref_commit": "fedcba9876543210"})
     monkeypatch.setattr(reproduce_module, "source_commit", lambda: "fedcba9876543210")
+    # Their table is refused, in one sentence naming both commits' cells ...
+    with pytest.raises(ConfigError, match="0123456789abcdef .InvertedPendulum-v5/real-rew"):
+        reproduce(cfg, console=Console(file=io.StringIO(), width=200))
+    # ... unless the grid allows it.
     log = io.StringIO()
-    reproduce(cfg, console=Console(file=log, width=200))
+    reproduce(replace(cfg, allow_mixed_versions=True), console=Console(file=log, width=200))
+    assert "different commits or library versions" in (cfg.out / "table.md").read_text()
     assert (
         f"{cell_name(first)}: skipped (done, on gapref 0123456, not this fedcba9;" in log.getvalue()
     )

@@ -218,7 +218,7 @@ def plot_grid(cfg: PlotConfig) -> int:
         except (FileNotFoundError, ValueError) as err:  # a file named, with its bad line
             return _fail(f"no report for {run.path}: {err}")
         return 0
-    print("\n".join(str(p) for p in plot(cfg.grid)))
+    print("\n".join(str(p) for p in plot(cfg.grid, cfg.allow_mixed_versions)))
     return 0
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from gapref.experiments.gan_section import discriminator_answers
 from gapref.experiments.markdown import markdown_table
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
+from gapref.experiments.protocol import check_versions, protocol, protocol_lines
 from gapref.experiments.report import label_counts
 from gapref.experiments.targets import (
     gan_test_after_trust,
@@ -284,6 +285,9 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
     lines = [
         "# Table 1, reproduced",
         "",
+        *protocol_lines(summary.get("protocol")),
+        "## Every cell",
+        "",
         f"Final true return: the mean `eval/return_mean` of each run's last {window} "
         "evaluations (the final-return window), then mean ± population std over seeds. "
         "Human labels (human + simulated human), human hours and wall hours (the run's "
@@ -347,26 +351,43 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def write_outputs(grid_dir: Path, window: int = FINAL_RETURN_WINDOW) -> list[Path]:
+def write_outputs(
+    grid_dir: Path, window: int = FINAL_RETURN_WINDOW, allow_mixed_versions: bool = False
+) -> list[Path]:
     """Write ``table.md``, ``summary.json`` and the plots of a grid into ``grid_dir``.
 
-    ``summary.json`` holds :func:`aggregate`'s numbers (every number in the table) and the
-    paper's Table 1; ``curves_<env>.png`` is Fig. 2 for each env, ``gan_test_<env>.png``
-    Fig. 3 for each env where a method logged the GAN-test.
+    ``summary.json`` holds :func:`aggregate`'s numbers (every number in the table), the
+    protocol's (:func:`gapref.experiments.protocol.protocol`: its seeds, commit, IQMs and
+    intervals) and the paper's Table 1; ``curves_<env>.png`` is Fig. 2 for each env,
+    ``gan_test_<env>.png`` Fig. 3 for each env where a method logged the GAN-test.
 
     Returns:
         The paths written, the table first.
+
+    Raises:
+        ConfigError: the cells ran on different gapref commits or library versions and
+            ``allow_mixed_versions`` is False (nothing is written).
     """
     grid_dir = Path(grid_dir)
+    found = find_cells(grid_dir)
+    versions = check_versions(
+        {
+            f"{env}/{method}/s{seed}": path
+            for env, methods in found.items()
+            for method, seeds in methods.items()
+            for seed, path in seeds.items()
+        },
+        allow_mixed_versions,
+    )
     summary = aggregate(grid_dir, window)
+    summary["protocol"] = protocol(summary, versions)
     table = grid_dir / "table.md"
     table.write_text("\n".join(table_lines(summary)), encoding="utf-8")
     numbers = grid_dir / "summary.json"
     payload = summary | {"paper_table1": PAPER_TABLE1, "paper_names": PAPER_NAMES}
     numbers.write_text(json.dumps(_json_safe(payload), indent=2) + "\n", encoding="utf-8")
     written = [table, numbers]
-    grid = find_cells(grid_dir)
-    for env, methods in grid.items():
+    for env, methods in found.items():
         written.append(plot_curves(env, methods, grid_dir / f"curves_{env}.png"))
         gan = plot_gan_tests(env, methods, grid_dir / f"gan_test_{env}.png")
         if gan is not None:

@@ -61,6 +61,9 @@ class ReproduceConfig:
     """Address of the Ray cluster to join (default: start a local Ray)."""
     extra: tuple[str, ...] = ()
     """gapref train settings for every cell, as flag=value (e.g. eval_every=5000 num_envs=1)."""
+    allow_mixed_versions: bool = False
+    """Tabulate cells that ran on different gapref commits or library versions (each cell's
+    versions.json) in one table, which then says so; by default such a table is refused."""
     status: bool = False
     """Print where each cell stands (done with its final return, at step N, or not started)
     and exit: nothing trains and nothing is written. Safe beside a running grid."""
@@ -75,6 +78,9 @@ class PlotConfig:
     """Grid directory written by gapref reproduce (cells under GRID/<env>/<method>/s<seed>),
     or one run's directory (its report.md, with the policy's clip and strip where they can
     be drawn)."""
+    allow_mixed_versions: bool = False
+    """Tabulate cells that ran on different gapref commits or library versions (each cell's
+    versions.json) in one table, which then says so; by default such a table is refused."""
 
 
 # --------------------------------------------------------------------------------------
@@ -340,7 +346,7 @@ def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path
     if not console.is_terminal:
         console.line()  # Live leaves its last frame without a newline where nothing redraws
     console.print(f"grid ran for {time.monotonic() - started:.0f} s")
-    outputs = write_outputs(cfg.out)
+    outputs = write_outputs(cfg.out, allow_mixed_versions=cfg.allow_mixed_versions)
     console.print(f"table: {outputs[0]}")
     if failures:
         first, first_error = failures[0]
@@ -353,7 +359,7 @@ def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path
     return outputs
 
 
-def plot(grid: Path) -> list[Path]:
+def plot(grid: Path, allow_mixed_versions: bool = False) -> list[Path]:
     """Write a grid's table and plots again from its runs' files, without training."""
     if not Path(grid).is_dir():
         raise ConfigError(f"{grid} is not a directory; pass the --out of gapref reproduce.")
@@ -361,4 +367,4 @@ def plot(grid: Path) -> list[Path]:
         raise ConfigError(
             f"{grid} holds no runs; expected run directories at {grid}/<env>/<method>/s<seed>."
         )
-    return write_outputs(grid)
+    return write_outputs(grid, allow_mixed_versions=allow_mixed_versions)
