@@ -45,8 +45,8 @@ def main() -> None:
     import jax.numpy as jnp
 
     import gapref.train as train_module
-    from gapref.experiments.reproduce import parse_extra
     from gapref.config import train_config
+    from gapref.experiments.reproduce import parse_extra
     from gapref.learn.buffers import sample_batch
     from gapref.learn.losses import q_values
     from gapref.learn.policy import pre_tanh_gaussian

@@ -109,7 +109,10 @@ def bootstrap_interval(
 
 def iqm_with_interval(tasks: Sequence[np.ndarray], **kw: Any) -> dict[str, Any]:
     """``{"iqm", "interval": [low, high]}`` of one row's scores per task."""
-    return {"iqm": _pooled_iqm(tasks), "interval": list(bootstrap_interval(_pooled_iqm, tasks, **kw))}
+    return {
+        "iqm": _pooled_iqm(tasks),
+        "interval": list(bootstrap_interval(_pooled_iqm, tasks, **kw)),
+    }
 
 
 # --------------------------------------------------------------------------------------
@@ -315,7 +318,9 @@ def protocol_lines(result: Mapping[str, Any] | None) -> list[str]:
     versions = result["versions"]
     if versions.get("mixed"):
         kept = "**Cells of different commits or library versions** (--allow-mixed-versions): "
-        kept += "; ".join(f"{what}: {_names(names)}" for what, names in versions["versions"].items())
+        kept += "; ".join(
+            f"{what}: {_names(names)}" for what, names in versions["versions"].items()
+        )
         kept += "."
     elif versions.get("commit") not in (None, NOT_RECORDED):
         kept = f"Every cell ran on gapref {versions['commit']} with the same libraries."
