@@ -1,8 +1,9 @@
 """Normalised scores of a grid's cells: (R - R_0) / (R_real - R_0), per env and method.
 
-R is a cell's final evaluation, R_real real-reward's at the same seed and steps, and R_0 the
-untrained policy's evaluation: the actor each cell starts from (its seed's initialisation),
-evaluated as the trainer evaluates at step 0 (the same episodes and env seeds), before any
+R is a cell's final return (the mean of its last three evaluations, as every grid table),
+R_real real-reward's at the same seed and steps, and R_0 the untrained policy's evaluation:
+the actor each cell starts from (its seed's initialisation), evaluated as the trainer
+evaluates at step 0 (the same episodes and env seeds), before any
 learning. On tasks where doing nothing scores well (Reacher: about -12, uniform random actions
 -45) only a score against R_0 says whether preferences taught anything.
 
@@ -31,10 +32,10 @@ from gapref.build import load_policy
 from gapref.config import resume_config
 from gapref.envs import make_env
 from gapref.evaluation import evaluate
+from gapref.experiments.aggregate import cell_summary
 from gapref.experiments.backends import run_state
 from gapref.learn.agent import SAC
 from gapref.metrics import EVAL_MEAN
-from gapref.rundir import read_metrics
 
 REFERENCE = "real-reward"
 
@@ -43,16 +44,16 @@ EVAL_SEED = 10_000  # the trainer's first evaluation's env seed (step 0)
 
 
 def final_return(cell: Path, episodes: int | None = None) -> float | None:
-    """A finished cell's R (None while it runs or never ran): its last logged evaluation, or
-    with ``episodes`` its saved final policy evaluated anew on that many episodes from the
-    starts R_0 is evaluated on (:data:`EVAL_SEED`), the same for every cell."""
+    """A finished cell's R (None while it runs or never ran): the mean of its last three
+    logged evaluations (the final-return window every grid table uses), or with ``episodes``
+    its saved final policy evaluated anew on that many episodes from the starts R_0 is
+    evaluated on (:data:`EVAL_SEED`), the same for every cell."""
     if run_state(cell) != "done":
         return None
     if episodes is not None:
         env = make_env(resume_config(cell).env)
         return evaluate(load_policy(cell), env, episodes, seed=EVAL_SEED)[EVAL_MEAN]
-    evals = [row[EVAL_MEAN] for row in read_metrics(cell / "metrics.jsonl") if EVAL_MEAN in row]
-    return float(evals[-1]) if evals else None
+    return cell_summary(cell)["final_return"]
 
 
 def untrained_return(cell: Path, episodes: int | None = None) -> float:
