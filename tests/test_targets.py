@@ -69,7 +69,12 @@ def test_the_section_compares_each_method_with_real_reward_on_its_env() -> None:
         }
 
     def cell(mean: float, *runs: dict) -> dict:
-        return {"final_return_mean": mean, "runs": {f"s{i}": r for i, r in enumerate(runs)}}
+        return {
+            "final_return_mean": mean,
+            "seeds": list(range(len(runs))),
+            "final_returns": [mean] * len(runs),
+            "runs": {f"s{i}": r for i, r in enumerate(runs)},
+        }
 
     summary = {
         "envs": ["Hopper-v5"],
@@ -229,3 +234,31 @@ def test_a_behaviour_grid_shows_its_success_measure_and_measures_rows_against_it
     assert "## The behaviour's success measure" in text
     assert "| oracle-700 | 2.00 |" in text and "| behaviour-reward | 2.50 |" in text
     assert "return / behaviour-reward's" in text and "| oracle-700 | 75.0% |" in text
+
+
+def test_shares_and_comparisons_are_on_the_seeds_both_rows_ran() -> None:
+    def cell(finals: dict[int, float]) -> dict:
+        return {
+            "final_returns": list(finals.values()),
+            "seeds": list(finals),
+            "unfinished": [],
+            "final_return_mean": sum(finals.values()) / len(finals),
+            "runs": {
+                f"s{s}": {"time_saved": None, "gan_test": {"min": None}, "done": True}
+                for s in finals
+            },
+        }
+
+    # real-reward on seeds 0-2 only; gan-50 on 0-4 with its two extra seeds far higher.
+    cells = {
+        "real-reward": cell({0: 2000.0, 1: 2000.0, 2: 2000.0}),
+        "gan-50": cell({0: 1000.0, 1: 1000.0, 2: 1000.0, 3: 9000.0, 4: 9000.0}),
+        "human-100": cell({3: 5000.0, 4: 5000.0, 5: 5000.0}),
+    }
+    summary = {"envs": ["Hopper-v5"], "cells": {"Hopper-v5": cells}}
+    text = "\n".join(verdict_lines(summary))
+    # 50% on the shared seeds 0-2, not 4200 / 2000 = 210% over gan-50's five.
+    assert "1000.0 ± 0.0 against 2000.0 ± 0.0: 50% | not met |" in text
+    # gan-50 and human-100 share seeds 3 and 4 only: too few to judge.
+    assert "| gan-50 ≥ human-100 | — | open (2 shared seeds of 3) |" in text
+    assert "| gan-50 | 50.0% |" in "\n".join(targets_lines(summary))

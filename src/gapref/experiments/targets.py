@@ -103,8 +103,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         rows, fitted = [], False
         for method, cell in cells.items():
             runs = list(cell["runs"].values())
-            mean = cell["final_return_mean"]
-            share = mean / reference if reference and mean is not None else None
+            share = same_seed_share(cell, cells.get(ceiling))
             saved = [r["time_saved"] for r in runs if r["time_saved"] is not None]
             taught = [r["reward_accuracy"] for r in runs if r.get("reward_accuracy") is not None]
             tests = [r["gan_test"] for r in runs if r["gan_test"]["min"] is not None]
@@ -143,7 +142,7 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
         return []
     intro = (
         "The final return's mean as a share of real-reward's (behaviour-reward's, for a "
-        "behaviour) on the same env; each seed's "
+        "behaviour) on the same env and the seeds both rows ran; each seed's "
         "episode length over the same last evaluations (a policy that falls ends early, so "
         "on Hopper and Walker2d a return says little without it); the reward "
         "model's agreement with the true return on 200 fresh pairs, the mean over its fits "
@@ -160,19 +159,46 @@ def targets_lines(summary: Mapping[str, Any]) -> list[str]:
     return ["## Against the reference", "", intro, "", *lines]
 
 
-def _finals(cell: Mapping[str, Any] | None) -> list[float] | str:
-    """A row's per-seed final returns once :data:`SEEDS_NEEDED` seeds have finished, else
-    why it cannot be judged yet."""
+def _finals(cell: Mapping[str, Any] | None) -> dict[int, float] | str:
+    """A row's final return per finished seed once :data:`SEEDS_NEEDED` seeds have finished,
+    else why it cannot be judged yet."""
     if cell is None:
         return "not in the grid"
-    finished = [
-        float(ret)
+    finished = {
+        int(seed): float(ret)
         for seed, ret in zip(cell["seeds"], cell["final_returns"], strict=True)
         if seed not in cell.get("unfinished", [])
-    ]
+    }
     if len(finished) < SEEDS_NEEDED:
         return f"{len(finished)} of {SEEDS_NEEDED} seeds finished"
     return finished
+
+
+def _on_shared_seeds(
+    mine: dict[int, float], theirs: dict[int, float]
+) -> tuple[list[float], list[float]] | str:
+    """Both rows' returns on the seeds both finished (a comparison is on the same seeds),
+    or why there are too few of them."""
+    seeds = sorted(set(mine) & set(theirs))
+    if len(seeds) < SEEDS_NEEDED:
+        return f"{len(seeds)} shared seeds of {SEEDS_NEEDED}"
+    return [mine[s] for s in seeds], [theirs[s] for s in seeds]
+
+
+def same_seed_share(
+    cell: Mapping[str, Any] | None, reference: Mapping[str, Any] | None
+) -> float | None:
+    """A row's mean final return over the reference row's, both on the seeds they share
+    (finished or not); None without any."""
+    if not cell or not reference:
+        return None
+    mine = dict(zip(cell["seeds"], cell["final_returns"], strict=True))
+    theirs = dict(zip(reference["seeds"], reference["final_returns"], strict=True))
+    seeds = sorted(set(mine) & set(theirs))
+    if not seeds:
+        return None
+    ref = sum(theirs[s] for s in seeds) / len(seeds)
+    return (sum(mine[s] for s in seeds) / len(seeds)) / ref if ref else None
 
 
 def _mean_std(values: Sequence[float]) -> str:
@@ -184,10 +210,18 @@ def _mean_std(values: Sequence[float]) -> str:
 def _share_row(cells: Mapping[str, Any], method: str, floor: float) -> list[str]:
     ceiling = reference_of(cells)
     target = f"{method} ≥ {floor:.0%} of {ceiling}'s return"
-    mine, reference = _finals(cells.get(method)), _finals(cells.get(ceiling))
-    if isinstance(mine, str) or isinstance(reference, str):
-        why = f"{method}: {mine}" if isinstance(mine, str) else f"{ceiling}: {reference}"
+    mine_by_seed, reference_by_seed = _finals(cells.get(method)), _finals(cells.get(ceiling))
+    if isinstance(mine_by_seed, str) or isinstance(reference_by_seed, str):
+        why = (
+            f"{method}: {mine_by_seed}"
+            if isinstance(mine_by_seed, str)
+            else f"{ceiling}: {reference_by_seed}"
+        )
         return [target, "—", f"open ({why})"]
+    shared = _on_shared_seeds(mine_by_seed, reference_by_seed)
+    if isinstance(shared, str):
+        return [target, "—", f"open ({shared})"]
+    mine, reference = shared
     share = (sum(mine) / len(mine)) / (sum(reference) / len(reference))
     figure = f"{_mean_std(mine)} against {_mean_std(reference)}: {share:.0%}"
     return [target, figure, "met" if share >= floor else "not met"]
@@ -197,10 +231,18 @@ def _beats_row(cells: Mapping[str, Any], method: str, other: str) -> list[str]:
     """``method``'s mean return against ``other``'s; separated when the seeds' ranges do not
     meet, else inside the noise."""
     target = f"{method} ≥ {other}"
-    mine, theirs = _finals(cells.get(method)), _finals(cells.get(other))
-    if isinstance(mine, str) or isinstance(theirs, str):
-        why = f"{method}: {mine}" if isinstance(mine, str) else f"{other}: {theirs}"
+    mine_by_seed, theirs_by_seed = _finals(cells.get(method)), _finals(cells.get(other))
+    if isinstance(mine_by_seed, str) or isinstance(theirs_by_seed, str):
+        why = (
+            f"{method}: {mine_by_seed}"
+            if isinstance(mine_by_seed, str)
+            else f"{other}: {theirs_by_seed}"
+        )
         return [target, "—", f"open ({why})"]
+    shared = _on_shared_seeds(mine_by_seed, theirs_by_seed)
+    if isinstance(shared, str):
+        return [target, "—", f"open ({shared})"]
+    mine, theirs = shared
     met = sum(mine) / len(mine) >= sum(theirs) / len(theirs)
     separated = min(mine) > max(theirs) or max(mine) < min(theirs)
     verdict = ("met" if met else "not met") + (
