@@ -27,6 +27,7 @@ from gapref.learn import losses as L  # noqa: E402
 from gapref.learn import sac as S  # noqa: E402
 from gapref.learn import spec as SP  # noqa: E402
 from gapref.learn.nets import BatchRenorm  # noqa: E402
+from gapref.learn.policy import sample_action  # noqa: E402
 
 OBS, ACT = 3, 2
 LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])
@@ -91,6 +92,48 @@ def test_batch_renorm_after_warmup_normalises_as_its_running_statistics_do() -> 
     np.testing.assert_allclose(
         np.asarray(warm), np.asarray(layer.apply(variables, x, train=False)), atol=1e-4
     )
+
+
+def _train_eval_gap(state: S.SACState, spec: SP.SACSpec, batch: B.Batch) -> float:
+    """How far the Q the actor climbs (running statistics) is from the Q the critics are
+    fitted as (the statistics of the Bellman loss's joint (s, a), (s', a') batch)."""
+    next_act, _ = sample_action(spec, state.actor_params, batch.next_obs, jax.random.key(3))
+    rows = jnp.concatenate(
+        [
+            jnp.concatenate([batch.obs, batch.act], -1),
+            jnp.concatenate([batch.next_obs, next_act], -1),
+        ]
+    )
+    variables = state.critic_params | state.critic_stats
+    fitted, _ = spec.critic.apply(variables, rows, train=True, mutable=["batch_stats"])
+    followed = spec.critic.apply(variables, rows, train=False)
+    return float(jnp.abs(fitted - followed).max())
+
+
+def test_warm_critics_give_the_actor_the_q_they_are_fitted_as(rng: np.random.Generator) -> None:
+    """Before warm-up the actor climbs a Q (running statistics) other than the one the
+    Bellman loss fits (batch statistics); once warm the two agree."""
+    replay = _replay(rng)
+    gaps = {}
+    for warmup in (10, 10_000):
+        config = dataclasses.replace(CROSSQ, renorm_warmup=warmup)
+        spec = SP.SACSpec.from_box(OBS, LOW, HIGH, config)
+        state, _ = A.update_many(
+            S.init_state(spec, jax.random.key(0)), replay, jax.random.key(1), 1000
+        )
+        batch = B.sample_batch(replay, jax.random.key(2), config.batch_size)
+        gaps[warmup] = _train_eval_gap(state, spec, batch)
+    assert gaps[10] < 1e-3 < 0.05 < gaps[10_000]
+
+
+def test_the_default_critics_are_warm_for_most_of_a_run() -> None:
+    """The grids' runs are 100k steps and the demo's 50k: the default learner's critics must
+    leave plain batch normalisation early in both (SBX's 100,000 never did)."""
+    from gapref.config import TrainConfig, train_config
+
+    default = train_config().sac
+    warm_at = TrainConfig().learning_starts + default.renorm_warmup
+    assert default.crossq and warm_at <= 0.2 * 100_000 and warm_at <= 0.5 * 50_000
 
 
 def test_critic_loss_moves_only_the_critics_and_updates_their_statistics(

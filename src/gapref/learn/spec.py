@@ -63,9 +63,12 @@ class SACConfig:
     every critic layer, no target networks, and (s, a) and (s', a') rows in one joint batch so
     that both share its statistics; the target is that forward pass's (s', a') half, held
     constant."""
-    renorm_warmup: int = 100_000
-    """CrossQ: training calls of a batch-renorm layer before it corrects toward its running
-    statistics (plain batch normalisation until then, as SBX's)."""
+    renorm_warmup: int = 10_000
+    """CrossQ: training calls of a batch-renorm layer (one a gradient step) before it corrects
+    toward its running statistics; plain batch normalisation until then. The actor follows
+    the critics' running-statistics output, which equals what they are fitted in only once
+    warm: SBX's 100,000 kept a 100k-step run's critics cold throughout, and its deterministic
+    evaluations swung and fell (docs/experiments/learner.md)."""
     policy_delay: int = 1
     """Gradient steps of the critics per step of the actor and the temperature (--learner
     sets it: sac 1, crossq 3)."""
