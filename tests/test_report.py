@@ -154,6 +154,32 @@ def test_write_report(tmp_path: Path) -> None:
         assert png_size(png) == (840, 480)  # 7 x 4 in at 120 dpi
 
 
+def test_the_report_says_where_the_reward_is_wrong_for_the_policy(tmp_path: Path) -> None:
+    """Fresh pairs say 0.78, the policy's own segments 0.55; r̂'s return of the evaluated
+    episodes climbs while their true return falls: ρ = -1 over training."""
+    rows = make_rows()
+    for i, row in enumerate(r for r in rows if "eval/return_mean" in r):
+        row |= {
+            "reward/policy_accuracy": 0.55,
+            "reward/policy_rank_corr": 0.1,
+            "eval/learned_return_mean": 10.0 * i,
+            "eval/return_mean": 500.0 - 50.0 * i,
+        }
+    text = write_report(write_run(tmp_path / "run", rows)).read_text()
+    assert (
+        "| Reward model on the policy's own segments (last evaluations) | orders 0.55 of pairs "
+        "as the true return does; rank correlation 0.10 |" in text
+    )
+    assert (
+        "| Learned and true return of the evaluations, over training | rank correlation -1.00 |"
+        in text
+    )
+    assert "0.780" in text  # the fresh pairs' figure stays beside it
+    # A run that never measured them (every run before these metrics) shows neither line.
+    plain = write_report(write_run(tmp_path / "plain", make_rows())).read_text()
+    assert "policy's own segments" not in plain and "over training" not in plain
+
+
 def test_report_without_eval_says_so(tmp_path: Path) -> None:
     run_dir = write_run(tmp_path / "run", make_rows(with_eval=False))
     text = write_report(run_dir).read_text()

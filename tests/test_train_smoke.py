@@ -69,6 +69,11 @@ def test_every_phase_ran(smoke_run: Path) -> None:
     assert [r["reward/num_labels"] for r in feedback] == [20, 30, 40]
     assert all(0.0 <= r["reward/oracle_accuracy"] <= 1.0 for r in feedback)
     assert [r["step"] for r in evals] == [600, 1200]
+    # Each evaluation after the first fit judges r̂ where the policy goes now.
+    for r in evals:
+        assert 0.0 <= r["reward/policy_accuracy"] <= 1.0
+        assert -1.0 <= r["reward/policy_rank_corr"] <= 1.0
+        assert isinstance(r["eval/learned_return_mean"], float)
     assert metrics[-1]["done"] is True
 
 
@@ -217,8 +222,15 @@ PINNED = Path(__file__).parent / "data" / "smoke_rows_495d250.json"
 #: Keys that measure the machine, not the run.
 _TIMING = ("rollout/steps_per_second", "time")
 #: Keys added since the pin, each a report of what was already there: how many of the
-#: simulated person's labels disagree with the true return (evaluation only).
-_ADDED = {"denoise/person_wrong"}
+#: simulated person's labels disagree with the true return (evaluation only); how r̂ judges
+#: the newest policy's own segments and evaluated episodes (evaluation only, drawn with their
+#: own generator: the run's counts and rounds stay as pinned).
+_ADDED = {
+    "denoise/person_wrong",
+    "reward/policy_accuracy",
+    "reward/policy_rank_corr",
+    "eval/learned_return_mean",
+}
 
 
 def test_the_smoke_run_logs_what_it_logged_before_the_redesign(smoke_run: Path) -> None:

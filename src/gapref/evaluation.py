@@ -1,14 +1,36 @@
 """The deterministic policy's return on the true reward (the env's, or a behaviour's score):
-what every learning curve shows."""
+what every learning curve shows; and how the reward model judges where the policy goes."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
+from scipy import stats
 
 from gapref.envs import sim_state
 from gapref.learn.agent import SAC
-from gapref.metrics import EVAL_ENV_MEAN, EVAL_LENGTH, EVAL_MEAN, EVAL_MEASURE, EVAL_STD
+from gapref.metrics import (
+    EVAL_ENV_MEAN,
+    EVAL_LEARNED_MEAN,
+    EVAL_LENGTH,
+    EVAL_MEAN,
+    EVAL_MEASURE,
+    EVAL_STD,
+    POLICY_ACCURACY,
+    POLICY_RANK_CORR,
+)
+from gapref.types import oracle_agreement
+
+if TYPE_CHECKING:
+    from gapref.data.replay import ReplayBuffer
+    from gapref.learn.reward_model import RewardModel
+
+ON_POLICY_PAIRS = 200
+"""Pairs of the newest policy's own segments that :func:`reward_on_policy` judges."""
+ON_POLICY_SEED = 4_242
+"""Its draws have their own generator: measuring never moves the run's."""
 
 
 def evaluate(
@@ -71,4 +93,43 @@ def evaluate(
     if scored:
         result[EVAL_ENV_MEAN] = float(np.mean(env_returns))
         result[EVAL_MEASURE] = float(np.mean(measures))
+    return result
+
+
+def reward_on_policy(
+    reward_model: RewardModel,
+    buffer: ReplayBuffer,
+    window: int,
+    length: int,
+    step: int,
+    trajectories: list[dict[str, np.ndarray]] | None = None,
+) -> dict[str, float]:
+    """The reward model against the truth where the policy goes now (evaluation only: the
+    learner never sees the true reward).
+
+    From the newest ``window`` vector steps of ``buffer`` (the policy's own exploring
+    rollouts since the last evaluation), ``ON_POLICY_PAIRS`` random pairs of ``length``-step
+    segments: the share r̂ orders as their true returns do (ties left out), and the Spearman
+    rank correlation of r̂'s and the true segment returns over all those segments (NaN where
+    either is constant). With the evaluation's ``trajectories``, also the mean r̂ return of
+    the deterministic policy's episodes (the learner's normalised reward), to set beside its
+    true return over training.
+    """
+    rng = np.random.default_rng([ON_POLICY_SEED, step])
+    segments = buffer.sample_segments(2 * ON_POLICY_PAIRS, length, rng, window)
+    learned = reward_model.segment_returns(
+        np.stack([s.obs for s in segments]), np.stack([s.act for s in segments])
+    ).mean(0)
+    true = np.array([s.true_return for s in segments])
+    pairs = list(zip(segments[:ON_POLICY_PAIRS], segments[ON_POLICY_PAIRS:], strict=True))
+    first_wins = learned[:ON_POLICY_PAIRS] > learned[ON_POLICY_PAIRS:]
+    constant = np.ptp(true) == 0 or np.ptp(learned) == 0
+    result = {
+        POLICY_ACCURACY: oracle_agreement(pairs, first_wins),
+        POLICY_RANK_CORR: float("nan") if constant else float(stats.spearmanr(learned, true)[0]),
+    }
+    if trajectories:
+        result[EVAL_LEARNED_MEAN] = float(
+            np.mean([reward_model.reward(t["obs"], t["act"]).sum() for t in trajectories])
+        )
     return result

@@ -31,6 +31,10 @@ REASK_CHANGED = "feedback/reask_changed"  # of those answered at once, answered 
 HUMAN_SECONDS = "feedback/human_seconds"
 ORACLE_ACCURACY = "reward/oracle_accuracy"
 VAL_ACCURACY = "reward/val_accuracy"
+# At each evaluation, on the newest policy's own rollouts (the truth read for evaluation only):
+POLICY_ACCURACY = "reward/policy_accuracy"  # pairs of its segments r̂ orders as the truth
+POLICY_RANK_CORR = "reward/policy_rank_corr"  # Spearman ρ of r̂'s and true segment returns
+EVAL_LEARNED_MEAN = "eval/learned_return_mean"  # r̂'s return of the evaluated episodes
 ABSORBING_REWARD = "reward/absorbing"
 EXPLORATION_BONUS = "reward/exploration_bonus"  # RUNE's beta at the last relabel
 WARM_START_LOSS = "reward/warm_start_loss"  # r̂'s error to the intrinsic reward (RIME)

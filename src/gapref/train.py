@@ -34,7 +34,7 @@ from gapref.config import (
 )
 from gapref.data.replay import labeled_states
 from gapref.envs import vec_sim_states
-from gapref.evaluation import evaluate
+from gapref.evaluation import evaluate, reward_on_policy
 from gapref.learn.buffers import LabeledStates
 from gapref.metrics import (
     DONE,
@@ -298,7 +298,14 @@ def train_loop(
             # ---- Evaluate the deterministic policy on the true reward ----
             if step >= counters["next_eval"] or vstep == total_vsteps - 1:
                 progress.update(task, phase="eval")
-                ev = evaluate(sac, parts.eval_env, cfg.eval_episodes, seed=10_000 + step)
+                episodes: list[dict[str, np.ndarray]] = []
+                ev = evaluate(sac, parts.eval_env, cfg.eval_episodes, 10_000 + step, None, episodes)
+                if feedback is not None and reward_model is not None and reward_model.fitted:
+                    # Where the policy goes now: its rollouts since the last evaluation.
+                    window = max(cfg.eval_every // n, 4 * feedback.segment_length)
+                    ev |= reward_on_policy(
+                        reward_model, buffer, window, feedback.segment_length, step, episodes
+                    )
                 logger.log(step, ev)
                 loop.last_eval = ev[EVAL_MEAN]
                 if cfg.progress and not console.is_terminal:

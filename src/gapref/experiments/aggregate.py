@@ -21,6 +21,8 @@ from gapref.experiments.markdown import markdown_table
 from gapref.experiments.plots import plot_curves, plot_gan_tests, series
 from gapref.experiments.protocol import check_versions, protocol, protocol_lines
 from gapref.experiments.report import label_counts
+from gapref.experiments.reward_section import reward_fit
+from gapref.experiments.reward_section import table_lines as reward_table_lines
 from gapref.experiments.targets import (
     gan_test_after_trust,
     targets_lines,
@@ -34,7 +36,6 @@ from gapref.metrics import (
     EVAL_MEAN,
     EVAL_MEASURE,
     HUMAN_SECONDS,
-    ORACLE_ACCURACY,
     run_seconds,
 )
 from gapref.presets import METHODS
@@ -102,8 +103,10 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         ``human_labels`` (human + simulated_human, from the last feedback row),
         ``discriminator_labels``, ``human_hours`` (``feedback/human_seconds`` / 3600),
         ``time_saved`` and ``gan_test`` (:mod:`gapref.experiments.targets`),
-        ``reward_accuracy`` (the reward model's agreement with the true return on fresh
-        pairs, the mean over its fits; None without one), ``wall_hours`` (the wall time of
+        ``reward_accuracy``, ``policy_accuracy``, ``policy_rank_corr`` and
+        ``learned_true_corr`` (the reward model against the true return on fresh pairs and
+        where the policy goes, :func:`gapref.experiments.reward_section.reward_fit`; None
+        without one), ``wall_hours`` (the wall time of
         its processes, :func:`gapref.metrics.run_seconds`), ``answers`` (how right the
         discriminator's answers were, :func:`gapref.experiments.gan_section.discriminator_answers`)
         ``final_measure`` and ``final_env_return`` (a behaviour's success measure and the env's
@@ -122,8 +125,6 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
     _, env_returns = series(rows, EVAL_ENV_MEAN)
     _, counts = label_counts(rows)
     _, human_seconds = series(rows, HUMAN_SECONDS)
-    _, reward_accuracy = series(rows, ORACLE_ACCURACY)
-    reward_accuracy = reward_accuracy[np.isfinite(reward_accuracy)]
     human = sum(counts[source] for source in HUMAN_SOURCES)
     return {
         "final_return": float(np.mean(returns[-window:])) if len(returns) else None,
@@ -138,7 +139,7 @@ def cell_summary(run_dir: Path, window: int = FINAL_RETURN_WINDOW) -> dict[str, 
         "human_hours": float(human_seconds[-1]) / 3600 if len(human_seconds) else 0.0,
         "time_saved": time_saved(human, counts["discriminator"]),
         "gan_test": gan_test_after_trust(rows),
-        "reward_accuracy": float(np.mean(reward_accuracy)) if len(reward_accuracy) else None,
+        **reward_fit(rows, window),
         "answers": discriminator_answers(rows),
         "wall_hours": run_seconds(rows)[0] / 3600,
         "done": any(row.get(DONE) is True for row in rows),
@@ -297,6 +298,7 @@ def table_lines(summary: Mapping[str, Any]) -> list[str]:
         *markdown_table(header, ours),
         "",
         *_measure_lines(summary),
+        *reward_table_lines(summary),
         f"## {PAPER_HEADING}",
         "",
         "Final true return after training, as printed in the paper; its columns Swimmer, "

@@ -21,6 +21,7 @@ from gapref.metrics import (
     GAN_ORACLE_ACCURACY,
     LABELS_TOTAL,
     ORACLE_ACCURACY,
+    POLICY_ACCURACY,
     VAL_ACCURACY,
 )
 from gapref.rundir import RunDir
@@ -163,7 +164,8 @@ def plot_reward_accuracy(
 
     ``reward/oracle_accuracy`` is measured on fresh pairs labelled by the true reward (it
     never feeds training); ``reward/val_accuracy`` on held-out pairs of the labels the model
-    trains on. A dotted line marks chance (0.5).
+    trains on; ``reward/policy_accuracy`` on pairs of the newest policy's own segments at each
+    evaluation (where the policy goes). A dotted line marks chance (0.5).
 
     Args:
         rows: rows as returned by :func:`read_metrics`.
@@ -176,6 +178,7 @@ def plot_reward_accuracy(
     curves = [
         (ORACLE_ACCURACY, "vs true reward (fresh pairs)", "C2"),
         (VAL_ACCURACY, "on held-out labels", "C4"),
+        (POLICY_ACCURACY, "vs true reward (the policy's own segments)", "C3"),
     ]
     data = [(series(rows, key), label, color) for key, label, color in curves]
     if not any(len(steps) for (steps, _), _, _ in data):

@@ -25,6 +25,7 @@ from gapref.experiments.plots import (
     plot_reward_accuracy,
     series,
 )
+from gapref.experiments.reward_section import report_lines as reward_report_lines
 from gapref.metrics import (
     DENOISE_CAUGHT,
     DENOISE_PERSON_WRONG,
@@ -152,6 +153,8 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
                 f"{oracle_acc[-1]:.3f} (step {int(oracle_steps[-1]):,})",
             )
         )
+
+    summary += reward_report_lines(rows)
 
     denoised = _last_with(rows, (DENOISE_PERSON_WRONG,))
     if denoised is not None:
