@@ -178,3 +178,20 @@ def test_a_person_on_the_page_gets_the_recommended_preset_unless_a_method_is_giv
     from gapref.config import train_config
 
     assert train_config(teacher="web").method == "human-100"  # from Python, the same
+
+
+def test_resume_with_other_settings_refuses_in_one_sentence_and_changes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A run continues with the settings it was started with: flags given beside --resume are
+    refused by name, not dropped without a word; the run's files stay as they were."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"env": "Hopper-v5", "method": "real-reward"}')
+    before = (run / "config.json").read_bytes()
+    code = main(["train", "--resume", str(run), "--steps", "5000", "--seed=3", "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "Traceback" not in err
+    assert "--steps, --seed cannot change them" in err and str(run) in err
+    assert sorted(p.name for p in run.iterdir()) == ["config.json"]
+    assert (run / "config.json").read_bytes() == before

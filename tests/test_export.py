@@ -174,18 +174,56 @@ def test_second_opinions_are_exported_beside_the_labels(
 HEAVY = ("jax", "jaxlib", "flax", "optax", "mujoco", "gymnasium")
 
 
+def _help(command: str) -> str:
+    return (
+        "from gapref.cli import main\n"
+        f"try:\n    main([{command!r}, '--help'])\nexcept SystemExit:\n    pass"
+    )
+
+
+#: ``gapref label RUN`` on a run with a store, its page's server replaced by a line saying
+#: which task it would have served.
+_LABEL = """
+import json, pathlib, tempfile
+import gapref.web.app
+from gapref.cli import main
+from gapref.data.store import PreferenceStore
+run = pathlib.Path(tempfile.mkdtemp()) / "run"
+PreferenceStore(run / "prefs.sqlite").close()
+(run / "config.json").write_text(json.dumps({"env": "Hopper-v5", "task": None}))
+gapref.web.app.serve = lambda *a, task, **k: print("served:", task)
+assert main(["label", str(run)]) == 0
+"""
+
+#: ``gapref plot GRID`` on a finished grid of one cell.
+_PLOT = """
+import json, pathlib, tempfile
+from gapref.cli import main
+cell = pathlib.Path(tempfile.mkdtemp()) / "grid" / "Hopper-v5" / "real-reward" / "s0"
+cell.mkdir(parents=True)
+(cell / "config.json").write_text(json.dumps({"env": "Hopper-v5", "seed": 0}))
+rows = [{"step": 1000, "time": 1, "eval/return_mean": 5.0}, {"step": 1000, "done": True}]
+(cell / "metrics.jsonl").write_text("".join(json.dumps(r) + "\\n" for r in rows))
+assert main(["plot", str(cell.parents[2]), "--allow-mixed-versions"]) == 0
+"""
+
+
 @pytest.mark.parametrize(
     "code",
-    [
-        "from gapref.cli import main\n"
-        "try:\n    main(['export', '--help'])\nexcept SystemExit:\n    pass",
-        "import gapref.web.app",
+    [_help("export"), _help("label"), _help("eval"), _LABEL, _PLOT, "import gapref.web.app"],
+    ids=[
+        "gapref export --help",
+        "gapref label --help",
+        "gapref eval --help",
+        "gapref label RUN",
+        "gapref plot GRID",
+        "the labeling page's server",
     ],
-    ids=["gapref export --help", "the labeling page's server"],
 )
-def test_exporting_and_serving_labels_import_no_learner(code: str) -> None:
-    """Exporting labels or serving the page needs neither JAX nor MuJoCo: a fresh interpreter
-    that runs only them has loaded none of those packages."""
+def test_the_light_commands_import_no_learner(code: str) -> None:
+    """Exporting labels, serving the page of a run, tabulating a finished grid and asking a
+    command's help need neither JAX nor MuJoCo: a fresh interpreter that runs only them has
+    loaded none of those packages."""
     probe = textwrap.dedent(
         f"""
         import sys

@@ -25,6 +25,9 @@ GONE = object()
 CHANGED: dict[tuple[str, str, str], object] = {
     ("gan-50", "feedback", "labels_per_round"): 200,
     ("*", "discriminator", "heldout_fraction"): GONE,
+    # CrossQ's critics leave plain batch normalisation after 10k calls, not 100k
+    # (docs/experiments/learner.md): SAC's runs never read it.
+    ("*", "sac", "renorm_warmup"): 10_000,
 }
 
 
@@ -238,4 +241,6 @@ def test_the_250_label_preset_is_the_setting_its_grid_cells_ran() -> None:
         now = to_json(cfg)
         assert saved["segment_length"] == segment_length_of(cfg.feedback, dt=0.008) == 50
         differ = {k for k in saved if now.get(k) != saved[k]}
-        assert differ == {"method", "out", "segment_length"}, (path, differ)
+        # The cells ran before CrossQ's renorm warm-up became 10k (the learner, not the preset).
+        assert saved["renorm_warmup"] == 100_000 and now["renorm_warmup"] == 10_000
+        assert differ == {"method", "out", "segment_length", "renorm_warmup"}, (path, differ)

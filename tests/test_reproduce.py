@@ -35,7 +35,6 @@ from gapref.experiments.reproduce import (
     cell_name,
     cells,
     parse_extra,
-    plot,
     reproduce,
 )
 from gapref.rundir import RunDir
@@ -185,9 +184,11 @@ def test_curves_meet_on_the_steps_every_seed_reached() -> None:
     np.testing.assert_allclose(values, [[5, 10, 15, 20], [1, 2, 3, 4]])
 
 
-def test_plot_needs_a_grid(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="holds no runs"):
-        plot(tmp_path)
+def test_plot_needs_a_grid(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gapref.cli import main
+
+    assert main(["plot", str(tmp_path)]) == 2
+    assert "holds no runs" in capsys.readouterr().err
 
 
 def test_status_says_where_each_cell_stands_and_writes_nothing(

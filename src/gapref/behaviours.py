@@ -1,9 +1,9 @@
 """Behaviours: what the teacher scores when it is not the env's own reward.
 
 A behaviour is a score over one step of the simulated robot. :func:`gapref.envs.make_env`
-wraps the env in :class:`BehaviourReward`, which returns the behaviour's score where the env's
-reward was, so the scripted teachers, the evaluation, the report and the reward model's
-accuracy all read it with no special case. The env's own reward travels on in
+wraps the env in :class:`gapref.envs.BehaviourReward`, which returns the behaviour's score
+where the env's reward was, so the scripted teachers, the evaluation, the report and the
+reward model's accuracy all read it with no special case. The env's own reward travels on in
 ``info["env_reward"]``, and each step's share of the behaviour's success measure in
 ``info["behaviour_progress"]``.
 
@@ -28,10 +28,10 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from gapref.errors import ConfigError
+from gapref.presets import ENV_PRESETS
 
 ScoreFn = Callable[[np.ndarray, np.ndarray, np.ndarray, Any], float]
 """``score(obs, action, next_obs, data) -> float``; ``data`` is MuJoCo's MjData after the step."""
@@ -195,45 +195,6 @@ BEHAVIOURS: dict[str, Behaviour] = {
 }
 
 
-# --------------------------------------------------------------------------------------
-# The wrapper
-# --------------------------------------------------------------------------------------
-
-
-class BehaviourReward(gym.Wrapper):  # type: ignore[type-arg]
-    """Returns the behaviour's score as the reward; the env's own in ``info["env_reward"]``,
-    the success measure's share in ``info["behaviour_progress"]``."""
-
-    def __init__(self, env: gym.Env, behaviour: Behaviour) -> None:  # type: ignore[type-arg]
-        super().__init__(env)
-        self.behaviour = behaviour
-        self._obs: np.ndarray = np.zeros(env.observation_space.shape or (), np.float64)
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self._obs = obs
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        before = self._obs
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        data = self.env.unwrapped.data  # type: ignore[attr-defined]
-        b = self.behaviour
-        try:
-            score = finite_score(b, b.score(before, action, obs, data))
-            progress = score if b.progress is None else b.progress(before, action, obs, data)
-            progress = finite_score(b, progress)
-        except BehaviourError:
-            raise
-        except Exception as err:  # a user's function: one sentence, not a deep traceback
-            raise BehaviourError(
-                f"behaviour {b.name!r} fails on a step ({type(err).__name__}: {err})."
-            ) from None
-        info = dict(info, env_reward=float(reward), behaviour_progress=progress)
-        self._obs = obs
-        return obs, score, terminated, truncated, info
-
-
 def finite_score(behaviour: Behaviour, value: object) -> float:
     """``value`` as a float; BehaviourError unless it is a finite real number."""
     try:
@@ -348,3 +309,17 @@ def resolve(
     if behaviour_fn:
         return load_behaviour_fn(behaviour_fn, env, task)
     return None
+
+
+def task_sentence(
+    task: str | None, behaviour: str | None, behaviour_fn: str | None, env: str
+) -> str:
+    """The task sentence shown to a person: ``task`` (--task), else the behaviour's, else the
+    env preset's; ConfigError, one sentence, for a behaviour that cannot be loaded."""
+    if task:
+        return task
+    found = resolve(behaviour, behaviour_fn, env, task)
+    if found is not None:
+        return found.task
+    preset = ENV_PRESETS.get(env)
+    return preset.task if preset else f"do well at {env}"

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Union
 
@@ -16,14 +17,15 @@ import numpy as np
 import tyro
 
 from gapref.checkpoint import CheckpointError, check_not_torch_era, torch_era_error
+from gapref.commands import EvalConfig, LabelConfig, PlotConfig
 from gapref.errors import ConfigError
 from gapref.export import ExportConfig
 from gapref.learn import configure_jax
 from gapref.rundir import PREFS, RunDir
 
 if TYPE_CHECKING:
-    from gapref.config import EvalConfig, LabelConfig, TrainConfig
-    from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
+    from gapref.config import TrainConfig
+    from gapref.experiments.reproduce import ReproduceConfig
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -142,16 +144,21 @@ def evaluate(cfg: EvalConfig) -> int:
 
 
 def label(cfg: LabelConfig) -> int:
-    if not RunDir(cfg.run).prefs.is_file():
+    run = RunDir(cfg.run)
+    if not run.prefs.is_file():
         return _fail(f"{cfg.run} holds no {PREFS}; pass the directory of a gapref train run.")
-    from gapref.config import resume_config, task_of
-    from gapref.validate import check_page
+    from gapref.behaviours import task_sentence
     from gapref.web.app import serve
 
     page = cfg.page
-    check_page(page)
-
-    task = page.task or task_of(resume_config(cfg.run))
+    page.check()
+    try:
+        saved = run.read_config()
+    except (FileNotFoundError, ValueError) as err:
+        return _fail(f"{cfg.run} is not a gapref run that can be labeled: {err}")
+    task = page.task or task_sentence(
+        saved.get("task"), saved.get("behaviour"), saved.get("behaviour_fn"), str(saved["env"])
+    )
     serve(
         cfg.run,
         host=page.host,
@@ -204,8 +211,6 @@ def reproduce_grid(cfg: ReproduceConfig) -> int:
 
 
 def plot_grid(cfg: PlotConfig) -> int:
-    from gapref.experiments.reproduce import plot
-
     run = RunDir(cfg.grid)
     if run.config.is_file():  # one run's folder: its report (and pictures) again
         from gapref.experiments.report import write_report
@@ -218,7 +223,17 @@ def plot_grid(cfg: PlotConfig) -> int:
         except (FileNotFoundError, ValueError) as err:  # a file named, with its bad line
             return _fail(f"no report for {run.path}: {err}")
         return 0
-    print("\n".join(str(p) for p in plot(cfg.grid, cfg.allow_mixed_versions)))
+    from gapref.experiments.aggregate import find_cells, write_outputs
+
+    if not cfg.grid.is_dir():
+        return _fail(f"{cfg.grid} is not a directory; pass the --out of gapref reproduce.")
+    if not find_cells(cfg.grid):
+        return _fail(
+            f"{cfg.grid} holds no runs; expected run directories at "
+            f"{cfg.grid}/<env>/<method>/s<seed>."
+        )
+    outputs = write_outputs(cfg.grid, allow_mixed_versions=cfg.allow_mixed_versions)
+    print("\n".join(str(p) for p in outputs))
     return 0
 
 
@@ -239,28 +254,50 @@ def _train_defaults(argv: list[str]) -> TrainConfig:
     return train_config(**{k: v for k, v in vars(chosen).items() if v is not None})
 
 
+#: The commands that need no learner: each parsed alone, so that none of them imports JAX
+#: before it runs (``gapref --help`` still lists them with the rest).
+LIGHT: dict[str, tuple[type, Any]] = {
+    "export": (ExportConfig, lambda cfg: export(cfg)),
+    "label": (LabelConfig, lambda cfg: label(cfg)),
+    "eval": (EvalConfig, lambda cfg: evaluate(cfg)),
+    "plot": (PlotConfig, lambda cfg: plot_grid(cfg)),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["export"]:  # a light command: no learner, no JAX, no env is imported
-        cfg = tyro.cli(
-            ExportConfig,
+    if argv[:1] and argv[0] in LIGHT:
+        kind, command = LIGHT[argv[0]]
+        cfg: Any = tyro.cli(
+            kind,
             args=argv[1:],
-            prog="gapref export",
-            description=(ExportConfig.__doc__ or "").split("\n\n")[0],
+            prog=f"gapref {argv[0]}",
+            description=(kind.__doc__ or "").split("\n\n")[0],
         )
-        try:
-            return export(cfg)
-        except ConfigError as err:
-            return _fail(str(err))
+        return _dispatch(command, cfg)
     return _main(argv)
+
+
+def _dispatch(command: Any, cfg: Any) -> int:
+    """Run ``command(cfg)``: a bad value or checkpoint in one sentence (exit status 2), an
+    interrupt as 130."""
+    try:
+        return int(command(cfg))
+    except (ConfigError, CheckpointError) as err:
+        return _fail(str(err))
+    except KeyboardInterrupt:
+        print(
+            "gapref: interrupted; every stored label is kept in the run's prefs.sqlite.",
+            file=sys.stderr,
+        )
+        return 130
 
 
 def _main(argv: list[str]) -> int:
     """Every command but the light ones, parsed as one tyro union of subcommands."""
-    from gapref.config import EvalConfig, LabelConfig, TrainConfig, resume_config
-    from gapref.experiments.reproduce import PlotConfig, ReproduceConfig
-    from gapref.validate import validate_train
+    from gapref.config import TrainConfig
+    from gapref.experiments.reproduce import ReproduceConfig
 
     try:
         defaults = _train_defaults(argv)
@@ -288,33 +325,41 @@ def _main(argv: list[str]) -> int:
         prog="gapref",
         description="Teach a simulated robot from pairwise preferences (GAN-assisted PbRL).",
     )
-    try:
-        if isinstance(cfg, TrainConfig):
-            if cfg.resume is not None:
-                run = cfg.resume
-                cfg = resume_config(run)
-                validate_train(cfg, resuming=True)
-                check_not_torch_era(RunDir(run).checkpoints)
-                return train(cfg, resume=True)
-            validate_train(cfg)
-            return train(cfg)
-        if isinstance(cfg, LabelConfig):
-            return label(cfg)
-        if isinstance(cfg, ReproduceConfig):
-            return reproduce_grid(cfg)
-        if isinstance(cfg, PlotConfig):
-            return plot_grid(cfg)
-        if isinstance(cfg, ExportConfig):
-            return export(cfg)
-        return evaluate(cfg)
-    except (ConfigError, CheckpointError) as err:
-        return _fail(str(err))
-    except KeyboardInterrupt:
-        print(
-            "gapref: interrupted; every stored label is kept in the run's prefs.sqlite.",
-            file=sys.stderr,
+    if isinstance(cfg, ReproduceConfig):
+        return _dispatch(reproduce_grid, cfg)
+    if isinstance(cfg, TrainConfig):
+        return _dispatch(lambda c: _train_or_resume(c, argv), cfg)
+    for kind, command in LIGHT.values():
+        if isinstance(cfg, kind):
+            return _dispatch(command, cfg)
+    raise AssertionError(f"no command runs {type(cfg).__name__}")
+
+
+#: What ``gapref train --resume RUN`` takes beside it: how the run shows its progress. Every
+#: other setting is the run's own, saved in its config.json.
+RESUME_FLAGS = ("--resume", "--progress", "--no-progress")
+
+
+def _train_or_resume(cfg: TrainConfig, argv: list[str]) -> int:
+    from gapref.config import resume_config
+    from gapref.validate import validate_train
+
+    if cfg.resume is None:
+        validate_train(cfg)
+        return train(cfg)
+    given = [a.split("=")[0] for a in argv[1:] if a.startswith("--")]
+    others = [flag for flag in given if flag not in RESUME_FLAGS]
+    if others:
+        raise ConfigError(
+            f"--resume continues {cfg.resume} with the settings it was started with; "
+            f"{', '.join(others)} cannot change them (drop {'it' if len(others) == 1 else 'them'}, "
+            f"or start a new run with --out)."
         )
-        return 130
+    run = cfg.resume
+    resumed = replace(resume_config(run), progress=cfg.progress)
+    validate_train(resumed, resuming=True)
+    check_not_torch_era(RunDir(run).checkpoints)
+    return train(resumed, resume=True)
 
 
 if __name__ == "__main__":

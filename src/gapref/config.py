@@ -26,14 +26,14 @@ import gymnasium
 import tyro
 from gymnasium.envs.registration import spec as gym_spec
 
-from gapref.behaviours import Behaviour, named, resolve
+from gapref.behaviours import Behaviour, named, resolve, task_sentence
 from gapref.errors import ConfigError
 from gapref.feedback.config import SCRIPTED_SEGMENT_STEPS, FeedbackConfig
 from gapref.feedback.router import RouterConfig
 from gapref.learn.discriminator import DiscriminatorConfig
 from gapref.learn.reward_model import RewardModelConfig
 from gapref.learn.spec import SACConfig
-from gapref.presets import ENV_PRESETS, LEARNERS, METHODS, NETS, PERSON_METHOD
+from gapref.presets import LEARNERS, METHODS, NETS, PERSON_METHOD
 from gapref.rundir import RunDir
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
 
@@ -102,7 +102,8 @@ class TrainConfig:
     checkpoint_every: int = 50_000
     """Env steps between checkpoints (one is also written at the end and on Ctrl-C)."""
     resume: Path | None = None
-    """Continue the run in this directory from its newest checkpoint, with its saved config."""
+    """Continue the run in this directory from its newest checkpoint, with its saved config
+    (other flags beside it are refused, but --progress / --no-progress)."""
     eval_every: int = 10_000
     """Env steps between evaluations of the deterministic policy on the true reward."""
     eval_episodes: int = 5
@@ -265,25 +266,8 @@ def behaviour_of(cfg: TrainConfig) -> Behaviour | None:
 
 
 def task_of(cfg: TrainConfig) -> str:
-    """The task sentence shown to a person: --task, else the behaviour's, else the env
-    preset's."""
-    if cfg.page.task:
-        return cfg.page.task
-    if cfg.behaviour or cfg.behaviour_fn:
-        behaviour = behaviour_of(cfg)
-        assert behaviour is not None
-        return behaviour.task
-    preset = ENV_PRESETS.get(cfg.env)
-    return preset.task if preset else f"do well at {cfg.env}"
-
-
-@dataclass(frozen=True)
-class LabelConfig:
-    """Serve the labeling page for an existing run (a person answers its pending queries)."""
-
-    run: Annotated[Path, tyro.conf.Positional]
-    """Run directory of a gapref train run."""
-    page: Annotated[PageConfig, _Flat] = PageConfig()
+    """The task sentence shown to a person (:func:`gapref.behaviours.task_sentence`)."""
+    return task_sentence(cfg.page.task, cfg.behaviour, cfg.behaviour_fn, cfg.env)
 
 
 def resume_config(run: Path) -> TrainConfig:
@@ -342,19 +326,3 @@ def to_json(value: object) -> Any:
     if isinstance(value, dict):
         return {k: to_json(x) for k, x in value.items()}
     return value
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """Evaluate a saved policy on the true reward."""
-
-    run: Annotated[Path, tyro.conf.Positional]
-    """Run directory of a finished (or checkpointed) training run."""
-    episodes: int = 10
-    """Episodes to run with the deterministic policy."""
-    seed: int = 12345
-    """Seed of the evaluation episodes."""
-    checkpoint: str = "final"
-    """Checkpoint name under RUN/checkpoints (without .ckpt)."""
-    video: Path | None = None
-    """Also write an MP4 of the first episode here, to watch what was learned."""

@@ -17,7 +17,41 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
-from gapref.behaviours import Behaviour, BehaviourReward  # noqa: E402
+from gapref.behaviours import Behaviour, BehaviourError, finite_score  # noqa: E402
+
+
+class BehaviourReward(gym.Wrapper):  # type: ignore[type-arg]
+    """Returns the behaviour's score as the reward; the env's own in ``info["env_reward"]``,
+    the success measure's share in ``info["behaviour_progress"]``."""
+
+    def __init__(self, env: gym.Env, behaviour: Behaviour) -> None:  # type: ignore[type-arg]
+        super().__init__(env)
+        self.behaviour = behaviour
+        self._obs: np.ndarray = np.zeros(env.observation_space.shape or (), np.float64)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        before = self._obs
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        data = self.env.unwrapped.data  # type: ignore[attr-defined]
+        b = self.behaviour
+        try:
+            score = finite_score(b, b.score(before, action, obs, data))
+            progress = score if b.progress is None else b.progress(before, action, obs, data)
+            progress = finite_score(b, progress)
+        except BehaviourError:
+            raise
+        except Exception as err:  # a user's function: one sentence, not a deep traceback
+            raise BehaviourError(
+                f"behaviour {b.name!r} fails on a step ({type(err).__name__}: {err})."
+            ) from None
+        info = dict(info, env_reward=float(reward), behaviour_progress=progress)
+        self._obs = obs
+        return obs, score, terminated, truncated, info
 
 
 def make_env(

@@ -30,8 +30,7 @@ from gapref.presets import (
     METHODS,
 )
 from gapref.rundir import RunDir
-from gapref.teachers import ClipConfig, PageConfig
-from gapref.web.hosts import check_host
+from gapref.teachers import ClipConfig
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -163,7 +162,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             "reward, so it needs a preference-taught run with --pretrain-steps above 0 (the "
             "pebble and surf presets pre-train 5000 steps); pass --pretrain-steps or drop it."
         )
-    check_page(cfg.page)
+    cfg.page.check()
     if cfg.page.second_opinions > 0 and fb.teacher != "web":
         raise ConfigError(
             f"--second-opinions {cfg.page.second_opinions:g} asks people on the labeling page; "
@@ -207,14 +206,4 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
         raise ConfigError(
             f"--out {out} holds another run; choose a new directory, or continue that run "
             f"with --resume {out}."
-        )
-
-
-def check_page(page: PageConfig) -> None:
-    """ConfigError (one sentence) for a labeling page setting out of range."""
-    check_host(page.host, page.port, page.allow_remote)
-    if not 0.0 <= page.second_opinions <= 1.0:
-        raise ConfigError(
-            f"--second-opinions {page.second_opinions} is not accepted; it must lie in [0, 1] "
-            "(the share of answered queries shown to a second person)."
         )

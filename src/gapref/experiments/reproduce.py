@@ -14,9 +14,8 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Any, Literal, Union, get_args, get_origin
 
-import tyro
 from rich.console import Console, Group
 from rich.live import Live
 from rich.progress_bar import ProgressBar
@@ -32,7 +31,7 @@ from gapref.config import (
     train_config,
     unknown_setting,
 )
-from gapref.experiments.aggregate import cell_summary, find_cells, write_outputs
+from gapref.experiments.aggregate import cell_summary, write_outputs
 from gapref.experiments.backends import BACKENDS, cell_state
 from gapref.rundir import RunDir, read_config
 from gapref.validate import validate_train
@@ -67,20 +66,6 @@ class ReproduceConfig:
     status: bool = False
     """Print where each cell stands (done with its final return, at step N, or not started)
     and exit: nothing trains and nothing is written. Safe beside a running grid."""
-
-
-@dataclass(frozen=True)
-class PlotConfig:
-    """Tabulate and plot a grid of runs again (table.md, summary.json, PNGs), or write one
-    run's report again, without training."""
-
-    grid: Annotated[Path, tyro.conf.Positional]
-    """Grid directory written by gapref reproduce (cells under GRID/<env>/<method>/s<seed>),
-    or one run's directory (its report.md, with the policy's clip and strip where they can
-    be drawn)."""
-    allow_mixed_versions: bool = False
-    """Tabulate cells that ran on different gapref commits or library versions (each cell's
-    versions.json) in one table, which then says so; by default such a table is refused."""
 
 
 # --------------------------------------------------------------------------------------
@@ -357,14 +342,3 @@ def reproduce(cfg: ReproduceConfig, console: Console | None = None) -> list[Path
             outputs,
         )
     return outputs
-
-
-def plot(grid: Path, allow_mixed_versions: bool = False) -> list[Path]:
-    """Write a grid's table and plots again from its runs' files, without training."""
-    if not Path(grid).is_dir():
-        raise ConfigError(f"{grid} is not a directory; pass the --out of gapref reproduce.")
-    if not find_cells(grid):
-        raise ConfigError(
-            f"{grid} holds no runs; expected run directories at {grid}/<env>/<method>/s<seed>."
-        )
-    return write_outputs(grid, allow_mixed_versions=allow_mixed_versions)

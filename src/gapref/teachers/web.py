@@ -25,9 +25,11 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from gapref.data.store import PreferenceStore
+from gapref.errors import ConfigError
 from gapref.rundir import RunDir
 from gapref.teachers.base import ClipConfig, TeacherContext
 from gapref.types import Label, Segment
+from gapref.web.hosts import check_host
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,15 @@ class PageConfig:
     second_opinions: float = 0.0
     """Share of the answered queries shown to a second person as well, in [0, 1], for the
     report's agreement between people; the first answer is the one trained on."""
+
+    def check(self) -> None:
+        """ConfigError (one sentence) for a setting out of range."""
+        check_host(self.host, self.port, self.allow_remote)
+        if not 0.0 <= self.second_opinions <= 1.0:
+            raise ConfigError(
+                f"--second-opinions {self.second_opinions} is not accepted; it must lie in "
+                "[0, 1] (the share of answered queries shown to a second person)."
+            )
 
 
 class WebTeacher:
