@@ -195,3 +195,15 @@ def test_resume_with_other_settings_refuses_in_one_sentence_and_changes_nothing(
     assert "--steps, --seed cannot change them" in err and str(run) in err
     assert sorted(p.name for p in run.iterdir()) == ["config.json"]
     assert (run / "config.json").read_bytes() == before
+
+
+def test_augmented_copies_of_whole_segments_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(
+        ["train", "--method", "human-100", "--reward-augmentations", "20", "--out", str(out)]
+    )
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "--reward-augmentations 20" in err and "--temporal-crop below 1" in err
+    assert not out.exists()

@@ -273,6 +273,46 @@ def test_runes_beta_decays_per_env_step_and_is_zero_when_off() -> None:
     assert RewardModelConfig().bonus_at(50_000) == 0.0
 
 
+def test_pessimism_pays_less_where_the_members_disagree_and_never_decays(
+    rng: np.random.Generator,
+) -> None:
+    config = replace(CONFIG, pessimism=0.5)
+    assert config.bonus_at(0) == config.bonus_at(10**6) == -0.5 and config.uses_spread
+    model = RewardModel(3, 1, config=config)
+    model.fit(labeled(toy_pairs(40, rng), rng), rng, max_epochs=5)
+    obs, act = transitions(500, rng)
+    model.update_normalisation(obs, act)
+    plain = RewardModel(3, 1, config=CONFIG)
+    plain.load_state_dict(model.state_dict())
+    plain.spread = None
+    beta = config.bonus_at(1000)
+    # Centred over the buffer it was scaled on; lower far from every labeled segment.
+    assert abs(float(np.mean(model.reward(obs, act, beta) - plain.reward(obs, act)))) < 1e-4
+    far = model.reward(10 * obs, act, beta) - plain.reward(10 * obs, act)
+    assert float(np.mean(far)) < -0.1
+    # RUNE's bonus and pessimism add: beta is their sum.
+    both = replace(config, exploration_bonus=0.2, exploration_decay=0.0)
+    assert both.bonus_at(5000) == pytest.approx(-0.3)
+
+
+def test_qpas_augmentations_walk_each_pair_that_many_times_an_epoch(
+    rng: np.random.Generator,
+) -> None:
+    """One epoch on 40 labels (36 trained on, minibatches of 32): 2 Adam steps, and with 4
+    cropped copies of each pair 5 (144 rows); the fit still orders the pairs."""
+    data = labeled(toy_pairs(40, rng), rng)
+    steps = {}
+    for copies in (1, 4):
+        config = replace(CONFIG, augmentations=copies, crop_min=0.9, patience=1)
+        model = RewardModel(3, 1, config=config, seed=0)
+        model.fit(data, np.random.default_rng(0), max_epochs=1)
+        steps[copies] = int(optax.tree_utils.tree_get(model.opt_state, "count"))
+    assert steps == {1: 2, 4: 5}
+    model = RewardModel(3, 1, config=replace(CONFIG, augmentations=20, crop_min=0.9), seed=0)
+    fit = model.fit(data, rng, max_epochs=20)
+    assert fit.train_accuracy > 0.8
+
+
 def test_state_dict_round_trip_gives_identical_predictions(rng: np.random.Generator) -> None:
     data = labeled(toy_pairs(40, rng), rng)
     obs, act = transitions(500, rng)

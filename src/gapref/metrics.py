@@ -36,7 +36,7 @@ POLICY_ACCURACY = "reward/policy_accuracy"  # pairs of its segments r̂ orders a
 POLICY_RANK_CORR = "reward/policy_rank_corr"  # Spearman ρ of r̂'s and true segment returns
 EVAL_LEARNED_MEAN = "eval/learned_return_mean"  # r̂'s return of the evaluated episodes
 ABSORBING_REWARD = "reward/absorbing"
-EXPLORATION_BONUS = "reward/exploration_bonus"  # RUNE's beta at the last relabel
+EXPLORATION_BONUS = "reward/exploration_bonus"  # disagreement weight: RUNE beta - pessimism
 WARM_START_LOSS = "reward/warm_start_loss"  # r̂'s error to the intrinsic reward (RIME)
 # GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
 DENOISE_DROPPED = "denoise/dropped"  # labels a fit left out (--reward-denoise)

@@ -127,6 +127,20 @@ METHODS: dict[str, Preset] = {
     # unlabeled pairs it is >= 99% sure of, and labeled pairs are compared on temporal crops
     # of 90-100% of the segment.
     "surf": _PEBBLE | {"temporal_crop": 0.9, "pseudo_label_threshold": 0.99},
+    # QPA (Hu et al. 2024), on PEBBLE as in its paper, at human-100's budget and schedule:
+    # queries from the newest policy's own rollouts (the last 10k steps), hybrid replay (half
+    # of each SAC minibatch from the newest 10k transitions), and 20 temporally cropped copies
+    # of each labeled pair in every epoch of a reward fit. Its queries are drawn uniformly
+    # from that window, not by disagreement.
+    "qpa": _PERSON_100
+    | {
+        "pretrain_steps": 5_000,
+        "query_window": 10_000,
+        "replay_recent_share": 0.5,
+        "replay_recent_rows": 10_000,
+        "temporal_crop": 0.9,
+        "reward_augmentations": 20,
+    },
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels up to 200 (175) pairs a round, those it is confident
     # of; sparse audits and fine-tunes after that, within a human budget of 100 (250) labels.

@@ -162,6 +162,12 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             "reward, so it needs a preference-taught run with --pretrain-steps above 0 (the "
             "pebble and surf presets pre-train 5000 steps); pass --pretrain-steps or drop it."
         )
+    if cfg.reward.augmentations > 1 and cfg.reward.crop_min >= 1.0:
+        raise ConfigError(
+            f"--reward-augmentations {cfg.reward.augmentations} copies each labeled pair onto "
+            "its own temporal crop, so it needs --temporal-crop below 1 (QPA and SURF: 0.9); "
+            "with whole segments every copy would be the same pair."
+        )
     cfg.page.check()
     if cfg.page.second_opinions > 0 and fb.teacher != "web":
         raise ConfigError(

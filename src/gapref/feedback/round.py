@@ -412,7 +412,7 @@ class FeedbackLoop:
         self.buffer.relabel(
             lambda obs, act: self.reward_model.relabel(obs, act, beta), absorbing_reward=held
         )
-        explore = {EXPLORATION_BONUS: beta} if self.reward_model.config.exploration_bonus else {}
+        explore = {EXPLORATION_BONUS: beta} if self.reward_model.config.uses_spread else {}
         return (
             fit.metrics()
             | denoised

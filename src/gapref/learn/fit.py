@@ -266,6 +266,7 @@ def fit_early_stopped(
     patience: int,
     members: int | None = None,
     min_updates: int = 0,
+    repeats: int = 1,
 ) -> FitOutcome:
     """Fit ``objective`` from ``params``/``opt_state`` on rows ``train_idx`` of ``data``,
     early-stopped on the loss of rows ``watch_idx``.
@@ -276,10 +277,12 @@ def fit_early_stopped(
     ``len(train_idx)`` rows; its row count sets the padding of the minibatch steps. ``key``
     drives dropout (see :func:`run_epoch`). ``min_updates``: minibatch steps (per member)
     before the watched loss may stop the fit or choose its parameters; ``max_epochs`` still
-    bounds the fit.
+    bounds the fit. ``repeats``: each epoch walks every row of ``train_idx`` this many times
+    (QPA's augmented copies: each minibatch step draws its own key, so its own crops).
     """
     rows = jax.tree.leaves(data)[0].shape[0]
-    max_steps = max(1, math.ceil(rows / batch_size))
+    max_steps = max(1, math.ceil(rows * repeats / batch_size))
+    train_idx = np.tile(np.asarray(train_idx), repeats)
     w_idx, w_mask = padded_indices(np.asarray(watch_idx), bucket(len(watch_idx), LEAST_WATCH))
     w_idx_d, w_mask_d = jnp.asarray(w_idx), jnp.asarray(w_mask)
     unbeaten = jnp.asarray(jnp.inf, jnp.float32)

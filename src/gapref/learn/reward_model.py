@@ -95,6 +95,11 @@ class RewardModelConfig:
     """SURF's temporal cropping: labeled pairs are compared on windows of one random length in
     [this x H, H], each segment's window at a random start, in (0, 1] (1: whole segments;
     surf 0.9)."""
+    augmentations: Annotated[int, tyro.conf.arg(name="reward_augmentations")] = 1
+    """QPA's data augmentation (Hu et al. 2024): each epoch of a reward fit walks this many
+    copies of every labeled pair, each compared on its own temporal crop (--temporal-crop
+    below 1), so a few labels give many views of what made one segment the better (QPA: 20).
+    1: each pair once an epoch."""
     pseudo_threshold: Annotated[float | None, tyro.conf.arg(name="pseudo_label_threshold")] = None
     """SURF's pseudo-labels: a member fits unlabeled pairs it is at least this sure of either
     way, in [0.5, 1] (None: off; surf 0.99)."""
@@ -136,9 +141,16 @@ class RewardModelConfig:
     exploration_decay: float = 1e-5
     """RUNE's rho: beta's decay per env step, in [0, 1) (1e-5: to 37% of beta_0 at 100k
     steps)."""
+    pessimism: Annotated[float, tyro.conf.arg(name="reward_pessimism")] = 0.0
+    """The learner's reward less this many times the ensemble's disagreement (RUNE's term
+    with the other sign, and no decay): where the labels leave r̂ unsure, as on states no
+    labeled segment came near, the policy is paid less, so it climbs where r̂ is known rather
+    than where r̂ is wrong. Centred as RUNE's term is: it moves no reward's mean over the
+    buffer. 0: off."""
 
     RANGES: ClassVar[dict[str, Range]] = {
         "exploration_bonus": AT_LEAST_ZERO,
+        "pessimism": AT_LEAST_ZERO,
         "exploration_decay": Range(0.0, 1.0, high_in=False),
         "crop_min": Range(0.0, 1.0, low_in=False),
         "val_fraction": Range(0.0, 1.0, high_in=False),
@@ -153,14 +165,22 @@ class RewardModelConfig:
         "warm_start": AT_LEAST_ZERO,
         "ensemble_size": POSITIVE,
         "unlabeled_ratio": POSITIVE,
+        "augmentations": POSITIVE,
     }
     """What each number accepts (gapref.checks)."""
 
+    @property
+    def uses_spread(self) -> bool:
+        """Whether the learner's reward reads the members' disagreement (RUNE or pessimism)."""
+        return self.exploration_bonus > 0.0 or self.pessimism > 0.0
+
     def bonus_at(self, env_steps: int) -> float:
-        """RUNE's beta after ``env_steps`` env steps (0 when the bonus is off)."""
-        if self.exploration_bonus == 0.0:
-            return 0.0
-        return self.exploration_bonus * (1.0 - self.exploration_decay) ** env_steps
+        """The weight of the members' disagreement in the learner's reward after
+        ``env_steps`` env steps: RUNE's decaying beta, less --reward-pessimism (0: neither)."""
+        beta = 0.0
+        if self.exploration_bonus != 0.0:
+            beta = self.exploration_bonus * (1.0 - self.exploration_decay) ** env_steps
+        return beta - self.pessimism
 
 
 @dataclass(frozen=True)
@@ -395,6 +415,7 @@ class RewardModel:
             patience=cfg.patience if patience is None else patience,
             members=self.ensemble_size,
             min_updates=cfg.min_updates,
+            repeats=cfg.augmentations,
         )
         self.params, self.opt_state = outcome.params, outcome.opt_state
         # Held-out and training numbers from one pass over every (real) pair.
@@ -458,7 +479,7 @@ class RewardModel:
         # torch's std is the unbiased one; kept so a checkpoint's scale means the same.
         std = float(r.std(ddof=1)) if r.size > 1 else 0.0
         self.std = std if std > 1e-8 else 1.0
-        if self.config.exploration_bonus > 0.0:
+        if self.config.uses_spread:
             if members is None:
                 members = self.member_rewards(np.asarray(obs), np.asarray(act))
             m = members.astype(np.float64)
