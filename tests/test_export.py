@@ -68,14 +68,20 @@ def test_jsonl_and_csv_hold_every_label_with_its_history(
 
 
 WRITER = """
-import sys
+import sys, time
 from gapref.data.store import PreferenceStore
 from gapref.types import Label
 store = PreferenceStore(sys.argv[1])
-for i, q in enumerate(range(1, int(sys.argv[2]) + 1)):
+n = int(sys.argv[2])
+for i, q in enumerate(range(1, n + 1)):
     store.answer(q, Label(p=1.0, source="human", seconds=float(i), labeler="ann"))
     if i == 10:
         print("started", flush=True)
+    if i + 1 == n // 2:  # half written: wait for the test, then write the rest slowly
+        print("half", flush=True)
+        sys.stdin.readline()
+    if i + 1 > n // 2:
+        time.sleep(0.01)
 """
 
 
@@ -83,21 +89,36 @@ def test_an_export_while_another_process_writes_is_a_consistent_snapshot(tmp_pat
     run, ids = make_run(tmp_path, 400)
     writer = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(WRITER), str(run / "prefs.sqlite"), str(len(ids))],
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
-    assert writer.stdout is not None and writer.stdout.readline().strip() == "started"
-    sizes = []
-    for k in range(6):
+    assert writer.stdin is not None and writer.stdout is not None
+    assert writer.stdout.readline().strip() == "started"
+
+    def export(k: int) -> int:
         out = tmp_path / f"copy{k}.jsonl"
         assert main(["export", str(run), str(out)]) == 0
         rows = [json.loads(x) for x in out.read_text().splitlines()]
         # A snapshot: a prefix of the writer's labels, none half-written, none skipped.
         assert [r["label_id"] for r in rows] == list(range(1, len(rows) + 1))
         assert [r["seconds"] for r in rows] == [float(i) for i in range(len(rows))]
-        sizes.append(len(rows))
+        return len(rows)
+
+    sizes = [export(0)]
+    assert writer.stdout.readline().strip() == "half"
+    sizes.append(export(1))
+    assert sizes[1] == len(ids) // 2  # the writer holds its store open, paused mid-stream
+    writer.stdin.write("go\n")
+    writer.stdin.flush()
+    overlapped = []  # exports that ended while the writer was still writing
+    for k in range(2, 8):
+        sizes.append(export(k))
+        if writer.poll() is None and sizes[-1] < len(ids):
+            overlapped.append(sizes[-1])
     assert writer.wait(timeout=120) == 0
-    assert sizes == sorted(sizes) and sizes[0] > 10
+    assert sizes == sorted(sizes) and sizes[0] >= 10
+    assert overlapped, f"no export overlapped the writer's second half: {sizes}"
     final = tmp_path / "final.csv"
     assert main(["export", str(run), str(final)]) == 0
     assert len(final.read_text().splitlines()) == len(ids) + 1  # the header, then every label
