@@ -193,3 +193,48 @@ def test_nan_in_the_reward_model_stops_the_run_with_a_diagnostic(
     assert "numerical fault" in err and "reward model's output is not finite" in err
     assert "round 1" in err and "Traceback" not in err
     assert label_count(run) == 20  # the labels of the failed round are kept
+
+
+#: gan-50 through `gapref train`, shrunk: the person's 20 labels train the discriminator,
+#: trusted from its first fit and sure of every pair here (so that it answers in the first
+#: rounds of a 2400-step run), which then answers 30 a round, audited by the person, within a
+#: person budget of 40.
+_GAN_OVERRIDES = {"--method": "gan-50", "--labels-per-round": "30"}
+GAN_FLAGS = [
+    *(_GAN_OVERRIDES.get(before, flag) for before, flag in zip(["", *FLAGS], FLAGS)),
+    *("--human-budget", "40", "--trust-accuracy", "0.0", "--gan-confidence", "0.5"),
+]
+
+
+@pytest.mark.slow
+def test_gan_50_through_train_stores_the_discriminators_answers_and_resumes_mid_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "gan"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gapref.cli", "train", *GAN_FLAGS, "--out", str(run)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+    def machine_answered() -> bool:
+        try:
+            return any(source == "discriminator" for _, _, source in labels(run).values())
+        except sqlite3.Error:
+            return False
+
+    assert wait_for(machine_answered, proc), proc.stderr.read().decode() if proc.stderr else ""
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = labels(run)
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    after = labels(run)
+    assert all(after[i] == before[i] for i in before), "a stored label changed or vanished"
+    sources = [source for _, _, source in after.values()]
+    person = sources.count("simulated_human")
+    assert sources.count("discriminator") >= 30 and 20 <= person <= 40  # the budget held
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["done"] is True
+    assert any("gan/oracle_accuracy" in r for r in rows)  # the GAN-test was measured
+    report = (run / "report.md").read_text()
+    assert "GAN-assisted labeling" in report
