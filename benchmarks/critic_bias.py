@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from _common import save
 
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 
 
 def nest(flat: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -49,7 +49,7 @@ def main() -> None:
 
     from gapref.config import train_config
     from gapref.envs import make_env
-    from gapref.learn.spec import SACSpec
+    from gapref.rl.spec import SACSpec
 
     folder = Path("/tmp/eval_collapse") / args.name
     env_id = args.name.rsplit("-s", 1)[0]

@@ -36,7 +36,7 @@ from gapref.build import load_policy
 from gapref.config import TrainConfig, resume_config
 from gapref.envs import make_env
 from gapref.evaluation import evaluate
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.reward_model import RewardModel
 
 EVAL_SEED = 10_000
 """The first evaluation episode's seed (train.py evaluates from 10_000 + step)."""

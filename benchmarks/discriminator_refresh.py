@@ -31,7 +31,7 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.data.store import PreferenceStore
-from gapref.learn.discriminator import Discriminator
+from gapref.preference.discriminator import Discriminator
 from gapref.rundir import RunDir
 from gapref.teachers.oracle import SimulatedHuman
 from gapref.types import Label, LabeledPairs, Segment, oracle_agreement

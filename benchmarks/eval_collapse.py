@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from _common import save
 
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 
 
 def main() -> None:
@@ -47,9 +47,9 @@ def main() -> None:
     import gapref.train as train_module
     from gapref.config import train_config
     from gapref.experiments.reproduce import parse_extra
-    from gapref.learn.buffers import sample_batch
-    from gapref.learn.losses import q_values
-    from gapref.learn.policy import pre_tanh_gaussian
+    from gapref.rl.buffers import sample_batch
+    from gapref.rl.losses import q_values
+    from gapref.rl.policy import pre_tanh_gaussian
     from gapref.validate import validate_train
 
     name = f"{args.env}-s{args.seed}" + (f"-{args.tag}" if args.tag else "")

@@ -26,7 +26,7 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 from label_noise import labeled_with_truth, take  # type: ignore[import-not-found]
 
-from gapref.learn.discriminator import Discriminator
+from gapref.preference.discriminator import Discriminator
 from gapref.types import LabeledPairs
 
 THRESHOLDS = (0.7, 0.8, 0.9)

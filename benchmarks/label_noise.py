@@ -36,8 +36,8 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 
 from gapref.data.store import PreferenceStore
-from gapref.learn.discriminator import Discriminator
-from gapref.learn.reward_model import RewardModel, RewardModelConfig
+from gapref.preference.discriminator import Discriminator
+from gapref.preference.reward_model import RewardModel, RewardModelConfig
 from gapref.rundir import RunDir
 from gapref.types import HUMAN_SOURCES, LabeledPairs
 

@@ -30,7 +30,7 @@ from gapref import checkpoint
 from gapref.build import load_policy
 from gapref.config import resume_config
 from gapref.envs import make_env
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.reward_model import RewardModel
 from gapref.rundir import RunDir
 
 

@@ -23,10 +23,10 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from _common import save  # type: ignore[import-not-found]  # noqa: E402
 
-from gapref.learn import agent as A  # noqa: E402
-from gapref.learn import buffers as B  # noqa: E402
-from gapref.learn import sac as S  # noqa: E402
-from gapref.learn import spec as SP  # noqa: E402
+from gapref.rl import agent as A  # noqa: E402
+from gapref.rl import buffers as B  # noqa: E402
+from gapref.rl import sac as S  # noqa: E402
+from gapref.rl import spec as SP  # noqa: E402
 
 OBS, ACT, ROWS, UPDATES = 11, 3, 10_000, 6
 LEARNERS = {

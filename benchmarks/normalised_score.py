@@ -34,8 +34,8 @@ from gapref.envs import make_env
 from gapref.evaluation import evaluate
 from gapref.experiments.aggregate import cell_summary
 from gapref.experiments.backends import run_state
-from gapref.learn.agent import SAC
 from gapref.metrics import EVAL_MEAN
+from gapref.rl.agent import SAC
 
 REFERENCE = "real-reward"
 

@@ -35,8 +35,8 @@ import numpy as np
 from _common import save  # type: ignore[import-not-found]
 from label_noise import labeled_with_truth, take  # type: ignore[import-not-found]
 
-from gapref.learn.denoise import score_selection
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.denoise import score_selection
+from gapref.preference.reward_model import RewardModel
 from gapref.types import LabeledPairs
 
 

@@ -42,7 +42,7 @@ def fixed_reward(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, data
     """A behaviour score: the r̂ saved at ``$GAPREF_FIXED_REWARD`` (normalised as trained)."""
     global _FIXED
     if _FIXED is None:
-        from gapref.learn.reward_model import RewardModel
+        from gapref.preference.reward_model import RewardModel
 
         state = pickle.loads(Path(os.environ["GAPREF_FIXED_REWARD"]).read_bytes())
         _FIXED = RewardModel(int(state["obs_dim"]), int(state["act_dim"]), seed=1)
@@ -105,7 +105,7 @@ def main() -> None:
 
     from gapref.build import load_policy
     from gapref.envs import make_env
-    from gapref.learn.reward_model import RewardModel
+    from gapref.preference.reward_model import RewardModel
     from gapref.rundir import RunDir
 
     env_id = str(RunDir(args.reference).read_config()["env"])

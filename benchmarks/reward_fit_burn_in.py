@@ -26,7 +26,7 @@ from gapref.config import train_config
 from gapref.data.segments import sample_pairs
 from gapref.envs import make_env
 from gapref.feedback.config import SAME_EPISODE_SPAN, segment_length_of
-from gapref.learn.reward_model import RewardModel, RewardModelConfig
+from gapref.preference.reward_model import RewardModel, RewardModelConfig
 
 
 def reward_terms(env_id: str, next_obs: np.ndarray, act: np.ndarray) -> np.ndarray | None:

@@ -23,7 +23,7 @@ from _common import save  # type: ignore[import-not-found]
 
 from gapref.data.replay import ReplayBuffer
 from gapref.envs import make_vec_env, vec_sim_states
-from gapref.learn.reward_model import RewardModel, RewardModelConfig
+from gapref.preference.reward_model import RewardModel, RewardModelConfig
 from gapref.teachers.oracle import OracleTeacher
 from gapref.types import LabeledPairs, Segment
 

@@ -70,9 +70,9 @@ class GaprefFused:
         import gymnasium as gym
         import jax
 
-        from gapref.learn import agent as A
-        from gapref.learn import buffers as B
-        from gapref.learn import spec as SP
+        from gapref.rl import agent as A
+        from gapref.rl import buffers as B
+        from gapref.rl import spec as SP
 
         self.envs = gym.vector.SyncVectorEnv(
             [lambda: gym.make(ENV_ID) for _ in range(num_envs)],
@@ -127,10 +127,10 @@ class GaprefUnfused:
         import gymnasium as gym
         import jax
 
-        from gapref.learn import agent as A
-        from gapref.learn import buffers as B
-        from gapref.learn import sac as S
-        from gapref.learn import spec as SP
+        from gapref.rl import agent as A
+        from gapref.rl import buffers as B
+        from gapref.rl import sac as S
+        from gapref.rl import spec as SP
 
         self.A, self.B = A, B
         self.env = gym.make(ENV_ID)

@@ -26,7 +26,7 @@ from reward_inputs import labeled  # type: ignore[import-not-found]
 
 from gapref import checkpoint
 from gapref.build import load_policy
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.reward_model import RewardModel
 from gapref.rundir import RunDir
 from gapref.types import Pair, Segment
 

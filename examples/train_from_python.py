@@ -15,7 +15,7 @@ from pathlib import Path
 from gapref.config import train_config
 from gapref.data.store import PreferenceStore
 from gapref.export import export_labels
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 from gapref.metrics import EVAL_MEAN, FEEDBACK_ROUND, LABELS_TOTAL, ORACLE_ACCURACY
 from gapref.rundir import RunDir, read_metrics
 from gapref.train import RunSummary, run

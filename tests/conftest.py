@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 configure_jax(1)  # before JAX is imported; subprocesses inherit it

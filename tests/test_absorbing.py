@@ -24,13 +24,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gapref.data.replay import ReplayBuffer  # noqa: E402
-from gapref.learn import agent as A  # noqa: E402
-from gapref.learn import buffers as B  # noqa: E402
-from gapref.learn import losses as L  # noqa: E402
-from gapref.learn import sac as S  # noqa: E402
-from gapref.learn import spec as SP  # noqa: E402
-from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.preference.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.rl import agent as A  # noqa: E402
+from gapref.rl import buffers as B  # noqa: E402
+from gapref.rl import losses as L  # noqa: E402
+from gapref.rl import sac as S  # noqa: E402
+from gapref.rl import spec as SP  # noqa: E402
+from gapref.rl.replay import LearnerReplayBuffer  # noqa: E402
 from gapref.types import LabeledPairs  # noqa: E402
 
 HORIZON = 60
@@ -67,10 +67,10 @@ class Trip:
         return final, reward, terminated, done
 
 
-def _random_data(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
+def _random_data(rng: np.random.Generator, steps: int = 3000) -> LearnerReplayBuffer:
     n = 4
     env = Trip(n, rng)
-    buffer = ReplayBuffer(steps // n, n, OBS, ACT, OBS)
+    buffer = LearnerReplayBuffer(steps // n, n, OBS, ACT, OBS)
     episode_step = np.zeros(n, np.int64)
     for _ in range(steps // n):
         obs = env.obs()
@@ -82,7 +82,7 @@ def _random_data(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
     return buffer
 
 
-def _oracle_labels(buffer: ReplayBuffer, rng: np.random.Generator, n: int) -> LabeledPairs:
+def _oracle_labels(buffer: LearnerReplayBuffer, rng: np.random.Generator, n: int) -> LabeledPairs:
     segments = buffer.sample_segments(2 * n, SEGMENT, rng)
     first, second = segments[:n], segments[n:]
     r1 = np.array([s.true_return for s in first])
@@ -98,7 +98,7 @@ def _oracle_labels(buffer: ReplayBuffer, rng: np.random.Generator, n: int) -> La
     )
 
 
-def _reward_model(buffer: ReplayBuffer, rng: np.random.Generator) -> RewardModel:
+def _reward_model(buffer: LearnerReplayBuffer, rng: np.random.Generator) -> RewardModel:
     model = RewardModel(
         OBS, ACT, seed=0, config=RewardModelConfig(ensemble_size=3, hidden=(32, 32))
     )
@@ -169,7 +169,7 @@ def test_preferences_teach_that_the_fallen_state_is_worse_than_any_alive_one() -
 
 
 def test_the_padding_of_a_fall_and_nothing_else_is_the_absorbing_state() -> None:
-    from gapref.learn.reward_fns import absorbing_steps
+    from gapref.preference.reward_fns import absorbing_steps
 
     rng = np.random.default_rng(0)
     buffer = _random_data(rng)

@@ -12,9 +12,9 @@ from gapref.checks import Range, check_ranges
 from gapref.errors import ConfigError
 from gapref.feedback.config import FeedbackConfig
 from gapref.feedback.router import RouterConfig
-from gapref.learn.discriminator import DiscriminatorConfig
-from gapref.learn.reward_model import RewardModelConfig
-from gapref.learn.spec import SACConfig
+from gapref.preference.discriminator import DiscriminatorConfig
+from gapref.preference.reward_config import RewardModelConfig
+from gapref.rl.spec import SACConfig
 from gapref.teachers import TeacherKnobs
 
 #: Number fields checked elsewhere: the label counts only where labels are asked

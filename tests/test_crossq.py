@@ -1,4 +1,4 @@
-"""CrossQ's critics (gapref.learn.sac with ``crossq=True``): batch renormalisation, the joint
+"""CrossQ's critics (gapref.rl.sac with ``crossq=True``): batch renormalisation, the joint
 (s, a) / (s', a') batch without target networks, the policy delay, checkpoints, and learning a
 known optimum."""
 
@@ -21,13 +21,13 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from gapref.learn import agent as A  # noqa: E402
-from gapref.learn import buffers as B  # noqa: E402
-from gapref.learn import losses as L  # noqa: E402
-from gapref.learn import sac as S  # noqa: E402
-from gapref.learn import spec as SP  # noqa: E402
-from gapref.learn.nets import BatchRenorm  # noqa: E402
-from gapref.learn.policy import sample_action  # noqa: E402
+from gapref.rl import agent as A  # noqa: E402
+from gapref.rl import buffers as B  # noqa: E402
+from gapref.rl import losses as L  # noqa: E402
+from gapref.rl import sac as S  # noqa: E402
+from gapref.rl import spec as SP  # noqa: E402
+from gapref.rl.nets import BatchRenorm  # noqa: E402
+from gapref.rl.policy import sample_action  # noqa: E402
 
 OBS, ACT = 3, 2
 LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])

@@ -12,7 +12,7 @@ from gapref.config import train_config
 from gapref.data.segments import UniformSelector
 from gapref.data.store import PreferenceStore
 from gapref.feedback import FeedbackLoop
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.reward_model import RewardModel
 from gapref.teachers import OracleTeacher
 from gapref.teachers.base import DeferringTeacher
 from gapref.types import Label, Segment

@@ -1,4 +1,4 @@
-"""Learning that survives a noisy person: RIME's label selection (gapref.learn.denoise) finds
+"""Learning that survives a noisy person: RIME's label selection (gapref.preference.denoise) finds
 labels flipped at a known rate well above chance, its precision and recall are what a count
 says, and the store keeps every answer."""
 
@@ -17,14 +17,14 @@ import numpy as np  # noqa: E402
 
 import toy  # noqa: E402
 from gapref.data.store import PreferenceStore  # noqa: E402
-from gapref.learn.denoise import (  # noqa: E402
+from gapref.preference.denoise import (  # noqa: E402
     RimeStats,
     label_divergence,
     out_of_fold_select,
     rime_select,
     score_selection,
 )
-from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.preference.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import Label, LabeledPairs  # noqa: E402
 
 W = np.array([1.0, -2.0, 0.5], np.float32)

@@ -10,8 +10,6 @@ import pytest
 from gapref.data.replay import ReplayBuffer
 from gapref.envs import make_env
 from gapref.evaluation import evaluate, reward_on_policy
-from gapref.learn.agent import SAC
-from gapref.learn.spec import SACConfig
 from gapref.metrics import (
     EVAL_LEARNED_MEAN,
     EVAL_LENGTH,
@@ -19,6 +17,8 @@ from gapref.metrics import (
     POLICY_ACCURACY,
     POLICY_RANK_CORR,
 )
+from gapref.rl.agent import SAC
+from gapref.rl.spec import SACConfig
 
 
 def test_recorded_episodes_are_the_ones_the_evaluation_scored() -> None:

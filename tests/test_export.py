@@ -231,7 +231,15 @@ assert main(["plot", str(cell.parents[2]), "--allow-mixed-versions"]) == 0
 
 @pytest.mark.parametrize(
     "code",
-    [_help("export"), _help("label"), _help("eval"), _LABEL, _PLOT, "import gapref.web.app"],
+    [
+        _help("export"),
+        _help("label"),
+        _help("eval"),
+        _LABEL,
+        _PLOT,
+        "import gapref.web.app",
+        "import gapref.data.replay, gapref.data.segments, gapref.data.store",
+    ],
     ids=[
         "gapref export --help",
         "gapref label --help",
@@ -239,12 +247,13 @@ assert main(["plot", str(cell.parents[2]), "--allow-mixed-versions"]) == 0
         "gapref label RUN",
         "gapref plot GRID",
         "the labeling page's server",
+        "the data layer (replay, segments, store)",
     ],
 )
 def test_the_light_commands_import_no_learner(code: str) -> None:
     """Exporting labels, serving the page of a run, tabulating a finished grid and asking a
-    command's help need neither JAX nor MuJoCo: a fresh interpreter that runs only them has
-    loaded none of those packages."""
+    command's help need neither JAX nor MuJoCo, and nor does the data layer: a fresh
+    interpreter that runs only them has loaded none of those packages."""
     probe = textwrap.dedent(
         f"""
         import sys

@@ -1,4 +1,4 @@
-"""The JAX discriminator (gapref.learn.discriminator): accuracy from few labels, eq. 1,
+"""The JAX discriminator (gapref.preference.discriminator): accuracy from few labels, eq. 1,
 calibration, the literal eq. 6, flagged mistakes, checkpoints, and each model's loss moving only
 its own parameters."""
 
@@ -20,11 +20,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import toy  # noqa: E402
-from gapref.learn.discriminator import Discriminator, DiscriminatorConfig  # noqa: E402
-from gapref.learn.discriminator_fns import discriminator_loss, dropout_noise  # noqa: E402
-from gapref.learn.fit import PairData  # noqa: E402
-from gapref.learn.reward_fns import bradley_terry_loss, gan_loss_literal  # noqa: E402
-from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.preference.discriminator import Discriminator, DiscriminatorConfig  # noqa: E402
+from gapref.preference.discriminator_fns import discriminator_loss, dropout_noise  # noqa: E402
+from gapref.preference.fit import PairData  # noqa: E402
+from gapref.preference.reward_fns import bradley_terry_loss, gan_loss_literal  # noqa: E402
+from gapref.preference.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 
 W = np.array([1.0, -1.0, 0.5], np.float32)

@@ -1,4 +1,4 @@
-"""The JAX reward model (gapref.learn.reward_model) and the shared fit loop (gapref.learn.fit):
+"""The JAX reward model (gapref.preference.reward_model) and the shared fit loop (its .fit):
 it learns a preference ordering from a few hundred oracle labels; the loop stops early and keeps
 the best parameters; relabelling on the device equals the numpy reward; checkpoints round-trip;
 each member's loss moves only that member."""
@@ -24,14 +24,14 @@ import optax  # noqa: E402
 import pytest  # noqa: E402
 
 import toy  # noqa: E402
-from gapref.learn import fit as F  # noqa: E402
-from gapref.learn.pebble import intrinsic_targets  # noqa: E402
-from gapref.learn.reward_fns import (  # noqa: E402
+from gapref.preference import fit as F  # noqa: E402
+from gapref.preference.reward_fns import (  # noqa: E402
     bradley_terry_loss,
     member_rewards_chunk,
     reward_fn,
 )
-from gapref.learn.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.preference.reward_model import RewardModel, RewardModelConfig  # noqa: E402
+from gapref.preference.warm_start import intrinsic_targets  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 
 W = np.array([1.0, -2.0, 0.5], np.float32)
@@ -390,7 +390,7 @@ def test_fit_refuses_no_labels_and_wrong_weights(rng: np.random.Generator) -> No
 
 
 def test_crop_masks_are_one_window_of_a_common_length_per_pair() -> None:
-    from gapref.learn.reward_fns import crop_masks
+    from gapref.preference.reward_fns import crop_masks
 
     masks = np.asarray(crop_masks(jax.random.key(0), (3, 200), 20, 0.7))  # [2, n, B, H]
     lengths = masks.sum(-1)

@@ -1,4 +1,4 @@
-"""The JAX SAC (gapref.learn.sac): loop equivalences, gradient isolation, checkpoints, the
+"""The JAX SAC (gapref.rl.sac): loop equivalences, gradient isolation, checkpoints, the
 squashed-Gaussian density, the device replay buffer, and learning a known optimum."""
 
 from __future__ import annotations
@@ -19,15 +19,15 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from gapref.learn import agent as A  # noqa: E402
-from gapref.learn import buffers as B  # noqa: E402
-from gapref.learn import losses as L  # noqa: E402
-from gapref.learn import nets as N  # noqa: E402
-from gapref.learn import pebble as PB  # noqa: E402
-from gapref.learn import policy as P  # noqa: E402
-from gapref.learn import sac as S  # noqa: E402
-from gapref.learn import spec as SP  # noqa: E402
-from gapref.learn.nets import MLP, EnsembleMLP  # noqa: E402
+from gapref.rl import agent as A  # noqa: E402
+from gapref.rl import buffers as B  # noqa: E402
+from gapref.rl import exploration as PB  # noqa: E402
+from gapref.rl import losses as L  # noqa: E402
+from gapref.rl import nets as N  # noqa: E402
+from gapref.rl import policy as P  # noqa: E402
+from gapref.rl import sac as S  # noqa: E402
+from gapref.rl import spec as SP  # noqa: E402
+from gapref.rl.nets import MLP, EnsembleMLP  # noqa: E402
 
 OBS, ACT = 3, 2
 LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from gapref.learn.buffers import PreferenceBatch
-from gapref.learn.losses import preference_actor_loss, q_values
-from gapref.learn.policy import action_log_prob, deterministic_action
-from gapref.learn.sac import init_state
-from gapref.learn.spec import SACConfig, SACSpec
+from gapref.rl.buffers import PreferenceBatch
+from gapref.rl.losses import preference_actor_loss, q_values
+from gapref.rl.policy import action_log_prob, deterministic_action
+from gapref.rl.sac import init_state
+from gapref.rl.spec import SACConfig, SACSpec
 
 PREFERRED, NON_PREFERRED = -0.5, 0.8
 SPEC = SACSpec.from_box(

@@ -11,8 +11,8 @@ import pytest
 
 from gapref.config import ConfigError, settings, to_flat, to_json, train_config
 from gapref.feedback.config import segment_length_of
-from gapref.learn.spec import SACConfig
 from gapref.presets import LEARNERS, METHODS, NETS
+from gapref.rl.spec import SACConfig
 
 #: What every method resolved to at 495d250, by ``method/nets`` (tests/data).
 REPO = Path(__file__).parents[1]

@@ -7,14 +7,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gapref.data.replay import NoSegmentsError, ReplayBuffer
+from gapref.data.replay import NoSegmentsError
 from gapref.data.segments import sample_pairs
-from gapref.learn.buffers import replay_add, sample_batch
+from gapref.rl.buffers import replay_add, sample_batch
+from gapref.rl.replay import LearnerReplayBuffer
 
 
-def filled_buffer(episode_lengths: list[int], terminal: bool, capacity: int = 500) -> ReplayBuffer:
+def filled_buffer(
+    episode_lengths: list[int], terminal: bool, capacity: int = 500
+) -> LearnerReplayBuffer:
     """One env copy; obs[0] is the global step, true reward 1 per step; episodes back to back."""
-    buf = ReplayBuffer(capacity, 1, 2, 1, 3)
+    buf = LearnerReplayBuffer(capacity, 1, 2, 1, 3)
     step = 0
     for length in episode_lengths:
         for t in range(length):
@@ -119,7 +122,7 @@ def test_the_host_and_the_learner_hold_the_same_rows_and_a_round_trip_keeps_both
     buf = filled_buffer([70, 70], terminal=True, capacity=100)
     np.testing.assert_array_equal(np.asarray(buf.learner.obs), buf.obs)
     np.testing.assert_array_equal(np.asarray(buf.learner.next_obs), buf.next_obs)
-    back = ReplayBuffer(100, 1, 2, 1, 3)
+    back = LearnerReplayBuffer(100, 1, 2, 1, 3)
     back.load_state_dict(buf.state_dict())
     for name in ("obs", "act", "next_obs", "true_reward", "terminated", "sim_state"):
         np.testing.assert_array_equal(getattr(back, name), getattr(buf, name), err_msg=name)

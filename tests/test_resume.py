@@ -173,7 +173,7 @@ def test_resume_of_a_directory_without_a_run_is_refused(
 def test_nan_in_the_reward_model_stops_the_run_with_a_diagnostic(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from gapref.learn.reward_model import RewardModel
+    from gapref.preference.reward_model import RewardModel
 
     real = RewardModel.reward
 
@@ -201,7 +201,7 @@ def test_nan_in_the_reward_model_stops_the_run_with_a_diagnostic(
 #: person budget of 40.
 _GAN_OVERRIDES = {"--method": "gan-50", "--labels-per-round": "30"}
 GAN_FLAGS = [
-    *(_GAN_OVERRIDES.get(before, flag) for before, flag in zip(["", *FLAGS], FLAGS)),
+    *(_GAN_OVERRIDES.get(before, flag) for before, flag in zip(["", *FLAGS], FLAGS, strict=False)),
     *("--human-budget", "40", "--trust-accuracy", "0.0", "--gan-confidence", "0.5"),
 ]
 

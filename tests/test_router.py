@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from gapref.config import train_config
-from gapref.data.replay import ReplayBuffer
 from gapref.data.segments import UniformSelector
 from gapref.data.store import PreferenceStore
 from gapref.feedback import FeedbackLoop, LabelerRouter, RouterConfig
 from gapref.feedback.audit_simulation import simulate_audits
 from gapref.feedback.gan import answer_diagnostics, prospective_agreement
 from gapref.feedback.router import Routing
-from gapref.learn.discriminator import Discriminator
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.discriminator import Discriminator
+from gapref.preference.reward_model import RewardModel
+from gapref.rl.replay import LearnerReplayBuffer
 from gapref.teachers import OracleTeacher, ScriptedTeacher
 from gapref.types import Label, Segment
 from toy import toy_segment
@@ -49,8 +49,8 @@ class FlippingTeacher:
         ]
 
 
-def toy_buffer(rng: np.random.Generator, steps: int = 3000) -> ReplayBuffer:
-    buf = ReplayBuffer(steps, 1, 3, 1, 1)
+def toy_buffer(rng: np.random.Generator, steps: int = 3000) -> LearnerReplayBuffer:
+    buf = LearnerReplayBuffer(steps, 1, 3, 1, 1)
     for t in range(steps):
         obs = rng.normal(size=(1, 3)).astype(np.float32)
         act = rng.uniform(-1, 1, (1, 1)).astype(np.float32)

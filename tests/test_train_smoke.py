@@ -9,7 +9,7 @@ import pytest
 
 from gapref.cli import main
 from gapref.data.store import PreferenceStore
-from gapref.learn.agent import SAC
+from gapref.rl.agent import SAC
 
 # Its module fixtures are costly: every test of this file runs in one test process.
 pytestmark = pytest.mark.xdist_group("smoke")

@@ -17,15 +17,15 @@ from rich.console import Console
 
 from gapref import checkpoint
 from gapref.config import TrainConfig, behaviour_of, override, run_dir, task_of, to_json
-from gapref.data.replay import ReplayBuffer
 from gapref.data.segments import SELECTORS
 from gapref.data.store import PreferenceStore
 from gapref.envs import make_env, make_vec_env, sim_state
 from gapref.feedback import FeedbackLoop, LabelerRouter
 from gapref.feedback.config import feedback_every_of, segment_length_of
-from gapref.learn.agent import SAC
-from gapref.learn.discriminator import Discriminator
-from gapref.learn.reward_model import RewardModel
+from gapref.preference.discriminator import Discriminator
+from gapref.preference.reward_model import RewardModel
+from gapref.rl.agent import SAC
+from gapref.rl.replay import LearnerReplayBuffer
 from gapref.rundir import RunDir
 from gapref.teachers import TeacherContext, make_teacher
 from gapref.versions import changed_versions, installed_versions
@@ -43,7 +43,7 @@ class Parts:
     act_space: gym.spaces.Box
     obs_dim: int
     sac: SAC
-    buffer: ReplayBuffer
+    buffer: LearnerReplayBuffer
     store: PreferenceStore
     reward_model: RewardModel | None = None
     feedback: FeedbackLoop | None = None
@@ -106,7 +106,7 @@ def build(
         act_space=act_space,
         obs_dim=obs_dim,
         sac=SAC(obs_dim, act_space.low, act_space.high, cfg.sac, jax.random.key(cfg.seed)),
-        buffer=ReplayBuffer(capacity, cfg.num_envs, obs_dim, act_dim, state_dim),
+        buffer=LearnerReplayBuffer(capacity, cfg.num_envs, obs_dim, act_dim, state_dim),
         store=PreferenceStore(rundir.prefs),
     )
     if cfg.feedback.uses_preferences:

@@ -20,7 +20,7 @@ from gapref.checkpoint import CheckpointError, check_not_torch_era, torch_era_er
 from gapref.commands import EvalConfig, LabelConfig, PlotConfig
 from gapref.errors import ConfigError
 from gapref.export import ExportConfig
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 from gapref.rundir import PREFS, RunDir
 
 if TYPE_CHECKING:

@@ -30,10 +30,10 @@ from gapref.behaviours import Behaviour, named, resolve, task_sentence
 from gapref.errors import ConfigError
 from gapref.feedback.config import SCRIPTED_SEGMENT_STEPS, FeedbackConfig
 from gapref.feedback.router import RouterConfig
-from gapref.learn.discriminator import DiscriminatorConfig
-from gapref.learn.reward_model import RewardModelConfig
-from gapref.learn.spec import SACConfig
+from gapref.preference.discriminator import DiscriminatorConfig
+from gapref.preference.reward_config import RewardModelConfig
 from gapref.presets import LEARNERS, METHODS, NETS, PERSON_METHOD
+from gapref.rl.spec import SACConfig
 from gapref.rundir import RunDir
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
 

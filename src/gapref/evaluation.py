@@ -10,7 +10,6 @@ import numpy as np
 from scipy import stats
 
 from gapref.envs import sim_state
-from gapref.learn.agent import SAC
 from gapref.metrics import (
     EVAL_ENV_MEAN,
     EVAL_LEARNED_MEAN,
@@ -21,11 +20,12 @@ from gapref.metrics import (
     POLICY_ACCURACY,
     POLICY_RANK_CORR,
 )
+from gapref.rl.agent import SAC
 from gapref.types import oracle_agreement
 
 if TYPE_CHECKING:
     from gapref.data.replay import ReplayBuffer
-    from gapref.learn.reward_model import RewardModel
+    from gapref.preference.reward_model import RewardModel
 
 ON_POLICY_PAIRS = 200
 """Pairs of the newest policy's own segments that :func:`reward_on_policy` judges."""

@@ -32,10 +32,8 @@ from gapref.config import (
     TrainConfig,
     run_dir,
 )
-from gapref.data.replay import labeled_states
 from gapref.envs import vec_sim_states
 from gapref.evaluation import evaluate, reward_on_policy
-from gapref.learn.buffers import LabeledStates
 from gapref.metrics import (
     DONE,
     EVAL_MEAN,
@@ -47,6 +45,8 @@ from gapref.metrics import (
     check_finite,
 )
 from gapref.resume import LoopState, restore, training_state
+from gapref.rl.buffers import LabeledStates
+from gapref.rl.replay import labeled_states
 from gapref.rundir import RunDir
 
 POLICY_EPISODE_SEED = 12_345

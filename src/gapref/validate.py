@@ -22,8 +22,8 @@ from gapref.data.segments import SELECTORS
 from gapref.envs import make_env
 from gapref.feedback.config import SAME_EPISODE_SPAN
 from gapref.feedback.router import AUDIT_PAIRS
-from gapref.learn.denoise import DENOISERS
-from gapref.learn.discriminator import LABEL_FORMS
+from gapref.preference.denoise import DENOISERS
+from gapref.preference.discriminator import LABEL_FORMS
 from gapref.presets import (
     ACTOR_OBJECTIVES,
     ENV_PRESETS,

@@ -1,33 +1,24 @@
-"""Replay buffer of a vector env: transitions for SAC, segments for preference queries.
+"""Replay buffer of a vector env, the host's side: segments for preference queries.
 
 Rows are laid out time-major, ``row = (t % capacity) * n_envs + env``, so that the H steps of
-one env copy's episode can be read back as a segment. The learner's columns (obs, act, reward,
-terminal, next_obs) live on the JAX device as :class:`gapref.learn.buffers.Replay`, in the same
-layout, so that SAC samples its minibatches inside its jitted update and a relabel is one
-batched call; the host copy (numpy) keeps what segments and the oracle need: observations and
-actions, the true reward, MuJoCo states and episode bookkeeping, out of the learner's reach.
+one env copy's episode can be read back as a segment. This copy (numpy, no JAX) keeps what
+segments and the oracle need: observations and actions, the true reward, MuJoCo states and
+episode bookkeeping, out of the learner's reach. The learner's columns (obs, act, reward,
+terminal, next_obs) live on the JAX device in the same layout:
+:class:`gapref.rl.replay.LearnerReplayBuffer` adds them to this class, so that SAC samples
+its minibatches inside its jitted update and a relabel is one batched call.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
-
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gapref.learn.buffers import (
-    LabeledStates,
-    Replay,
-    replay_from_numpy,
-    replay_init,
-    replay_to_numpy,
-)
-from gapref.types import LabeledPairs, Segment
+from gapref.types import Segment
 
-RewardFn = Callable[[jax.Array, jax.Array], jax.Array]
-"""Maps obs ``[C, O]`` and act ``[C, A]`` to reward ``[C]``, on the device, in one call."""
+HOST_OBS_COLUMNS = ("obs", "act", "next_obs")
+"""The host columns a learner's buffer keeps one copy of, in its device arrays."""
+
+_BOOKKEEPING = ("true_reward", "terminated", "episode_step", "sim_state")
 
 
 class NoSegmentsError(RuntimeError):
@@ -37,10 +28,8 @@ class NoSegmentsError(RuntimeError):
 class ReplayBuffer:
     """Fixed-capacity circular buffer of ``capacity`` vector steps of ``n_envs`` copies.
 
-    ``learner`` is the device-held buffer SAC trains from; the trainer's fused step
-    (:meth:`gapref.learn.agent.SAC.add_update_act`) writes its rows and hands back a new one,
-    which the trainer assigns to ``learner``; :meth:`add` writes the host columns of the same
-    vector step.
+    :meth:`add` writes the host columns of one vector step; the learner's rows of the same
+    step are the device buffer's (:class:`gapref.rl.replay.LearnerReplayBuffer`).
     """
 
     def __init__(
@@ -49,7 +38,6 @@ class ReplayBuffer:
         self.capacity, self.n_envs = capacity, n_envs
         self.obs_dim, self.act_dim = obs_dim, act_dim
         rows = capacity * n_envs
-        self.learner: Replay = replay_init(rows, obs_dim, act_dim)
         self.obs = np.zeros((rows, obs_dim), dtype=np.float32)
         self.act = np.zeros((rows, act_dim), dtype=np.float32)
         self.next_obs = np.zeros((rows, obs_dim), dtype=np.float32)
@@ -86,7 +74,7 @@ class ReplayBuffer:
         """Store the host columns of one vector step; each has a leading ``[n_envs]`` axis.
 
         ``true_reward`` is kept for the oracle and evaluation only; the reward the learner
-        trains on goes to :attr:`learner` (see the class docstring).
+        trains on lives in the device buffer (see the class docstring).
         """
         t = self.steps_added % self.capacity
         rows = slice(t * self.n_envs, (t + 1) * self.n_envs)
@@ -105,47 +93,21 @@ class ReplayBuffer:
             "capacity": self.capacity,
             "n_envs": self.n_envs,
             "steps_added": self.steps_added,
-            "learner": replay_to_numpy(self.learner),
-            **{
-                name: getattr(self, name)[:n].copy()
-                for name in ("true_reward", "terminated", "episode_step", "sim_state")
-            },
+            **{name: getattr(self, name)[:n].copy() for name in HOST_OBS_COLUMNS + _BOOKKEEPING},
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         if (state["capacity"], state["n_envs"]) != (self.capacity, self.n_envs):
             raise ValueError("the checkpoint's replay buffer has another shape than this run's")
-        learner = state["learner"]
-        assert isinstance(learner, dict)
-        self.learner = replay_from_numpy(learner)
-        n = int(learner["size"])
-        # The host's obs and actions are the learner's: one copy in the checkpoint.
-        self.obs[:n] = learner["obs"]
-        self.act[:n] = learner["act"]
-        self.next_obs[:n] = learner["next_obs"]
-        for name in ("true_reward", "terminated", "episode_step", "sim_state"):
-            getattr(self, name)[:n] = np.asarray(state[name])
+        for name in HOST_OBS_COLUMNS + _BOOKKEEPING:
+            column = np.asarray(state[name])
+            getattr(self, name)[: len(column)] = column
         self.steps_added = int(state["steps_added"])  # type: ignore[call-overload]
 
     def sample_obs_act(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` random stored obs ``[n, O]`` and act ``[n, A]`` (to set a reward scale)."""
         idx = rng.integers(0, len(self), size=min(n, len(self)))
         return self.obs[idx], self.act[idx]
-
-    def relabel(self, reward_fn: RewardFn, absorbing_reward: float | None = None) -> None:
-        """Overwrite the learner's reward of every row with ``reward_fn``, in one device call.
-
-        ``absorbing_reward`` (DESIGN.md: termination is an absorbing state): the reward of
-        the absorbing state every terminal row leads into, the reward model's own learned
-        value for the padding of segments that reach a fall (:meth:`_segment`). None: 0,
-        so that a fall is worth 0 from there on.
-        """
-        learner = self.learner
-        reward = reward_fn(learner.obs, learner.act)
-        held = 0.0 if absorbing_reward is None else float(absorbing_reward)
-        self.learner = dataclasses.replace(
-            learner, reward=reward, absorbing_reward=learner.terminal * jnp.float32(held)
-        )
 
     def sample_segments(
         self, n: int, length: int, rng: np.random.Generator, window: int | None = None
@@ -222,24 +184,3 @@ class ReplayBuffer:
             start_step=g * self.n_envs + env,
             env_index=env,
         )
-
-
-def labeled_states(data: LabeledPairs) -> LabeledStates | None:
-    """States of labeled segments, split by preference, for the eq. 8 actor term.
-
-    From each decided pair the preferred segment gives its states; the other gives its states
-    and the actions taken. "Equal" pairs give nothing; None when no pair is decided.
-    """
-    first = data.p > 0.5
-    second = data.p < 0.5
-    if not (first.any() or second.any()):
-        return None
-
-    def steps(a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1, a.shape[-1])
-
-    return LabeledStates.from_arrays(
-        steps(np.concatenate([data.obs1[first], data.obs2[second]])),
-        steps(np.concatenate([data.obs2[first], data.obs1[second]])),
-        steps(np.concatenate([data.act2[first], data.act1[second]])),
-    )

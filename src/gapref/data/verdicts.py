@@ -1,7 +1,7 @@
 """What the last reward fit did with each label: trained on it, set it aside, or flipped it.
 
 With ``--reward-denoise rime`` a fit trusts some labels, trains on others flipped and leaves
-the rest out (:mod:`gapref.learn.denoise`). The label itself is never changed or deleted:
+the rest out (:mod:`gapref.preference.denoise`). The label itself is never changed or deleted:
 its verdict is written beside it, in its own table, and replaced by the next fit's, so
 ``gapref export`` shows every answer as given together with what the learner last made of
 it. A run without label selection writes no verdicts.

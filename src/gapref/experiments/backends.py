@@ -18,7 +18,7 @@ from typing import Any, Literal, Protocol
 from rich.console import Console
 
 from gapref.config import ConfigError, TrainConfig, resume_config, run_dir
-from gapref.learn import configure_jax
+from gapref.jaxsetup import configure_jax
 from gapref.metrics import DONE
 from gapref.rundir import RunDir
 

@@ -20,7 +20,6 @@ import numpy as np
 
 from gapref.data.segments import Pair
 from gapref.feedback.router import LabelerRouter
-from gapref.learn.discriminator import Discriminator
 from gapref.metrics import (
     GAN_ANSWERED_ACCURACY,
     GAN_AUDIT_AGREEMENT,
@@ -39,6 +38,7 @@ from gapref.metrics import (
     GAN_TEMPERATURE,
     GAN_TRUSTED,
 )
+from gapref.preference.discriminator import Discriminator
 from gapref.types import Label, LabeledPairs, oracle_agreement
 
 _NO_ANSWERS: dict[str, float] = {

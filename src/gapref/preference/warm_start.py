@@ -1,6 +1,5 @@
-"""PEBBLE's unsupervised pre-training reward (Lee et al. 2021): k-NN state entropy; and RIME's
-warm start of the reward model toward that reward (Cheng et al. 2024): its targets and its
-regression."""
+"""RIME's warm start of the reward model toward PEBBLE's pre-training reward (Cheng et al.
+2024): its targets (the k-NN state entropy of every stored transition) and its regression."""
 
 from __future__ import annotations
 
@@ -11,38 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from gapref.learn.fit import Params
-from gapref.learn.reward_fns import RewardSpec, member_rewards_fn
-
-KNN_K = 5
-"""The k of PEBBLE's k-nearest-neighbour state entropy (Lee et al. 2021 use 5)."""
-
-
-KNN_REFERENCE = 1024
-"""Stored states each update's k-NN distances are measured against (a fresh uniform draw)."""
-
-
-def state_entropy_reward(obs: jax.Array, reference: jax.Array, k: int = KNN_K) -> jax.Array:
-    """PEBBLE's intrinsic reward ``[B]``: log(1 + distance from each of ``obs`` ``[B, O]`` to
-    its k-th nearest neighbour among ``reference`` ``[K, O]``), divided by its standard
-    deviation over the batch (PEBBLE divides by a running one). It is high where states are
-    rare, so maximising it spreads the states the policy visits (a particle estimate of the
-    state entropy, Singh et al. 2003; Liu & Abbeel 2021)."""
-    reward = jnp.log1p(kth_distance(obs, reference, k))
-    return jax.lax.stop_gradient(reward / (reward.std() + 1e-6))
-
-
-def kth_distance(obs: jax.Array, reference: jax.Array, k: int) -> jax.Array:
-    """The distance ``[B]`` from each of ``obs`` ``[B, O]`` to its k-th nearest neighbour among
-    ``reference`` ``[K, O]``."""
-    d2 = (
-        jnp.square(obs).sum(-1, keepdims=True)
-        - 2.0 * obs @ reference.T
-        + jnp.square(reference).sum(-1)[None, :]
-    )
-    kth = -jax.lax.top_k(-d2, k)[0][:, -1]  # the k-th smallest squared distance
-    return jnp.sqrt(jnp.maximum(kth, 0.0))
-
+from gapref.preference.fit import Params
+from gapref.preference.reward_fns import RewardSpec, member_rewards_fn
+from gapref.rl.exploration import KNN_K, kth_distance
 
 WARM_START_REFERENCE = 8192
 """Most stored states the warm start's k-NN distances are measured against (a uniform draw)."""

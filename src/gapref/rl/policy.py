@@ -12,8 +12,8 @@ from typing import cast
 import jax
 import jax.numpy as jnp
 
-from gapref.learn.nets import Params
-from gapref.learn.spec import SACSpec
+from gapref.rl.nets import Params
+from gapref.rl.spec import SACSpec
 
 _LOG2 = math.log(2.0)
 

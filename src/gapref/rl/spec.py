@@ -14,7 +14,7 @@ import numpy as np
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
-from gapref.learn.nets import Actor, EnsembleMLP, EnsembleRenormMLP
+from gapref.rl.nets import Actor, EnsembleMLP, EnsembleRenormMLP
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (64, 64)
 """The paper's actor: two hidden layers of 64."""

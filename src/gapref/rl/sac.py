@@ -1,11 +1,11 @@
 """Soft actor-critic (Haarnoja et al. 2018) in JAX: its config, its state and one update.
 
-The learner's parts, one home each: the policy's distribution (:mod:`gapref.learn.policy`),
+The learner's parts, one home each: the policy's distribution (:mod:`gapref.rl.policy`),
 the losses as module-level pure functions a test can call alone
-(:mod:`gapref.learn.losses`), the device-held data, replay buffer included
-(:mod:`gapref.learn.buffers`), PEBBLE's intrinsic reward (:mod:`gapref.learn.pebble`), and
-the jitted calls over many steps with the :class:`~gapref.learn.agent.SAC` wrapper
-(:mod:`gapref.learn.agent`). Here: :class:`SACConfig`, :class:`SACSpec` (what jit treats as
+(:mod:`gapref.rl.losses`), the device-held data, replay buffer included
+(:mod:`gapref.rl.buffers`), PEBBLE's intrinsic reward (:mod:`gapref.rl.exploration`), and
+the jitted calls over many steps with the :class:`~gapref.rl.agent.SAC` wrapper
+(:mod:`gapref.rl.agent`). Here: :class:`SACConfig`, :class:`SACSpec` (what jit treats as
 constant), :class:`SACState` and :func:`update`, which composes the losses into one
 gradient step. ``crossq=True`` swaps the critics for CrossQ's (Bhatt et al. 2024).
 
@@ -28,18 +28,18 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from gapref.learn.buffers import Batch, PreferenceBatch
-from gapref.learn.losses import (
+from gapref.rl.buffers import Batch, PreferenceBatch
+from gapref.rl.losses import (
     actor_loss,
     alpha_loss,
     critic_loss,
     crossq_critic_loss,
     preference_actor_loss,
 )
-from gapref.learn.nets import Metrics, Params
+from gapref.rl.nets import Metrics, Params
 
-# SACConfig too: checkpoints written before learn/spec.py existed pickle it as this module's.
-from gapref.learn.spec import SACConfig, SACSpec  # noqa: F401
+# SACConfig too: checkpoints written before rl/spec.py existed pickle it as this module's.
+from gapref.rl.spec import SACConfig, SACSpec  # noqa: F401
 
 
 class SACState(struct.PyTreeNode):

@@ -1,10 +1,7 @@
-"""The JAX learning core: flax networks, optax optimisers, each update one jitted pure function.
+"""Set a process up for JAX on CPU before anything compiles: XLA's threads, the compile cache.
 
-``nets``: the MLPs, their ensembles and batch renormalisation; ``sac``: SAC's config, state
-and one update; ``policy``, ``losses``, ``buffers`` (device batches and replay), ``pebble``
-and ``agent`` (the jitted multi-step calls, the ``SAC`` wrapper); ``reward_model`` and
-``discriminator``. :func:`configure_jax` sets a process up before JAX compiles anything (this
-package imports nothing heavy itself).
+The learning itself lives in two packages, one for each kind of learning: :mod:`gapref.rl`
+(the policy learner) and :mod:`gapref.preference` (what is learned from the person).
 """
 
 from __future__ import annotations

@@ -148,7 +148,7 @@ def init_torch_uniform(module: nn.Module, key: jax.Array, *example: Any) -> Para
     """Parameters for ``module`` (applied to ``example`` inputs) drawn as torch's ``nn.Linear``
     draws them: every kernel and bias entry i.i.d. ``U(±1/sqrt(fan_in))`` of its layer.
 
-    The distribution of :class:`gapref.learn.nets.Dense`, but one uniform draw for the whole
+    The distribution of :class:`gapref.rl.nets.Dense`, but one uniform draw for the whole
     tree instead of one per array: XLA on a CPU takes about half a second to compile each
     threefry draw, so ``module.init`` under jit costs seconds, this a fraction of one. Every
     leaf must be a ``kernel`` ``[..., fan_in, out]`` or the ``bias`` beside one.
@@ -353,3 +353,20 @@ def restore(params: Params, opt_state: Any, saved: dict[str, Any], sizes: str) -
     if jax.tree.map(jnp.shape, restored) != jax.tree.map(jnp.shape, params):
         raise ValueError(f"the checkpoint's {sizes}")
     return restored, from_numpy(opt_state, saved["opt_state"])
+
+
+def pair_loss_accuracy(
+    r1: np.ndarray, r2: np.ndarray, p: np.ndarray, w: np.ndarray, idx: np.ndarray
+) -> tuple[float, float]:
+    """Ensemble-mean eq. 5 and accuracy on labels ``idx`` (ties excluded from accuracy), from
+    per-member returns ``r1``, ``r2`` ``[n, C]`` and labels ``p``, weights ``w`` ``[C]``."""
+    if len(idx) == 0:
+        return float("nan"), float("nan")
+    d = (r1[:, idx] - r2[:, idx]).astype(np.float64)
+    ce = np.logaddexp(0.0, d) - p[idx] * d  # -[p log σ(d) + (1-p) log σ(-d)]
+    loss = float((ce * w[idx]).mean())
+    decided = p[idx] != 0.5
+    if not decided.any():
+        return loss, float("nan")
+    pred_first = d.mean(0) > 0
+    return loss, float(np.mean((pred_first == (p[idx] > 0.5))[decided]))

@@ -1,6 +1,6 @@
 """The discriminator's pure functions (paper eq. 1): its loss, the counter-based dropout
 noise, the per-step MLP with dropout, and :class:`DiscriminatorSpec`, the constant its fit is
-compiled for. :class:`gapref.learn.discriminator.Discriminator` holds the state and calls
+compiled for. :class:`gapref.preference.discriminator.Discriminator` holds the state and calls
 these; a test can call each alone.
 """
 
@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from gapref.learn.fit import PairData, Params, init_torch_uniform
-from gapref.learn.nets import Dense
+from gapref.preference.fit import PairData, Params, init_torch_uniform
+from gapref.rl.nets import Dense
 
 
 def discriminator_loss(
@@ -65,7 +65,7 @@ def dropout_noise(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
 class DropoutMLP(nn.Module):
     """ReLU MLP with dropout after each hidden layer: ``[..., in]`` -> ``[..., 1]``.
 
-    :class:`gapref.learn.nets.MLP` has no dropout. The dropout noise is an input, ``noise``
+    :class:`gapref.rl.nets.MLP` has no dropout. The dropout noise is an input, ``noise``
     ``[..., sum(hidden)]`` uint32 from :func:`dropout_noise` (``None``: no dropout), rather
     than ``nn.Dropout``'s threefry draw per layer (see :func:`dropout_noise` for why). A unit
     is dropped with probability ``dropout`` and the rest scaled by 1 / (1 − dropout), as
@@ -93,7 +93,7 @@ class DropoutMLP(nn.Module):
 @dataclass(frozen=True)
 class DiscriminatorSpec:
     """What jit treats as a constant (hashable); also the fit's
-    :class:`gapref.learn.fit.Objective`."""
+    :class:`gapref.preference.fit.Objective`."""
 
     in_dim: int
     hidden: tuple[int, ...]

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gapref.learn.buffers import (
+from gapref.rl.buffers import (
     Batch,
     LabeledStates,
     Replay,
@@ -24,11 +24,11 @@ from gapref.learn.buffers import (
     sample_batch,
     sample_preference_batch,
 )
-from gapref.learn.nets import Metrics, Params
-from gapref.learn.pebble import KNN_REFERENCE, state_entropy_reward
-from gapref.learn.policy import deterministic_action, sample_action
-from gapref.learn.sac import SACState, _update_parts, init_state
-from gapref.learn.spec import SACConfig, SACSpec
+from gapref.rl.exploration import KNN_REFERENCE, state_entropy_reward
+from gapref.rl.nets import Metrics, Params
+from gapref.rl.policy import deterministic_action, sample_action
+from gapref.rl.sac import SACState, _update_parts, init_state
+from gapref.rl.spec import SACConfig, SACSpec
 
 
 def step_keys(key: jax.Array, i: int | jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -36,7 +36,7 @@ def step_keys(key: jax.Array, i: int | jax.Array) -> tuple[jax.Array, jax.Array]
 
     Step i draws its minibatch with ``sample_batch(replay, sample_key, batch_size)`` (and its
     preference batch, if any, with ``fold_in(sample_key, 1)``) and passes ``update_key`` to
-    :func:`gapref.learn.sac.update`, so a test can replay the same steps one by one.
+    :func:`gapref.rl.sac.update`, so a test can replay the same steps one by one.
     """
     sample_key, update_key = jax.random.split(jax.random.fold_in(key, i))
     return sample_key, update_key
@@ -142,7 +142,7 @@ def add_update_act(
 ) -> tuple[SACState, Replay, jax.Array, Metrics]:
     """One env step's learner work in one call: store, update, act.
 
-    Stores the vector step's ``rows`` (as :func:`~gapref.learn.buffers.replay_add`), takes
+    Stores the vector step's ``rows`` (as :func:`~gapref.rl.buffers.replay_add`), takes
     ``num_updates`` gradient steps (as :func:`update_many`, with the first of
     ``jax.random.split(key)``) and samples the next actions ``[N, A]`` for ``policy_obs``
     ``[N, O]`` with the updated actor (the second). ``policy_obs`` is ``rows.next_obs``
@@ -257,7 +257,7 @@ class SAC:
 
         ``intrinsic`` (PEBBLE's pre-training): the updates learn from the k-NN state entropy
         of the stored states instead of their reward
-        (:func:`gapref.learn.pebble.state_entropy_reward`). A run that ever pre-trains passes
+        (:func:`gapref.rl.exploration.state_entropy_reward`). A run that ever pre-trains passes
         a bool every step (one compilation serves both); None leaves the switch out of the
         compiled call."""
         self.state, replay, action, metrics, self._key = _add_update_act_split(

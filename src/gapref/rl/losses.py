@@ -11,10 +11,10 @@ from typing import cast
 import jax
 import jax.numpy as jnp
 
-from gapref.learn.buffers import Batch, PreferenceBatch
-from gapref.learn.nets import Metrics, Params
-from gapref.learn.policy import action_log_prob, sample_action
-from gapref.learn.spec import SACSpec
+from gapref.rl.buffers import Batch, PreferenceBatch
+from gapref.rl.nets import Metrics, Params
+from gapref.rl.policy import action_log_prob, sample_action
+from gapref.rl.spec import SACSpec
 
 
 def q_values(spec: SACSpec, critic_params: Params, obs: jax.Array, act: jax.Array) -> jax.Array:

@@ -21,7 +21,7 @@ The paper's literal label (eq. 6 with independent ``Y(τ1)``, ``Y(τ2)``) is
 ``(1 + Y(τ1) − Y(τ2)) / 2`` up to a constant.
 
 The port of gapref 0.1's torch discriminator: same maths, same fit (the shared
-:mod:`gapref.learn.fit` loop), numpy at the boundary.
+:mod:`gapref.preference.fit` loop), numpy at the boundary.
 """
 
 from __future__ import annotations
@@ -35,12 +35,12 @@ import numpy as np
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
-from gapref.learn.discriminator_fns import (
+from gapref.preference.discriminator_fns import (
     DiscriminatorSpec,
     eval_logits,
     init_params,
 )
-from gapref.learn.fit import (
+from gapref.preference.fit import (
     FitOutcome,
     PairData,
     bucket,

@@ -1,7 +1,7 @@
 """The reward model's pure functions (paper eqs. 4-6): the losses, the ensemble's forward
 passes (per step, per segment, the absorbing state), the jitted reward and relabelling, and
 :class:`RewardSpec`, the constant the fit is compiled for (its loss is eq. 5 with SURF's crops
-and pseudo-labels). :class:`gapref.learn.reward_model.RewardModel` holds the state and calls
+and pseudo-labels). :class:`gapref.preference.reward_model.RewardModel` holds the state and calls
 these; a test can call each alone.
 """
 
@@ -18,8 +18,15 @@ import numpy as np
 import optax
 from flax import struct
 
-from gapref.learn.fit import LEAST_PAIRS, PairData, Params, bucket, init_torch_uniform, pad_rows
-from gapref.learn.nets import EnsembleMLP
+from gapref.preference.fit import (
+    LEAST_PAIRS,
+    PairData,
+    Params,
+    bucket,
+    init_torch_uniform,
+    pad_rows,
+)
+from gapref.rl.nets import EnsembleMLP
 
 RELABEL_CHUNK = 16_384
 """Transitions per chunk of a relabelling: bounds the hidden activations of a 1e6-row buffer
@@ -111,9 +118,9 @@ def absorbing_steps(x: jax.Array, act_dim: int) -> jax.Array:
     bool.
 
     A segment that reaches a termination is padded by holding the fallen state with the zero
-    action (:meth:`gapref.data.replay.ReplayBuffer._segment`); those steps are the suffix whose
-    action is exactly zero and whose whole row equals the last one. A continuous policy never
-    takes an exactly-zero action, so a segment that did not fall has none."""
+    action (:meth:`gapref.data.replay.ReplayBuffer.sample_segments`); those steps are the
+    suffix whose action is exactly zero and whose whole row equals the last one. A continuous
+    policy never takes an exactly-zero action, so a segment that did not fall has none."""
     same = jnp.all(x == x[..., -1:, :], -1) & jnp.all(x[..., x.shape[-1] - act_dim :] == 0.0, -1)
     return jnp.flip(jnp.cumprod(jnp.flip(same, -1), -1), -1).astype(bool)
 
@@ -245,7 +252,7 @@ reward_chunk = jax.jit(normalised_reward)
 @dataclass(frozen=True)
 class RewardSpec:
     """What jit treats as a constant: sizes, the learning rate and SURF's settings (hashable).
-    It is also the :class:`gapref.learn.fit.Objective` of the fit."""
+    It is also the :class:`gapref.preference.fit.Objective` of the fit."""
 
     in_dim: int
     ensemble_size: int
