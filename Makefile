@@ -47,9 +47,15 @@ demo: $(RUNTIME)
 test: $(STAMP) lint
 	$(PY) -m pytest
 
+# Ray, for the distributed grid's test (the slow tests install it; gapref runs without it).
+RAY_STAMP := $(VENV)/.ray
+$(RAY_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[ray]"
+	touch $(RAY_STAMP)
+
 ## test-slow: the slow tests (kill -9 at twelve random moments of one run, a disk that fills
-## mid-run; Ray's local mode where Ray is installed: pip install -e '.[ray]')
-test-slow: $(STAMP)
+## mid-run, a grid on Ray against the local backend); installs Ray first
+test-slow: $(RAY_STAMP)
 	$(PY) -m pytest -m slow
 
 ## bench: the SAC throughput benchmark against Stable-Baselines3 and SBX

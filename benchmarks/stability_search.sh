@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 declare -A EXTRA=(
-  [crossq]=""
+  [crossq]="renorm_warmup=100000"  # SBX's warm-up, gapref's default before this search
   [actor-lr-3e-4]="lr=0.0003 critic_lr=0.001"
   [renorm-warmup-10k]="renorm_warmup=10000"
 )

@@ -443,7 +443,7 @@ def test_a_run_directory_in_use_is_refused_with_one_sentence(
         pass
 
 
-@pytest.mark.slow  # starts Ray: minutes on two cores; `pip install -e '.[ray]'`, `pytest -m slow`
+@pytest.mark.slow  # starts Ray: minutes on two cores; make test-slow installs Ray
 def test_ray_local_mode_gives_the_same_table_as_the_local_backend(tmp_path: Path) -> None:
     ray = pytest.importorskip("ray")
     import os

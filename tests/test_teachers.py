@@ -161,3 +161,18 @@ def test_the_registry_names_every_teacher_and_the_web_one_needs_its_run(
             make_teacher("web", TeacherContext(store=store, rng=rng))
         web = make_teacher("web", TeacherContext(store, rng, "Hopper-v5", tmp_path))
         assert isinstance(web, WebTeacher) and web.source == "human"
+
+
+def test_every_teacher_says_what_it_needs_and_only_the_page_person_gets_clip_segments() -> None:
+    """The run asks a teacher's needs, never its name: each registered teacher declares
+    them, and the segment length follows them (a person on the page: ~1.5 s of simulated
+    time; a scripted teacher: 50 steps)."""
+    from gapref.feedback.config import FeedbackConfig, segment_length_of
+    from gapref.teachers import NEEDS, TEACHERS, needs_of
+
+    assert set(NEEDS) == set(TEACHERS)
+    assert [name for name in TEACHERS if needs_of(name).page] == ["web"]
+    dt = 0.008  # Hopper-v5's seconds a step
+    assert segment_length_of(FeedbackConfig(teacher="web"), dt) == round(1.5 / dt)
+    assert segment_length_of(FeedbackConfig(teacher="oracle"), dt) == 50
+    assert segment_length_of(FeedbackConfig(teacher=None), dt) == 50

@@ -27,7 +27,7 @@ from gapref.preference.reward_model import RewardModel
 from gapref.rl.agent import SAC
 from gapref.rl.replay import LearnerReplayBuffer
 from gapref.rundir import RunDir
-from gapref.teachers import TeacherContext, make_teacher
+from gapref.teachers import TeacherContext, make_teacher, needs_of
 from gapref.versions import changed_versions, installed_versions
 
 
@@ -132,7 +132,7 @@ def _build_feedback(parts: Parts, act_dim: int, console: Console, should_stop: A
             clips=cfg.clips,
         ),
     )
-    if cfg.feedback.teacher == "web":
+    if needs_of(cfg.feedback.teacher).page:
         parts.page = start_labeling_page(cfg, parts.rundir.path, parts.store, console)
     discriminator = router = None
     if cfg.feedback.discriminator:

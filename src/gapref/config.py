@@ -35,7 +35,7 @@ from gapref.preference.reward_config import RewardModelConfig
 from gapref.presets import LEARNERS, METHODS, NETS, PERSON_METHOD
 from gapref.rl.spec import SACConfig
 from gapref.rundir import RunDir
-from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs
+from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs, needs_of
 
 TEACHER_NAMES = tuple(TEACHERS)
 
@@ -212,7 +212,7 @@ def presets_of(values: dict[str, Any]) -> dict[str, object]:
         ConfigError: for a preset name that is unknown.
     """
     method = values.get("method") or (
-        PERSON_METHOD if values.get("teacher") == "web" else TrainConfig.method
+        PERSON_METHOD if needs_of(values.get("teacher")).page else TrainConfig.method
     )  # a person on the page without a --method: the schedule the evidence recommends
     nets = values.get("nets") or TrainConfig.nets
     learner = values.get("learner") or ("sac" if nets == "paper" else DEFAULT_LEARNER)
@@ -228,7 +228,7 @@ def env_defaults(values: dict[str, Any]) -> dict[str, object]:
     the page (whose clips would be a fifth of a second) is given. Two whole episodes with goals
     of their own differ mostly by where the goal fell (docs/experiments/reward-inputs.md)."""
     env = values.get("env") or TrainConfig.env
-    if values.get("segment_length") is not None or values.get("teacher") == "web":
+    if values.get("segment_length") is not None or needs_of(values.get("teacher")).page:
         return {}
     try:
         limit = gym_spec(env).max_episode_steps

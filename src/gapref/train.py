@@ -32,18 +32,15 @@ from gapref.config import (
     TrainConfig,
     run_dir,
 )
-from gapref.envs import vec_sim_states
-from gapref.evaluation import evaluate, reward_on_policy
+from gapref.evaluation import evaluate
 from gapref.metrics import (
     DONE,
     EVAL_MEAN,
     STEPS_PER_SECOND,
-    TRUE_RETURN_MEAN,
     WALL_SECONDS,
-    WARM_START_LOSS,
     MetricsLogger,
-    check_finite,
 )
+from gapref.phases import EnvStream, PreTraining, Throughput, evaluation, learner_reward, warm_start
 from gapref.resume import LoopState, restore, training_state
 from gapref.rl.buffers import LabeledStates
 from gapref.rl.replay import labeled_states
@@ -188,61 +185,41 @@ def train_loop(
     console: Console,
     started: float,
 ) -> int:
-    """Algorithm 1 from the loop's counters to ``--steps``; the last env step reached."""
+    """Algorithm 1 from the loop's counters to ``--steps``; the last env step reached. Each
+    phase is a part of :mod:`gapref.phases` or one call of the feedback loop."""
     cfg, counters = parts.cfg, loop.counters
-    sac, buffer, envs, act_space = parts.sac, parts.buffer, parts.envs, parts.act_space
-    feedback, reward_model, rundir = parts.feedback, parts.reward_model, parts.rundir
+    sac, buffer, feedback, reward_model = (
+        parts.sac,
+        parts.buffer,
+        parts.feedback,
+        parts.reward_model,
+    )
     n = cfg.num_envs
-    obs, _ = envs.reset(seed=cfg.seed + counters["vstep"])
-    act_space.seed(cfg.seed + counters["vstep"])
-    states = vec_sim_states(envs)
-    episode_step = np.zeros(n, dtype=np.int64)
-    episode_return = np.zeros(n)
+    stream = EnvStream(parts.envs, parts.act_space)
+    stream.reset(cfg.seed + counters["vstep"])
+    pretraining = PreTraining(cfg.learning_starts, cfg.feedback.pretrain_steps, counters)
     sac_metrics: dict[str, jax.Array] = {}
-    policy_act: np.ndarray | None = None  # the actions the learner drew for ``obs``
+    policy_act: np.ndarray | None = None  # the actions the learner drew for ``stream.obs``
     total_vsteps = math.ceil(cfg.steps / n)
-    # PEBBLE's pre-training: from --learning-starts, this many steps on the state entropy.
-    pretrain = cfg.feedback.pretrain_steps
-    pretrain_end = cfg.learning_starts + pretrain if pretrain else 0
-
-    def pre_training_ends(at: int) -> bool:
-        """Whether env step ``at`` ends a pre-training not yet marked over."""
-        return bool(pretrain_end) and at >= pretrain_end and not counters.get("pretrained")
-
     # The absorbing state's r̂ (DESIGN.md), read once per fit rather than every step.
     held = reward_model.absorbing_reward() if reward_model is not None else 0.0
-    tick, tick_step = time.monotonic(), counters["vstep"] * n
     step = counters["vstep"] * n
+    throughput = Throughput(step)
 
     with progress_bar(cfg.progress, total_vsteps * n, console) as progress:
         task = progress.task_ids[0]
         for vstep in range(counters["vstep"], total_vsteps):
             step = vstep * n
 
-            # ---- PEBBLE: pre-training ends; critics of the intrinsic reward are dropped ----
-            if pre_training_ends(step):
-                sac.reset_critics()
-                counters["pretrained"] = 1
-
             # ---- Act in the envs: the true reward goes aside, never to the learner ----
             if step < cfg.learning_starts:
-                act = np.stack([act_space.sample() for _ in range(n)])
+                act = stream.random_actions()
             else:
-                act = sac.act(obs) if policy_act is None else policy_act
-            next_obs, true_reward, terminated, truncated, info = envs.step(act)
-            done = terminated | truncated
-            real_next_obs = next_obs.copy()
-            if done.any():
-                real_next_obs[done] = np.stack(info["final_obs"][done])
-            # The true reward pays nothing after a fall; always an array: one compilation.
-            absorbing_reward = np.zeros(n, np.float32)
-            if reward_model is None:
-                reward = true_reward.astype(np.float32)
-            else:
-                reward = reward_model.reward(obs, act, cfg.reward.bonus_at(step))
-                if cfg.feedback.absorbing_states:
-                    absorbing_reward[terminated] = held
-            buffer.add(obs, act, true_reward, terminated, real_next_obs, states, episode_step)
+                act = sac.act(stream.obs) if policy_act is None else policy_act
+            obs, states, episode_step = stream.obs, stream.states, stream.episode_step
+            t = stream.step(act)
+            reward, absorbing_reward = learner_reward(parts, obs, t, step, held)
+            buffer.add(obs, act, t.true_reward, t.terminated, t.real_next_obs, states, episode_step)
             # ---- SAC: store the step, one gradient step per env step on r̂, next actions:
             # ---- one jitted call (the learner's buffer stays on the device) ----
             updates = n if step + n >= cfg.learning_starts else 0
@@ -251,39 +228,31 @@ def train_loop(
                 obs,
                 act,
                 reward,
-                terminated,
-                real_next_obs,
-                next_obs,
+                t.terminated,
+                t.real_next_obs,
+                t.next_obs,
                 updates,
                 labeled,
                 absorbing_reward,
-                intrinsic=(step < pretrain_end) if pretrain_end else None,
+                intrinsic=pretraining.intrinsic(step),
             )
             # The last call that moved the actor (with a policy delay, some calls move only
             # the critics). Reading the count costs no extra wait: the actions this call
             # returned are read back to step the envs anyway.
             if updates and float(metrics["actor_updates"]) > 0:
                 sac_metrics = metrics
-            episode_return += true_reward
-            for i in np.flatnonzero(done):
-                loop.recent_returns.append(float(episode_return[i]))
-            episode_return[done] = 0.0
-            episode_step = np.where(done, 0, episode_step + 1)
-            obs = next_obs
-            states = vec_sim_states(envs)
+            loop.recent_returns += stream.advance(t)
             step += n
 
-            # ---- RIME's warm start, when pre-training ends and before the first fit: r̂
-            # ---- learns the intrinsic reward, and the critics that learned its value stay ----
-            if pre_training_ends(step) and reward_model is not None and cfg.reward.warm_start:
-                progress.update(task, phase="warm start")
-                rows = slice(0, len(buffer))
-                loss = reward_model.warm_start(
-                    buffer.obs[rows], buffer.act[rows], buffer.next_obs[rows], parts.rng
-                )
-                logger.log(step, {WARM_START_LOSS: loss})
-                counters["pretrained"] = 1
-                progress.update(task, phase="")
+            # ---- PEBBLE's pre-training ends: with RIME's warm start r̂ learns the intrinsic
+            # ---- reward and the critics that learned its value stay; without, they go ----
+            if pretraining.ends(step):
+                if reward_model is not None and cfg.reward.warm_start:
+                    progress.update(task, phase="warm start")
+                    warm_start(parts, logger, step)
+                    progress.update(task, phase="")
+                else:
+                    sac.reset_critics()
 
             # ---- Feedback round: queries -> who answers -> store -> discriminator (eq. 1)
             # ---- -> reward model (eqs. 5-6) -> relabel the replay buffer with r̂ ----
@@ -298,14 +267,7 @@ def train_loop(
             # ---- Evaluate the deterministic policy on the true reward ----
             if step >= counters["next_eval"] or vstep == total_vsteps - 1:
                 progress.update(task, phase="eval")
-                episodes: list[dict[str, np.ndarray]] = []
-                ev = evaluate(sac, parts.eval_env, cfg.eval_episodes, 10_000 + step, None, episodes)
-                if feedback is not None and reward_model is not None and reward_model.fitted:
-                    # Where the policy goes now: its rollouts since the last evaluation.
-                    window = max(cfg.eval_every // n, 4 * feedback.segment_length)
-                    ev |= reward_on_policy(
-                        reward_model, buffer, window, feedback.segment_length, step, episodes
-                    )
+                ev = evaluation(parts, step)
                 logger.log(step, ev)
                 loop.last_eval = ev[EVAL_MEAN]
                 if cfg.progress and not console.is_terminal:
@@ -319,19 +281,12 @@ def train_loop(
                 progress.update(task, phase="")
 
             if step >= counters["next_log"]:
-                now = time.monotonic()
-                sps = (step - tick_step) / max(now - tick, 1e-9)
-                tick, tick_step = now, step
-                row: dict[str, float | int | bool] = {STEPS_PER_SECOND: sps}
-                if loop.recent_returns:
-                    row[TRUE_RETURN_MEAN] = float(np.mean(loop.recent_returns[-20:]))
-                row |= {f"sac/{k}": float(v) for k, v in sac_metrics.items()}
-                check_finite(row, step)
+                row = throughput.row(step, loop.recent_returns, sac_metrics)
                 logger.log(step, row)
                 if parts.page is not None:
-                    rundir.write_status(phase="training", env_step=step, steps=cfg.steps)
+                    parts.rundir.write_status(phase="training", env_step=step, steps=cfg.steps)
                 counters["next_log"] += cfg.log_every
-                progress.update(task, sps=sps)
+                progress.update(task, sps=row[STEPS_PER_SECOND])
             if vstep % 16 == 0 or vstep == total_vsteps - 1:  # the bar costs ~20 µs a call
                 progress.update(task, completed=step, ret=f"{loop.last_eval:.0f}")
 
@@ -339,7 +294,7 @@ def train_loop(
             counters["vstep"] = vstep + 1
             if step >= counters["next_checkpoint"] or stop.requested:
                 progress.update(task, phase="checkpoint")
-                checkpoint.save(training_state(parts, loop), rundir.checkpoints)
+                checkpoint.save(training_state(parts, loop), parts.rundir.checkpoints)
                 counters["next_checkpoint"] += cfg.checkpoint_every
                 progress.update(task, phase="")
             if stop.requested:

@@ -30,7 +30,7 @@ from gapref.presets import (
     METHODS,
 )
 from gapref.rundir import RunDir
-from gapref.teachers import ClipConfig
+from gapref.teachers import ClipConfig, needs_of
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -169,7 +169,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             "with whole segments every copy would be the same pair."
         )
     cfg.page.check()
-    if cfg.page.second_opinions > 0 and fb.teacher != "web":
+    if cfg.page.second_opinions > 0 and not needs_of(fb.teacher).page:
         raise ConfigError(
             f"--second-opinions {cfg.page.second_opinions:g} asks people on the labeling page; "
             "it needs --teacher web (or serve the page with gapref label --second-opinions)."
@@ -179,7 +179,7 @@ def validate_train(cfg: TrainConfig, resuming: bool = False) -> None:
             f"--clip-fps {cfg.clips.clip_fps} is not accepted; it must be a positive number of "
             "frames a second."
         )
-    if cfg.clips != ClipConfig() and fb.teacher != "web":
+    if cfg.clips != ClipConfig() and not needs_of(fb.teacher).page:
         raise ConfigError(
             "--clip-fps, --clip-shadows and --clip-reflections shape the clips a person sees on "
             "the labeling page; they need --teacher web."

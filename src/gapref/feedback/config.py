@@ -13,6 +13,7 @@ import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range, check_ranges
 from gapref.errors import ConfigError
+from gapref.teachers import needs_of
 
 
 @dataclass(frozen=True)
@@ -145,8 +146,6 @@ class FeedbackConfig:
             )
 
 
-#: Simulated seconds a clip shows a person by default (--teacher web).
-WEB_SEGMENT_SECONDS = 1.5
 #: Steps per segment by default for scripted teachers.
 SCRIPTED_SEGMENT_STEPS = 50
 #: Segment lengths of one episode that both segments of a same-episode pair are cut from.
@@ -169,10 +168,8 @@ def segment_length_of(config: FeedbackConfig, dt: float, time_limit: int | None 
     could only be cut from an episode that fell."""
     if config.segment_length is not None:
         return config.segment_length
-    if config.teacher == "web":
-        length = max(1, round(WEB_SEGMENT_SECONDS / dt))
-    else:
-        length = SCRIPTED_SEGMENT_STEPS
+    seconds = needs_of(config.teacher).segment_seconds
+    length = SCRIPTED_SEGMENT_STEPS if seconds is None else max(1, round(seconds / dt))
     if time_limit is None:
         return length
     most = time_limit // SAME_EPISODE_SPAN if config.same_episode_pairs else time_limit

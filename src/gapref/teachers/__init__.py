@@ -6,6 +6,7 @@ from gapref.teachers.base import (
     TeacherContext,
     TeacherFactory,
     TeacherKnobs,
+    TeacherNeeds,
 )
 from gapref.teachers.oracle import (
     SCRIPTS,
@@ -25,6 +26,19 @@ TEACHERS: dict[str, TeacherFactory] = {
 }
 
 
+#: What each teacher needs of the run (a page, clip-length segments), by the same names.
+NEEDS: dict[str, TeacherNeeds] = {
+    "oracle": TeacherNeeds(),
+    "simulated_human": TeacherNeeds(),
+    "web": TeacherNeeds(page=True, segment_seconds=1.5),  # clips of ~1.5 s
+}
+
+
+def needs_of(name: str | None) -> TeacherNeeds:
+    """What teacher ``name`` needs (None, a teacher not given: a scripted one's nothing)."""
+    return NEEDS.get(name, TeacherNeeds()) if name is not None else TeacherNeeds()
+
+
 def make_teacher(name: str, ctx: TeacherContext) -> Teacher:
     """The teacher called ``name`` (one of :data:`TEACHERS`), built from ``ctx``."""
     return TEACHERS[name](ctx)
@@ -41,7 +55,10 @@ __all__ = [
     "Teacher",
     "TeacherContext",
     "TeacherKnobs",
+    "TeacherNeeds",
     "WebTeacher",
     "make_script",
     "make_teacher",
+    "needs_of",
+    "NEEDS",
 ]

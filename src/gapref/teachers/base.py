@@ -98,6 +98,19 @@ class TeacherKnobs:
 
 
 @dataclass(frozen=True)
+class TeacherNeeds:
+    """What a teacher needs of the run, declared beside it (:data:`gapref.teachers.NEEDS`)
+    so that nothing outside ``teachers/`` asks which teacher it is."""
+
+    page: bool = False
+    """A person answers on the labeling page: the run serves it, renders clips and may ask
+    second opinions; the clip flags and --second-opinions apply only then."""
+    segment_seconds: float | None = None
+    """Segments of about this much simulated time when --segment-length is not given (a
+    person judges clips by their duration); None: the scripted teachers' 50 steps."""
+
+
+@dataclass(frozen=True)
 class TeacherContext:
     """What a teacher may need to be built: the run's store and RNG, the env, the run folder,
     the console, a stop request, the B-Pref knobs a script reads and the clips a person
