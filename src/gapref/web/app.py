@@ -26,7 +26,7 @@ from typing import Annotated, Any, Literal
 from urllib.parse import quote
 
 import uvicorn
-from fastapi import FastAPI, HTTPException
+from fastapi import FastAPI
 from fastapi import Path as PathParam
 from fastapi import Query as QueryParam
 from fastapi.exceptions import RequestValidationError
@@ -34,20 +34,15 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.requests import Request
 
-from gapref.data.second_opinions import SecondOpinionRefused, shown_twice
-from gapref.data.store import PreferenceStore, UndoRefused
+from gapref.data.store import PreferenceStore
 from gapref.rundir import RunDir
-from gapref.types import MAX_LABELER_CHARS, Label
+from gapref.types import MAX_LABELER_CHARS
 from gapref.web.bodies import SQLITE_MAX_INT, AnswerBody, UndoBody, validation_sentence
 from gapref.web.hosts import check_host
-from gapref.web.leases import Leases, labeler_summary
+from gapref.web.page import LabelingPage
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Gapref-Token"
-#: What the page's buttons mean as a label's p (probability that the left clip is better);
-#: "incomparable" is stored with p None: it cost the person time but is never trained on.
-CHOICE_P: dict[str, float | None] = {"left": 1.0, "right": 0.0, "equal": 0.5, "incomparable": None}
-
 _MISSING_TOKEN = "missing token: open the URL that gapref printed (it ends with ?token=...)"
 _WRONG_TOKEN = (
     "the token is wrong for this run: open the URL that gapref printed (it ends with ?token=...)."
@@ -76,6 +71,10 @@ def create_app(
     is opened now (so a bad store fails here, with its own sentence) and closed when the app
     shuts down; an app serves once.
 
+    Three parts: the page's answers (:class:`~gapref.web.page.LabelingPage`, plain methods),
+    the guard every call passes (:func:`guard`: the token, one-sentence errors) and the routes
+    (:func:`routes`: HTTP onto the page's methods).
+
     Raises:
         ValueError: if ``run_dir`` is not a folder or ``token`` is empty.
         StoreError: if ``run_dir/prefs.sqlite`` is not a usable preference store.
@@ -89,8 +88,8 @@ def create_app(
         raise ValueError("the token is empty; pass a token (or None to serve() for a new one).")
     rundir = RunDir(run_dir)
     owns_store = store is None
-    if store is None:
-        store = PreferenceStore(rundir.prefs)
+    opened = store if store is not None else PreferenceStore(rundir.prefs)
+    page = LabelingPage(opened, rundir, task, token, second_opinions)
 
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -98,14 +97,23 @@ def create_app(
             yield
         finally:
             if owns_store:  # the trainer closes its own
-                store.close()  # every answer was committed as it arrived
+                opened.close()  # every answer was committed as it arrived
 
     # No /docs: the API is the page's, and every route but the page needs the token anyway.
     app = FastAPI(
         title="gapref labeling", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None
     )
-    app.state.store = store
+    app.state.store = opened
     app.state.run_dir = run_dir
+    guard(app, token, run_dir)
+    routes(app, page)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def guard(app: FastAPI, token: str, run_dir: Path) -> None:
+    """What every call passes: the run's token on ``/api`` and ``/clips`` (401 without,
+    403 wrong), and errors as one sentence (a full disk 507, a bad request 422)."""
 
     @app.middleware("http")
     async def require_token(
@@ -139,55 +147,28 @@ def create_app(
             {"detail": validation_sentence(exc.errors(), request.url.path)}, status_code=422
         )
 
-    clip_path = rundir.clip
 
-    def unknown_query(query_id: int) -> HTTPException:
-        return HTTPException(
-            404, f"query {query_id} is not in this run's store; ask /api/next for a query to label."
-        )
+def routes(app: FastAPI, page: LabelingPage) -> None:
+    """The page's HTTP routes, each one call of ``page``.
 
-    def counts() -> dict[str, Any]:
-        return {
-            "task": task,
-            "pending": len(store.pending("human")),
-            "answered": store.label_counts()["human"],
-            "human_seconds": store.human_seconds(),
-            "status": rundir.read_status(),
-        }
-
-    # Plain `def` endpoints: FastAPI runs them in its thread pool, so a store commit (an fsync)
-    # never blocks the event loop. The store is thread-safe.
+    Plain ``def`` endpoints: FastAPI runs them in its thread pool, so a store commit (an
+    fsync) never blocks the event loop. The store is thread-safe."""
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
-
-    leases = Leases()
 
     @app.get("/api/next")
     def next_query(
         labeler: Annotated[str, QueryParam(max_length=MAX_LABELER_CHARS)] = "",
     ) -> dict[str, Any]:
         """This person's query (:mod:`gapref.web.leases`) and clip URLs, or ``query_id: None``."""
-        query, second = leases.next_for(store, labeler, second_opinions)
-        body = counts() | {"yours": labeler_summary(store, labeler), "second_opinion": second}
-        if query is None:
-            return {"query_id": None, "clip_a": None, "clip_b": None, "clips_ready": False} | body
-        quoted = quote(token, safe="")
-        return {
-            "query_id": query.id,
-            "round": query.round,
-            "clip_a": f"/clips/{query.id}/a?token={quoted}",
-            "clip_b": f"/clips/{query.id}/b?token={quoted}",
-            # The trainer stores a query before rendering its clips: the page waits until true.
-            "clips_ready": clip_path(query.id, "a").is_file()
-            and clip_path(query.id, "b").is_file(),
-        } | body
+        return page.next_query(labeler)
 
     @app.get("/api/status")
     def status() -> dict[str, Any]:
         """Label counts, the person's seconds so far and ``status.json``."""
-        return counts() | {"label_counts": store.label_counts()}
+        return page.status()
 
     @app.get("/clips/{query_id}/{side}")
     def clip(
@@ -195,62 +176,17 @@ def create_app(
         side: Literal["a", "b"],
     ) -> FileResponse:
         """The query's first (``a``, left) or second (``b``, right) clip."""
-        try:
-            store.query(query_id)
-        except KeyError:
-            raise unknown_query(query_id) from None
-        path = clip_path(query_id, side)
-        if not path.is_file():
-            raise HTTPException(
-                404, f"clip {side} of query {query_id} is not rendered yet; try again shortly."
-            )
-        return FileResponse(path, media_type="video/mp4")
+        return FileResponse(page.clip(query_id, side), media_type="video/mp4")
 
     @app.post("/api/answer")
     def answer(body: AnswerBody) -> dict[str, Any]:
         """Store the person's answer, committed before this returns; the first answer is kept."""
-        label = Label(
-            p=CHOICE_P[body.choice], source="human", seconds=body.seconds, labeler=body.labeler
-        )
-        try:
-            stored = store.answer(body.query_id, label)
-        except KeyError:
-            raise unknown_query(body.query_id) from None
-        if stored:
-            return {"stored": True, "query_id": body.query_id, "second_opinion": False}
-        if not shown_twice(body.query_id, second_opinions):
-            raise HTTPException(
-                409, f"query {body.query_id} was already answered; the first answer is kept"
-            )
-        try:
-            store.second.add(body.query_id, label)
-        except SecondOpinionRefused as err:
-            raise HTTPException(409, str(err)) from None
-        return {"stored": True, "query_id": body.query_id, "second_opinion": True}
+        return page.answer(body.query_id, body.choice, body.seconds, body.labeler)
 
     @app.post("/api/undo")
     def undo(body: UndoBody) -> dict[str, Any]:
-        """Reopen the person's own answer: it stays in the store as inactive history.
-
-        A machine's or a simulated person's label, or another person's answer, is refused
-        with 409: the page may take back only what this person gave on it.
-        """
-        if store.second.undo(body.query_id, body.labeler):  # their second opinion, if any
-            leases.give(body.query_id, body.labeler)
-            return {"reopened": True, "query_id": body.query_id}
-        try:
-            reopened = store.undo(body.query_id, sources=("human",), labeler=body.labeler)
-        except KeyError:
-            raise unknown_query(body.query_id) from None
-        except UndoRefused as err:
-            raise HTTPException(409, str(err)) from None
-        if not reopened:
-            raise HTTPException(409, f"query {body.query_id} has no answer to undo.")
-        leases.give(body.query_id, body.labeler)  # their page shows it next
-        return {"reopened": True, "query_id": body.query_id}
-
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-    return app
+        """Reopen the person's own answer: it stays in the store as inactive history."""
+        return page.undo(body.query_id, body.labeler)
 
 
 def page_url(host: str, port: int, token: str) -> str:
