@@ -10,7 +10,7 @@ import pytest
 from gapref.jaxsetup import configure_jax
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-configure_jax(1)  # before JAX is imported; subprocesses inherit it
+configure_jax(1, pin=False)  # before JAX is imported; subprocesses inherit the flags
 
 
 @pytest.fixture

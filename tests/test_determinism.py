@@ -4,6 +4,9 @@ queries and mistakes, every logged number, the learned networks."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -113,3 +116,23 @@ def test_every_logged_number_and_the_networks_repeat_bit_for_bit(
     assert metrics == _metrics(second)
     a, b = _params(first), _params(second)
     assert len(a) > 10 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs two cores to pin to one",
+)
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_run_keeps_to_as_many_cores_as_its_threads(threads: int) -> None:
+    """XLA sizes its CPU thread pool by the cores a process may use, and the pool's size
+    changes a run's rounding: a fresh process that sets JAX up for ``threads`` threads keeps
+    to that many cores (all it has when it has no more), so its numbers follow --threads."""
+    probe = (
+        "import os; from gapref.jaxsetup import configure_jax; "
+        f"configure_jax({threads}); import jax; jax.numpy.zeros(1).block_until_ready(); "
+        "print(len(os.sched_getaffinity(0)))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    ).stdout
+    assert int(out.strip().splitlines()[-1]) == min(threads, len(os.sched_getaffinity(0)))
