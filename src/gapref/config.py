@@ -112,7 +112,9 @@ class TrainConfig:
     """Env steps between rows of metrics.jsonl."""
     threads: int = 1
     """CPU threads of the JAX (XLA) learner in this process; small nets run fastest on one
-    (docs/experiments/speed.md), and a grid worker always uses one."""
+    (docs/experiments/speed.md), and a grid worker always uses one. The run keeps to this
+    many cores, since XLA's thread pool (and so a run's rounding) follows the cores it may
+    use: the same seed gives the same run for the same --threads."""
     progress: bool = True
     """Show a progress bar."""
 
