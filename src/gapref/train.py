@@ -188,12 +188,8 @@ def train_loop(
     """Algorithm 1 from the loop's counters to ``--steps``; the last env step reached. Each
     phase is a part of :mod:`gapref.phases` or one call of the feedback loop."""
     cfg, counters = parts.cfg, loop.counters
-    sac, buffer, feedback, reward_model = (
-        parts.sac,
-        parts.buffer,
-        parts.feedback,
-        parts.reward_model,
-    )
+    sac, buffer = parts.sac, parts.buffer
+    feedback, reward_model = parts.feedback, parts.reward_model
     n = cfg.num_envs
     stream = EnvStream(parts.envs, parts.act_space)
     stream.reset(cfg.seed + counters["vstep"])
