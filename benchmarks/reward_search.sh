@@ -4,7 +4,9 @@
 # 40k steps, seeds 0-1 then 2, on the controls' commit (run it from the same frozen worktree
 # as controls_grid.sh, on the other core); it resumes where it stopped:
 #
-#     cd /work/frozen && PYTHONPATH=$PWD/src taskset -c 1 bash benchmarks/reward_search.sh OUT
+#     cd /work/frozen && PYTHONPATH=$PWD/src taskset -c 1 bash ~/gapref/benchmarks/reward_search.sh OUT
+#
+# (the script from your checkout, the code from the worktree; gapref on PATH).
 #
 # OUT defaults to results; the grids are OUT/qsearch40k and OUT/qsearch40k-pessimism-0-5.
 set -euo pipefail
