@@ -6,10 +6,9 @@
 #
 #     git worktree add /work/frozen ada9ff2
 #     cd /work/frozen && PYTHONPATH=$PWD/src taskset -c 0 bash ~/gapref/benchmarks/controls_grid.sh OUT
-#
-# (the script from your checkout, the code from the worktree; gapref on PATH).
 #     python benchmarks/keep_cells.py OUT benchmarks/results/controls100k   # finished cells
 #
+# (the script from your checkout, the code from the worktree; gapref on PATH).
 # OUT defaults to results/controls100k (of the worktree you run it from).
 set -euo pipefail
 out=${1:-results/controls100k}
