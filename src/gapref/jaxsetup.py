@@ -1,4 +1,5 @@
-"""Set a process up for JAX on CPU before anything compiles: XLA's threads, the compile cache.
+"""Set a process up for JAX on CPU before anything compiles: XLA's threads, the cores the
+process keeps to, the compile cache.
 
 The learning itself lives in two packages, one for each kind of learning: :mod:`gapref.rl`
 (the policy learner) and :mod:`gapref.preference` (what is learned from the person).
