@@ -180,6 +180,19 @@ def test_the_report_says_where_the_reward_is_wrong_for_the_policy(tmp_path: Path
     assert "policy's own segments" not in plain and "over training" not in plain
 
 
+def test_the_report_says_how_far_the_recorded_episode_went(tmp_path: Path) -> None:
+    rows = make_rows()
+    rows[-1] |= {"eval/policy_episode_distance_m": 3.456, "eval/policy_episode_seconds": 8.0}
+    text = write_report(write_run(tmp_path / "run", rows)).read_text()
+    assert "| Recorded episode | moved 3.46 m forward in 8.0 s (0.43 m/s) |" in text
+    rows[-1]["eval/policy_episode_distance_m"] = -0.5
+    text = write_report(write_run(tmp_path / "back", rows)).read_text()
+    assert "moved 0.50 m backward in 8.0 s (-0.06 m/s)" in text
+    # A run on an env that does not move forward (or from before the measure) has no row.
+    plain = write_report(write_run(tmp_path / "plain", make_rows())).read_text()
+    assert "Recorded episode" not in plain
+
+
 def test_report_without_eval_says_so(tmp_path: Path) -> None:
     run_dir = write_run(tmp_path / "run", make_rows(with_eval=False))
     text = write_report(run_dir).read_text()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gapref.cli import main
@@ -75,6 +76,16 @@ def test_every_phase_ran(smoke_run: Path) -> None:
         assert -1.0 <= r["reward/policy_rank_corr"] <= 1.0
         assert isinstance(r["eval/learned_return_mean"], float)
     assert metrics[-1]["done"] is True
+
+
+def test_the_last_row_says_how_far_the_recorded_episode_went(smoke_run: Path) -> None:
+    """Hopper's task is to move forward: the done row holds the clip's distance, qpos[0] at
+    its end minus at its start, over the episode's simulated seconds (0.008 s a step)."""
+    states = np.load(smoke_run / "policy_states.npy")
+    last = rows(smoke_run)[-1]
+    assert last["eval/policy_episode_distance_m"] == pytest.approx(states[-1, 0] - states[0, 0])
+    assert last["eval/policy_episode_seconds"] == pytest.approx(len(states) * 0.008)
+    assert "| Recorded episode | moved " in (smoke_run / "report.md").read_text()
 
 
 def test_labels_reached_the_store_with_their_source_and_time(smoke_run: Path) -> None:
@@ -224,12 +235,15 @@ _TIMING = ("rollout/steps_per_second", "time")
 #: Keys added since the pin, each a report of what was already there: how many of the
 #: simulated person's labels disagree with the true return (evaluation only); how r̂ judges
 #: the newest policy's own segments and evaluated episodes (evaluation only, drawn with their
-#: own generator: the run's counts and rounds stay as pinned).
+#: own generator: the run's counts and rounds stay as pinned); how far the recorded episode
+#: went (the done row).
 _ADDED = {
     "denoise/person_wrong",
     "reward/policy_accuracy",
     "reward/policy_rank_corr",
     "eval/learned_return_mean",
+    "eval/policy_episode_distance_m",
+    "eval/policy_episode_seconds",
 }
 
 

@@ -18,14 +18,29 @@ from gapref.metrics import (
     EVAL_MEASURE,
     EVAL_STD,
     POLICY_ACCURACY,
+    POLICY_DISTANCE,
     POLICY_RANK_CORR,
+    POLICY_SECONDS,
 )
+from gapref.presets import ENV_PRESETS
 from gapref.rl.agent import SAC
 from gapref.types import oracle_agreement
 
 if TYPE_CHECKING:
     from gapref.data.replay import ReplayBuffer
     from gapref.preference.reward_model import RewardModel
+
+
+def distance_travelled(env_id: str, env: gym.Env, states: np.ndarray) -> dict[str, float]:
+    """How far forward one recorded episode went (``states``: :func:`gapref.envs.sim_state`
+    before every step) and in how many simulated seconds, on an env whose task is to move
+    forward (:attr:`gapref.presets.EnvPreset.forward`); {} on any other."""
+    preset = ENV_PRESETS.get(env_id)
+    if preset is None or not preset.forward or len(states) < 2:
+        return {}
+    seconds = len(states) * float(env.unwrapped.dt)  # type: ignore[attr-defined]
+    return {POLICY_DISTANCE: float(states[-1, 0] - states[0, 0]), POLICY_SECONDS: seconds}
+
 
 ON_POLICY_PAIRS = 200
 """Pairs of the newest policy's own segments that :func:`reward_on_policy` judges."""

@@ -22,6 +22,9 @@ EVAL_LENGTH = "eval/length_mean"
 # With a behaviour (the return above is its score): the env's own return, the success measure.
 EVAL_ENV_MEAN = "eval/env_return_mean"
 EVAL_MEASURE = "eval/measure_mean"
+# The final policy's recorded episode (the report's clip), on an env that moves forward:
+POLICY_DISTANCE = "eval/policy_episode_distance_m"  # its x at the end minus at the start
+POLICY_SECONDS = "eval/policy_episode_seconds"  # simulated time
 STEPS_PER_SECOND = "rollout/steps_per_second"
 TRUE_RETURN_MEAN = "rollout/true_return_mean"
 FEEDBACK_ROUND = "feedback/round"

@@ -13,15 +13,20 @@ class EnvPreset:
 
     task: str
     """The behaviour in words, shown to a person who labels (the paper's C1 criterion)."""
+    forward: bool = False
+    """The task moves the robot forward along +x, and MuJoCo's ``qpos[0]`` is its x: a run's
+    report says how far its recorded episode went."""
 
 
 #: The paper's four robots and Walker2d. Any other Gymnasium MuJoCo id works as well.
 ENV_PRESETS: dict[str, EnvPreset] = {
-    "Swimmer-v5": EnvPreset(task="swim forward (to the right) as fast as possible"),
-    "Hopper-v5": EnvPreset(task="hop forward (to the right) fast without falling"),
-    "HalfCheetah-v5": EnvPreset(task="run forward (to the right) as fast as possible"),
-    "Ant-v5": EnvPreset(task="walk forward (along +x) fast without flipping over"),
-    "Walker2d-v5": EnvPreset(task="walk forward (to the right) fast without falling"),
+    "Swimmer-v5": EnvPreset(task="swim forward (to the right) as fast as possible", forward=True),
+    "Hopper-v5": EnvPreset(task="hop forward (to the right) fast without falling", forward=True),
+    "HalfCheetah-v5": EnvPreset(
+        task="run forward (to the right) as fast as possible", forward=True
+    ),
+    "Ant-v5": EnvPreset(task="walk forward (along +x) fast without flipping over", forward=True),
+    "Walker2d-v5": EnvPreset(task="walk forward (to the right) fast without falling", forward=True),
 }
 
 

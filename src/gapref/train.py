@@ -32,7 +32,7 @@ from gapref.config import (
     TrainConfig,
     run_dir,
 )
-from gapref.evaluation import evaluate
+from gapref.evaluation import distance_travelled, evaluate
 from gapref.metrics import (
     DONE,
     EVAL_MEAN,
@@ -309,8 +309,10 @@ def finish(
     # One episode of the final policy, saved for the report's clip (rendered by the CLI).
     states: list[np.ndarray] = []
     evaluate(parts.sac, parts.eval_env, 1, seed=POLICY_EPISODE_SEED, record=states)
+    travelled: dict[str, float] = {}
     if states:
         parts.rundir.write_policy_states(np.stack(states))
+        travelled = distance_travelled(parts.cfg.env, parts.eval_env, np.stack(states))
     store = parts.store
     counts = store.label_counts()
     human_seconds = store.human_seconds()
@@ -323,7 +325,7 @@ def finish(
         stop_page(*parts.page)  # before the store closes: no answer meets a closed store
     store.close()
     wall = time.monotonic() - started
-    logger.log(step, {DONE: True, WALL_SECONDS: wall})
+    logger.log(step, {DONE: True, WALL_SECONDS: wall} | travelled)
     logger.close()
     parts.envs.close()
     parts.eval_env.close()

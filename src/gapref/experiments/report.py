@@ -40,6 +40,8 @@ from gapref.metrics import (
     HUMAN_SECONDS,
     LABELS_TOTAL,
     ORACLE_ACCURACY,
+    POLICY_DISTANCE,
+    POLICY_SECONDS,
     WALL_SECONDS,
     labels_key,
     run_seconds,
@@ -129,6 +131,7 @@ def _summary(rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> li
         summary.append(("Eval return", "no evaluation was recorded"))
 
     summary += _behaviour_summary(eval_rows, config)
+    summary += _distance_summary(rows)
 
     reached = max((int(row["step"]) for row in rows), default=0)
     planned = config.get("steps")
@@ -188,6 +191,21 @@ def _behaviour_summary(
     if last.get(EVAL_ENV_MEAN) is not None:
         rows.append(("Final return on the env's own reward", f"{float(last[EVAL_ENV_MEAN]):.1f}"))
     return rows
+
+
+def _distance_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
+    """How far the recorded episode (the clip above) went, on an env that moves forward."""
+    last = _last_with(rows, (POLICY_DISTANCE, POLICY_SECONDS))
+    if last is None:
+        return []
+    metres, seconds = float(last[POLICY_DISTANCE]), float(last[POLICY_SECONDS])
+    way = "forward" if metres >= 0 else "backward"
+    return [
+        (
+            "Recorded episode",
+            f"moved {abs(metres):.2f} m {way} in {seconds:.1f} s ({metres / seconds:.2f} m/s)",
+        )
+    ]
 
 
 def _denoise_text(row: Mapping[str, Any]) -> str:
