@@ -3,7 +3,8 @@
 A selector is a small class behind :class:`QuerySelector`, picked by name from
 :data:`SELECTORS`: ``uniform`` (random pairs), ``disagreement`` (Christiano et al. 2017: the
 variance of P̂(τ1 ≻ τ2) across the reward ensemble) and ``entropy`` (B-Pref: the entropy of the
-ensemble-mean P̂, i.e. pairs closest to a coin flip).
+ensemble-mean P̂, i.e. pairs closest to a coin flip). :func:`policy_vs_best_pairs` builds pairs
+of another kind: the newest policy's segment against one the reward model ranks best.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ from gapref.types import Pair, Segment
 
 PairScorer = Callable[[list[Pair]], np.ndarray]
 """Per-member probabilities ``[n_members, N]`` that the first segment of each pair is preferred."""
+
+SegmentScorer = Callable[[list[Segment]], np.ndarray]
+"""The reward model's predicted return ``[N]`` of each segment (its ensemble's mean)."""
 
 
 class QuerySelector(Protocol):
@@ -138,3 +142,30 @@ def select_queries(
     n_candidates = n * candidates_per_query if selector.oversample and scorer else n
     candidates = sample_pairs(buffer, n_candidates, length, rng, window, span, share)
     return [candidates[i] for i in selector.select(candidates, n, scorer, rng)]
+
+
+def policy_vs_best_pairs(
+    buffer: ReplayBuffer,
+    n: int,
+    length: int,
+    rng: np.random.Generator,
+    recent: int,
+    window: int | None,
+    score: SegmentScorer,
+    pool: int,
+) -> list[Pair]:
+    """``n`` pairs, each a segment of the newest policy (the last ``recent`` vector steps)
+    against one of the ``pool`` x ``n`` segments drawn from the last ``window`` vector steps
+    that ``score`` ranks highest (the best ``n`` of them, each used once; the policy's segment
+    is first or second at random). Asked of the person, they check r̂ where the actor is
+    heading: what r̂ rates best, against what the policy does now."""
+    if n <= 0:
+        return []
+    mine = buffer.sample_segments(n, length, rng, recent)
+    others = buffer.sample_segments(max(pool, 1) * n, length, rng, window)
+    best = np.argsort(-np.asarray(score(others)), kind="stable")[:n]
+    swap = rng.random(n) < 0.5
+    return [
+        (others[j], mine[i]) if swap[i] else (mine[i], others[j])
+        for i, j in enumerate(best.tolist())
+    ]

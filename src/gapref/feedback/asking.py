@@ -10,7 +10,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from gapref.data.replay import ReplayBuffer
-from gapref.data.segments import Pair, PairScorer, QuerySelector, sample_pairs, select_queries
+from gapref.data.segments import (
+    Pair,
+    PairScorer,
+    QuerySelector,
+    SegmentScorer,
+    policy_vs_best_pairs,
+    sample_pairs,
+    select_queries,
+)
 from gapref.data.store import PreferenceStore
 from gapref.feedback.config import SAME_EPISODE_SPAN, FeedbackConfig
 from gapref.feedback.router import LabelerRouter
@@ -59,13 +67,34 @@ class Asker:
         )
 
     # --- which pairs ---------------------------------------------------------------------
-    def select_pairs(self, n: int, scorer: PairScorer | None = None) -> list[Pair]:
-        """``n`` pairs chosen by the run's query selector from recent experience; ``scorer``:
-        the reward model's pair probabilities (selectors that read it), None before a fit."""
-        return select_queries(
+    def select_pairs(
+        self, n: int, scorer: PairScorer | None = None, segment_score: SegmentScorer | None = None
+    ) -> list[Pair]:
+        """``n`` pairs from recent experience: with --policy-vs-best and ``segment_score``
+        (r̂'s segment returns; None before a fit) its share set the newest policy against what
+        r̂ ranks best (:func:`policy_vs_best_pairs`), the rest chosen by the run's query
+        selector; ``scorer``: the reward model's pair probabilities (selectors that read it),
+        None before a fit."""
+        share = self.config.policy_vs_best if segment_score is not None else 0.0
+        ours = round(share * n)
+        pairs = []
+        if ours and segment_score is not None:
+            pairs = policy_vs_best_pairs(
+                self.buffer,
+                ours,
+                self.segment_length,
+                self.rng,
+                max(1, self.config.policy_window // self.buffer.n_envs),
+                self._window,
+                segment_score,
+                self.config.candidates_per_query,
+            )
+        if n - ours <= 0:
+            return pairs
+        return pairs + select_queries(
             self.selector,
             self.buffer,
-            n,
+            n - ours,
             self.segment_length,
             self.rng,
             self._window,

@@ -60,6 +60,15 @@ class FeedbackConfig:
     """With --same-episode-pairs, the share of each round's pairs cut from one episode, in
     [0, 1]; the rest pair stretches of the same length from any two episodes, which compare
     how close two episodes came to their own goals."""
+    policy_vs_best: float = 0.0
+    """The share of each round's queries, once r̂ is fitted, that set a segment of the newest
+    policy (from the last --policy-window env steps) against one of the segments of the query
+    window that r̂ ranks highest (the best of --candidates-per-query per query, each used once,
+    sides drawn at random), in [0, 1]. The actor climbs toward what r̂ rates best; these
+    queries ask the person whether that is better than what the policy does now, where r̂'s
+    mistakes cost the most. The rest are chosen by --query-selection. 0: none."""
+    policy_window: int = 10_000
+    """With --policy-vs-best, the newest policy's segments come from this many last env steps."""
     human_budget: int = 0
     """Most labels asked of the person in a GAN-assisted run (gan-50: 100)."""
     discriminator: Annotated[bool, tyro.conf.Suppress] = False
@@ -119,6 +128,8 @@ class FeedbackConfig:
     RANGES: ClassVar[dict[str, Range]] = {
         "flag_threshold": Range(0.5, 1.0),
         "same_episode_share": Range(0.0, 1.0),
+        "policy_vs_best": Range(0.0, 1.0),
+        "policy_window": POSITIVE,
         "gan_loss_weight": AT_LEAST_ZERO,
         "flagged_weight": AT_LEAST_ZERO,
         "reask": AT_LEAST_ZERO,
@@ -143,6 +154,11 @@ class FeedbackConfig:
             raise ConfigError(
                 f"--same-episode-share {self.same_episode_share} needs --same-episode-pairs; "
                 "without it every pair is of two episodes."
+            )
+        if self.policy_window != FeedbackConfig.policy_window and not self.policy_vs_best:
+            raise ConfigError(
+                f"--policy-window {self.policy_window} needs --policy-vs-best above 0; without "
+                "it no query sets the newest policy against r̂'s best."
             )
 
 

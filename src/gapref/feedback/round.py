@@ -172,8 +172,10 @@ class FeedbackLoop:
 
     def select_pairs(self, n: int) -> list[Pair]:
         """``n`` pairs chosen by the run's query selector, scored by r̂ once it is fitted."""
-        fitted = self.reward_model.fitted
-        return self.asker.select_pairs(n, self.reward_model.pair_probabilities if fitted else None)
+        model = self.reward_model
+        if not model.fitted:
+            return self.asker.select_pairs(n)
+        return self.asker.select_pairs(n, model.pair_probabilities, model.segment_scores)
 
     # --- the round -----------------------------------------------------------------------
     def run_round(self) -> dict[str, float | int | bool]:

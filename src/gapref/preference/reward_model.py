@@ -181,6 +181,12 @@ class RewardModel:
         r2 = self.segment_returns(data.obs2, data.act2)
         return np.asarray(sigmoid(r1 - r2).mean(0))
 
+    def segment_scores(self, segments: list[Segment]) -> np.ndarray:
+        """The ensemble-mean predicted return ``[N]`` of each segment."""
+        obs = np.stack([s.obs for s in segments])
+        act = np.stack([s.act for s in segments])
+        return np.asarray(self.segment_returns(obs, act).mean(0))
+
     def pair_probabilities(self, pairs: list[tuple[Segment, Segment]]) -> np.ndarray:
         """Per-member P̂(first ≻ second) ``[n, N]`` for segment pairs (eq. 4)."""
         r1 = self.segment_returns(_stack(pairs, 0, "obs"), _stack(pairs, 0, "act"))
