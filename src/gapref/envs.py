@@ -1,4 +1,5 @@
-"""Gymnasium MuJoCo envs: vector copies for training, MuJoCo state capture for re-rendering.
+"""Gymnasium MuJoCo envs and the DeepMind Control Suite's (:mod:`gapref.dmc`): vector copies
+for training, MuJoCo state capture for re-rendering.
 
 The true reward that ``step`` returns (the env's, or a behaviour's score) goes into the
 replay buffer's ``true_reward`` column, which only the oracle teacher and evaluation read;
@@ -14,9 +15,11 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
+from gapref import dmc  # noqa: E402
 from gapref.behaviours import Behaviour, BehaviourError, finite_score  # noqa: E402
 
 
@@ -61,7 +64,10 @@ def make_env(
     **kwargs: Any,
 ) -> gym.Env:
     """One env copy; with a ``behaviour``, its settings applied and its score as the reward
-    (the env's own in ``info["env_reward"]``, see :mod:`gapref.behaviours`)."""
+    (the env's own in ``info["env_reward"]``, see :mod:`gapref.behaviours`). A Control Suite
+    id (``dm_control/walker-walk-v0``) gives its env with the observation flattened."""
+    if dmc.is_dmc(env_id):
+        return dmc.make(env_id, render_mode=render_mode, **kwargs)
     if behaviour is None:
         return gym.make(env_id, render_mode=render_mode, **kwargs)
     settings = dict(behaviour.env_settings) | kwargs
@@ -84,9 +90,18 @@ def make_vec_env(env_id: str, num_envs: int, behaviour: Behaviour | None = None)
     )
 
 
+def model_and_data(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """MuJoCo's model and data of an env copy: a Gymnasium MuJoCo env's, or a Control Suite
+    task's physics'."""
+    found = dmc.model_and_data(env)
+    if found is not None:
+        return found
+    return env.unwrapped.model, env.unwrapped.data  # type: ignore[attr-defined]
+
+
 def sim_state(env: gym.Env) -> np.ndarray:
     """MuJoCo ``qpos`` then ``qvel`` of an env copy, ``[nq + nv]`` float64."""
-    data = env.unwrapped.data  # type: ignore[attr-defined]
+    _, data = model_and_data(env)
     return np.concatenate([data.qpos, data.qvel])
 
 
@@ -97,5 +112,10 @@ def vec_sim_states(envs: SyncVectorEnv) -> np.ndarray:
 
 def set_sim_state(env: gym.Env, state: np.ndarray) -> None:
     """Put an env copy into a saved MuJoCo state (for re-rendering a segment)."""
-    model = env.unwrapped.model  # type: ignore[attr-defined]
-    env.unwrapped.set_state(state[: model.nq], state[model.nq :])  # type: ignore[attr-defined]
+    model, data = model_and_data(env)
+    if dmc.model_and_data(env) is None:
+        env.unwrapped.set_state(state[: model.nq], state[model.nq :])  # type: ignore[attr-defined]
+        return
+    data.qpos[:] = state[: model.nq]
+    data.qvel[:] = state[model.nq :]
+    mujoco.mj_forward(model, data)

@@ -18,7 +18,8 @@ class EnvPreset:
     report says how far its recorded episode went."""
 
 
-#: The paper's four robots and Walker2d. Any other Gymnasium MuJoCo id works as well.
+#: The paper's four robots and Walker2d, and three Control Suite tasks. Any other Gymnasium
+#: MuJoCo id or Control Suite id works as well.
 ENV_PRESETS: dict[str, EnvPreset] = {
     "Swimmer-v5": EnvPreset(task="swim forward (to the right) as fast as possible", forward=True),
     "Hopper-v5": EnvPreset(task="hop forward (to the right) fast without falling", forward=True),
@@ -27,6 +28,11 @@ ENV_PRESETS: dict[str, EnvPreset] = {
     ),
     "Ant-v5": EnvPreset(task="walk forward (along +x) fast without flipping over", forward=True),
     "Walker2d-v5": EnvPreset(task="walk forward (to the right) fast without falling", forward=True),
+    # The DeepMind Control Suite tasks of the preference-based RL papers (gapref.dmc): each
+    # sentence is what the task's reward pays for.
+    "dm_control/walker-walk-v0": EnvPreset(task="walk forward (to the right), upright, at 1 m/s"),
+    "dm_control/cheetah-run-v0": EnvPreset(task="run forward (to the right) at 10 m/s or faster"),
+    "dm_control/quadruped-walk-v0": EnvPreset(task="walk forward upright at 0.5 m/s or faster"),
 }
 
 

@@ -52,7 +52,8 @@ import imageio  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gapref.envs import set_sim_state  # noqa: E402
+from gapref import dmc  # noqa: E402
+from gapref.envs import model_and_data, set_sim_state  # noqa: E402
 from gapref.rundir import RunDir  # noqa: E402
 
 # imageio starts ffmpeg with subprocess (fork, then exec at once), which is safe beside JAX's
@@ -69,7 +70,8 @@ class ClipRenderer:
     """Renders segments of one env id to frames and MP4 clips.
 
     Args:
-        env_id: Gymnasium MuJoCo env id, e.g. ``"Hopper-v5"``.
+        env_id: Gymnasium MuJoCo env id, e.g. ``"Hopper-v5"``, or a Control Suite id
+            (``"dm_control/walker-walk-v0"``, drawn by the task's first camera).
         width, height: clip size in pixels; even, as H.264 with ``yuv420p`` needs.
         shadow_size: side of the shadow map in texels (MuJoCo's default, 4096, makes a
             software-rendered frame about 2x slower for no visible gain at this size).
@@ -106,11 +108,17 @@ class ClipRenderer:
         self.env_id = env_id
         self.width = width
         self.height = height
-        # width/height make Gymnasium grow the model's offscreen buffer to the clip size.
-        self.env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
+        suite = dmc.is_dmc(env_id)
+        if suite:
+            self.env = dmc.make(env_id)
+        else:
+            # width/height make Gymnasium grow the model's offscreen buffer to the clip size.
+            self.env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
         unwrapped = self.env.unwrapped
-        self.model: mujoco.MjModel = unwrapped.model  # type: ignore[attr-defined]
-        self.data: mujoco.MjData = unwrapped.data  # type: ignore[attr-defined]
+        self.model, self.data = model_and_data(self.env)
+        if suite:  # the offscreen buffer holds the clip
+            self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
+            self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
         steps_per_second = 1.0 / unwrapped.dt  # type: ignore[attr-defined]
         #: Env steps between drawn frames, and the frames per second that play them in real time.
         self.stride = 1 if max_fps is None else max(1, math.ceil(steps_per_second / max_fps - 1e-9))
@@ -133,8 +141,17 @@ class ClipRenderer:
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(reflections)
 
-        cam_config = unwrapped.mujoco_renderer.default_cam_config or {}  # type: ignore[attr-defined]
         self.camera = mujoco.MjvCamera()
+        if suite and self.model.ncam > 0:
+            # The task's own first camera, as dm_control renders it (walker's and cheetah's
+            # "side" follows the robot).
+            self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            self.camera.fixedcamid = 0
+            self._follow = False
+            return
+        cam_config = (
+            {} if suite else unwrapped.mujoco_renderer.default_cam_config or {}  # type: ignore[attr-defined]
+        )
         mujoco.mjv_defaultFreeCamera(self.model, self.camera)
         for key, value in cam_config.items():
             if isinstance(value, np.ndarray):
@@ -167,6 +184,8 @@ class ClipRenderer:
         return frames
 
     def _aim_camera(self) -> None:
+        if self.camera.type == mujoco.mjtCamera.mjCAMERA_FIXED:
+            return
         lookat = self._base_lookat.copy()
         if self._follow:
             lookat[:2] = self.data.subtree_com[ROOT_BODY, :2]

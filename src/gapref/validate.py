@@ -7,6 +7,7 @@ import math
 
 import gymnasium as gym
 
+from gapref import dmc
 from gapref.behaviours import BEHAVIOURS
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, check_ranges
 from gapref.config import (
@@ -34,14 +35,18 @@ from gapref.teachers import ClipConfig, needs_of
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
-    """The spec of a Gymnasium MuJoCo env id, or a ConfigError naming the accepted ones."""
+    """The spec of a Gymnasium MuJoCo env id or a Control Suite id (:mod:`gapref.dmc`), or a
+    ConfigError naming the accepted ones."""
+    if dmc.is_dmc(env_id):
+        return dmc.check_id(env_id)
     spec = gym.envs.registry.get(env_id)
     mujoco_ids = [k for k, s in gym.envs.registry.items() if "mujoco" in str(s.entry_point)]
     if spec is None or "mujoco" not in str(spec.entry_point):
         hint = names_of(ENV_PRESETS)
         raise ConfigError(
             f"--env {env_id!r} is not a Gymnasium MuJoCo env; use one of the presets ({hint}) "
-            f"or another of the {len(mujoco_ids)} registered MuJoCo ids, e.g. InvertedPendulum-v5."
+            f"or another of the {len(mujoco_ids)} registered MuJoCo ids, e.g. InvertedPendulum-v5, "
+            "or a DeepMind Control Suite id, e.g. dm_control/walker-walk-v0."
         )
     return spec
 

@@ -15,7 +15,18 @@ from importlib import metadata
 from pathlib import Path
 
 #: The distributions whose versions decide a run's numbers: the physics, the env, the learner.
-PACKAGES = ("gapref", "mujoco", "gymnasium", "jax", "jaxlib", "flax", "optax", "numpy")
+PACKAGES = (
+    "gapref",
+    "mujoco",
+    "gymnasium",
+    "jax",
+    "jaxlib",
+    "flax",
+    "optax",
+    "numpy",
+    "dm-control",
+    "shimmy",
+)
 
 
 def installed_versions() -> dict[str, str]:
