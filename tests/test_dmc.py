@@ -98,3 +98,24 @@ def test_a_short_run_on_a_suite_task_goes_through_every_phase(tmp_path: Path) ->
     assert np.load(out / "policy_states.npy").shape[0] == 1000  # an episode of the time limit
     report = (out / "report.md").read_text()
     assert f"# {WALK} — human-100" in report and (out / "policy.mp4").stat().st_size > 1000
+
+
+def test_a_grid_keeps_a_suite_task_in_one_directory_and_tabulates_it_by_its_id(
+    tmp_path: Path,
+) -> None:
+    from gapref.config import run_dir, train_config
+    from gapref.experiments.aggregate import find_cells
+    from gapref.experiments.reproduce import ReproduceConfig, cells
+
+    grid = ReproduceConfig(envs=WALK, methods="real-reward", seeds=1, out=tmp_path / "grid")
+    (cell,) = cells(grid)
+    where = run_dir(cell)
+    assert where == tmp_path / "grid" / "dm_control-walker-walk-v0" / "real-reward" / "s0"
+    where.mkdir(parents=True)
+    (where / "config.json").write_text(json.dumps({"env": WALK, "method": "real-reward"}))
+    (where / "metrics.jsonl").write_text('{"step": 1000, "eval/return_mean": 30.0}\n')
+    assert find_cells(grid.out) == {WALK: {"real-reward": {0: where}}}
+    # A run of its own, without --out, is one directory under runs/ too.
+    assert run_dir(train_config(env=WALK, method="real-reward")) == Path(
+        "runs/dm_control-walker-walk-v0-real-reward-s0"
+    )

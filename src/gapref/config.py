@@ -34,7 +34,7 @@ from gapref.preference.discriminator import DiscriminatorConfig
 from gapref.preference.reward_config import RewardModelConfig
 from gapref.presets import LEARNERS, METHODS, NETS, PERSON_METHOD
 from gapref.rl.spec import SACConfig
-from gapref.rundir import RunDir
+from gapref.rundir import RunDir, env_dir_name
 from gapref.teachers import TEACHERS, ClipConfig, PageConfig, TeacherKnobs, needs_of
 
 TEACHER_NAMES = tuple(TEACHERS)
@@ -258,7 +258,9 @@ def train_config(**values: Any) -> TrainConfig:
 
 def run_dir(cfg: TrainConfig) -> Path:
     """Where a run writes: ``--out`` or ``runs/<env>-<method>-s<seed>``."""
-    return cfg.out if cfg.out is not None else Path("runs") / f"{cfg.env}-{cfg.method}-s{cfg.seed}"
+    if cfg.out is not None:
+        return cfg.out
+    return Path("runs") / f"{env_dir_name(cfg.env)}-{cfg.method}-s{cfg.seed}"
 
 
 def behaviour_of(cfg: TrainConfig) -> Behaviour | None:

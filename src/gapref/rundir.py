@@ -58,6 +58,12 @@ POLICY_STRIP = "policy.png"
 RUN_FILES = (CONFIG, METRICS, PREFS, CHECKPOINTS)
 
 
+def env_dir_name(env_id: str) -> str:
+    """An env id as one directory or file name: a Control Suite id's slash becomes a dash
+    (``dm_control/walker-walk-v0``: ``dm_control-walker-walk-v0``)."""
+    return env_id.replace("/", "-")
+
+
 def _write_atomic(path: Path, text: str) -> None:
     """Replace ``path`` whole: a reader sees the old file or the new one, never half of one."""
     tmp = path.with_name(f".{path.name}.tmp")

@@ -39,7 +39,7 @@ from gapref.metrics import (
     run_seconds,
 )
 from gapref.presets import METHODS
-from gapref.rundir import RunDir
+from gapref.rundir import RunDir, env_dir_name, read_config
 from gapref.types import HUMAN_SOURCES
 
 #: Evaluations averaged into a run's final true return: one evaluation of 5 episodes is
@@ -151,6 +151,14 @@ def _order(names: Sequence[str], known: Sequence[str]) -> list[str]:
     return [n for n in known if n in names] + sorted(n for n in names if n not in known)
 
 
+def _saved_env(cell: Path) -> object:
+    """The env id a cell's ``config.json`` names (None if it has none or cannot be read)."""
+    try:
+        return read_config(cell / "config.json").get("env")
+    except (OSError, ValueError):
+        return None
+
+
 def find_cells(grid_dir: Path) -> dict[str, dict[str, dict[int, Path]]]:
     """The run directories of a grid: ``{env: {method: {seed: path}}}``.
 
@@ -162,7 +170,9 @@ def find_cells(grid_dir: Path) -> dict[str, dict[str, dict[int, Path]]]:
         match = _SEED_DIR.fullmatch(cell.name)
         if match is None:
             continue
-        env, method = cell.parent.parent.name, cell.parent.name
+        # The env's id, as the cell's config says it (its directory's name has no slash).
+        env = str(_saved_env(cell) or cell.parent.parent.name)
+        method = cell.parent.name
         found.setdefault(env, {}).setdefault(method, {})[int(match.group(1))] = cell
     return {
         env: {
@@ -390,8 +400,9 @@ def write_outputs(
     numbers.write_text(json.dumps(_json_safe(payload), indent=2) + "\n", encoding="utf-8")
     written = [table, numbers]
     for env, methods in found.items():
-        written.append(plot_curves(env, methods, grid_dir / f"curves_{env}.png"))
-        gan = plot_gan_tests(env, methods, grid_dir / f"gan_test_{env}.png")
+        name = env_dir_name(env)
+        written.append(plot_curves(env, methods, grid_dir / f"curves_{name}.png"))
+        gan = plot_gan_tests(env, methods, grid_dir / f"gan_test_{name}.png")
         if gan is not None:
             written.append(gan)
     return written

@@ -33,7 +33,7 @@ from gapref.config import (
 )
 from gapref.experiments.aggregate import cell_summary, write_outputs
 from gapref.experiments.backends import BACKENDS, cell_state
-from gapref.rundir import RunDir, read_config
+from gapref.rundir import RunDir, env_dir_name, read_config
 from gapref.validate import validate_train
 from gapref.versions import source_commit
 
@@ -178,7 +178,7 @@ def cells(cfg: ReproduceConfig) -> list[TrainConfig]:
     for env in _split("--envs", cfg.envs):
         for method in _split("--methods", cfg.methods):
             for seed in range(cfg.seeds):
-                out = cfg.out / env / method / f"s{seed}"
+                out = cfg.out / env_dir_name(env) / method / f"s{seed}"
                 cell = train_config(env=env, method=method, seed=seed, out=out, **overrides)
                 # A restart finds cells that hold runs: those are continued, not rejected.
                 validate_train(cell, resuming=True)
