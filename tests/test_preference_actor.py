@@ -10,8 +10,10 @@ import optax
 from gapref.rl.buffers import PreferenceBatch
 from gapref.rl.losses import preference_actor_loss, q_values
 from gapref.rl.policy import action_log_prob, deterministic_action
+from gapref.rl.replay import labeled_states
 from gapref.rl.sac import init_state
 from gapref.rl.spec import SACConfig, SACSpec
+from gapref.types import LabeledPairs
 
 PREFERRED, NON_PREFERRED = -0.5, 0.8
 SPEC = SACSpec.from_box(
@@ -157,3 +159,30 @@ def test_floor_stops_the_push() -> None:
     # Every log-density is below a floor of 10: the away term is constant.
     assert float(metrics["pref_away_log_prob"]) == 10.0
     assert bool(jnp.isfinite(loss))
+
+
+def _pairs(n: int, h: int = 15) -> LabeledPairs:
+    rng = np.random.default_rng(n)
+    obs = rng.normal(size=(2, n, h, 3)).astype(np.float32)
+    act = rng.normal(size=(2, n, h, 1)).astype(np.float32)
+    p = np.where(rng.random(n) < 0.5, 1.0, 0.0).astype(np.float32)
+    return LabeledPairs(obs[0], act[0], obs[1], act[1], p, np.array(["oracle"] * n), np.arange(n))
+
+
+def test_a_runs_labeled_states_keep_one_shape_from_its_first_labels_to_its_budget() -> None:
+    """30, then 40, then 50 labels of 15 steps: padded to what the budget of 100 fills (2048
+    rows) every time, so the updates compile once; the real rows come first, and their count
+    is what the batches draw from. Past the budget (a resumed run, say): the next power of 2."""
+    shapes, counts = set(), []
+    for n in (30, 40, 50):
+        labeled = labeled_states(_pairs(n), most_labels=100)
+        assert labeled is not None
+        shapes.add(labeled.preferred_obs.shape)
+        counts.append(int(labeled.preferred_count) + int(labeled.nonpreferred_count))
+        real = int(labeled.preferred_count)
+        assert not np.any(np.asarray(labeled.preferred_obs[real:]))  # the padding is zeros
+    assert shapes == {(2048, 3)} and counts == [2 * 30 * 15, 2 * 40 * 15, 2 * 50 * 15]
+    over = labeled_states(_pairs(120), most_labels=100)
+    assert over is not None and over.preferred_obs.shape[0] == 2048  # 1800 states
+    plain = labeled_states(_pairs(30))
+    assert plain is not None and plain.preferred_obs.shape[0] == 512  # 450 states or fewer

@@ -170,7 +170,7 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         if caught_up:
             logger.log(loop.counters["vstep"] * cfg.num_envs, caught_up)
         if parts.cfg.sac.actor_objective == "preference":
-            labeled = labeled_states(parts.store.labeled_pairs())
+            labeled = labeled_states(parts.store.labeled_pairs(), cfg.feedback.label_budget)
     with stop:
         step = train_loop(parts, loop, logger, labeled, stop, console, started)
     return finish(parts, loop, logger, step, started)
@@ -257,7 +257,7 @@ def train_loop(
                 logger.log(step, feedback.run_round())
                 held = reward_model.absorbing_reward() if reward_model is not None else 0.0
                 if cfg.sac.actor_objective == "preference":
-                    labeled = labeled_states(parts.store.labeled_pairs())
+                    labeled = labeled_states(parts.store.labeled_pairs(), cfg.feedback.label_budget)
                 progress.update(task, labels=feedback.labels_used, phase="")
 
             # ---- Evaluate the deterministic policy on the true reward ----

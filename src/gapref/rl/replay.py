@@ -73,11 +73,15 @@ class LearnerReplayBuffer(ReplayBuffer):
         )
 
 
-def labeled_states(data: LabeledPairs) -> LabeledStates | None:
+def labeled_states(data: LabeledPairs, most_labels: int | None = None) -> LabeledStates | None:
     """States of labeled segments, split by preference, for the eq. 8 actor term.
 
     From each decided pair the preferred segment gives its states; the other gives its states
     and the actions taken. "Equal" pairs give nothing; None when no pair is decided.
+    ``most_labels``: the labels the run may ever hold (its budget); the rows are then padded
+    to what that many pairs' segments fill, so that one shape, and one compilation of the
+    updates, serves the whole run (the updates draw from the real rows only, so the padding
+    changes no number); None, or more labels than that: the next power of two.
     """
     first = data.p > 0.5
     second = data.p < 0.5
@@ -87,8 +91,13 @@ def labeled_states(data: LabeledPairs) -> LabeledStates | None:
     def steps(a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, a.shape[-1])
 
+    preferred = steps(np.concatenate([data.obs1[first], data.obs2[second]]))
+    capacity = None
+    if most_labels is not None and most_labels >= len(data.p):
+        capacity = 1 << (most_labels * data.obs1.shape[1] - 1).bit_length()
     return LabeledStates.from_arrays(
-        steps(np.concatenate([data.obs1[first], data.obs2[second]])),
+        preferred,
         steps(np.concatenate([data.obs2[first], data.obs1[second]])),
         steps(np.concatenate([data.act2[first], data.act1[second]])),
+        capacity,
     )
