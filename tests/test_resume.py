@@ -94,7 +94,14 @@ KILL_POINTS: dict[str, Callable[[Path], bool]] = {
 }
 
 
-@pytest.mark.parametrize("moment", list(KILL_POINTS))
+#: The fast suite kills at the moment labels are at stake; the slow tests at the other two.
+FAST_MOMENT = "right after labels were stored"
+
+
+@pytest.mark.parametrize(
+    "moment",
+    [m if m == FAST_MOMENT else pytest.param(m, marks=pytest.mark.slow) for m in KILL_POINTS],
+)
 def test_kill_9_then_resume_keeps_every_label(
     tmp_path: Path, moment: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
