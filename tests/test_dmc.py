@@ -119,3 +119,20 @@ def test_a_grid_keeps_a_suite_task_in_one_directory_and_tabulates_it_by_its_id(
     assert run_dir(train_config(env=WALK, method="real-reward")) == Path(
         "runs/dm_control-walker-walk-v0-real-reward-s0"
     )
+
+
+def test_a_users_behaviour_scores_a_suite_task_from_its_physics(tmp_path: Path) -> None:
+    """--behaviour-fn on walker-walk: the score is the user's function of the task's MuJoCo
+    data (here the torso's height, qpos[0] of the walker's root), the task's reward beside it."""
+    from gapref.behaviours import load_behaviour_fn
+    from gapref.envs import model_and_data
+
+    path = tmp_path / "mine.py"
+    path.write_text("def tall(obs, action, next_obs, data):\n    return float(data.qpos[0])\n")
+    env = make_env(WALK, behaviour=load_behaviour_fn(f"{path}:tall", WALK))
+    env.reset(seed=0)
+    for _ in range(5):
+        _, score, _, _, info = env.step(env.action_space.sample())
+        assert score == float(model_and_data(env)[1].qpos[0])
+        assert 0.0 <= info["env_reward"] <= 1.0
+    env.close()

@@ -40,7 +40,7 @@ class BehaviourReward(gym.Wrapper):  # type: ignore[type-arg]
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         before = self._obs
         obs, reward, terminated, truncated, info = self.env.step(action)
-        data = self.env.unwrapped.data  # type: ignore[attr-defined]
+        _, data = model_and_data(self.env)
         b = self.behaviour
         try:
             score = finite_score(b, b.score(before, action, obs, data))
@@ -66,15 +66,13 @@ def make_env(
     """One env copy; with a ``behaviour``, its settings applied and its score as the reward
     (the env's own in ``info["env_reward"]``, see :mod:`gapref.behaviours`). A Control Suite
     id (``dm_control/walker-walk-v0``) gives its env with the observation flattened."""
-    if dmc.is_dmc(env_id):
-        return dmc.make(env_id, render_mode=render_mode, **kwargs)
+    make = dmc.make if dmc.is_dmc(env_id) else gym.make
     if behaviour is None:
-        return gym.make(env_id, render_mode=render_mode, **kwargs)
+        return make(env_id, render_mode=render_mode, **kwargs)
     settings = dict(behaviour.env_settings) | kwargs
     if behaviour.episode_steps is not None:
         settings.setdefault("max_episode_steps", behaviour.episode_steps)
-    env = gym.make(env_id, render_mode=render_mode, **settings)
-    return BehaviourReward(env, behaviour)
+    return BehaviourReward(make(env_id, render_mode=render_mode, **settings), behaviour)
 
 
 def make_vec_env(env_id: str, num_envs: int, behaviour: Behaviour | None = None) -> SyncVectorEnv:
