@@ -212,3 +212,24 @@ def test_the_web_teachers_clips_follow_its_clip_settings(segment: Segment, tmp_p
         played = iio.imread(clip, plugin="FFMPEG", index=None)
         assert len(played) == -(-H // 10)
         assert iio.immeta(clip, plugin="FFMPEG")["fps"] == pytest.approx(12.5)
+
+
+def test_a_cheetah_hundreds_of_metres_on_still_runs_on_a_drawn_floor() -> None:
+    """HalfCheetah-v5's floor is drawn out to 40 m; a clip's is wider, with checkers of the
+    same size: 200 m on, the ground under the cheetah is still a checkerboard, not a void."""
+    env = make_env("HalfCheetah-v5")
+    env.reset(seed=0)
+    start = sim_state(env)
+    env.close()
+    far = start.copy()
+    far[0] = 200.0  # rootx
+    renderer = ClipRenderer("HalfCheetah-v5", width=160, height=120)
+    near_frame, far_frame = renderer.render_frames(np.stack([start, far]))
+    renderer.close()
+    ground = slice(80, 120)  # the bottom third: floor under the robot
+
+    def contrast(frame: np.ndarray) -> float:
+        return float(frame[ground].astype(float).std())
+
+    assert contrast(far_frame) > 40  # black and white checkers (a void is one grey)
+    assert contrast(far_frame) == pytest.approx(contrast(near_frame), rel=0.5)

@@ -66,6 +66,27 @@ from gapref.types import Segment  # noqa: E402
 ROOT_BODY = 1
 
 
+FLOOR_METRES = 2000.0
+"""Half the side of the floor a clip draws: a plane collides everywhere, but MuJoCo draws it
+only out to its size (HalfCheetah-v5's: 40 m, which a running cheetah passes in ten seconds,
+after which it runs on nothing)."""
+
+
+def _widen_floor(model: mujoco.MjModel) -> None:
+    """Draw every plane of ``model`` (the renderer's own copy) out to :data:`FLOOR_METRES`, its
+    checkers the same size: what the physics does is unchanged, as a plane's size only bounds
+    its drawing."""
+    for geom in range(model.ngeom):
+        half = float(model.geom_size[geom, 0])
+        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_PLANE or not 0 < half < FLOOR_METRES:
+            continue
+        scale = FLOOR_METRES / half
+        model.geom_size[geom, :2] *= scale
+        material = model.geom_matid[geom]
+        if material >= 0 and not model.mat_texuniform[material]:
+            model.mat_texrepeat[material] *= scale  # repeats over the plane: as many more
+
+
 class ClipRenderer:
     """Renders segments of one env id to frames and MP4 clips.
 
@@ -124,6 +145,7 @@ class ClipRenderer:
         self.stride = 1 if max_fps is None else max(1, math.ceil(steps_per_second / max_fps - 1e-9))
         self.fps = steps_per_second / self.stride
 
+        _widen_floor(self.model)
         # Read when the MjrContext is created, i.e. by mujoco.Renderer below.
         self.model.vis.quality.shadowsize = shadow_size
         if multisamples is not None:
