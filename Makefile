@@ -37,11 +37,11 @@ $(STAMP): $(RUNTIME)
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
 
-## demo: Hopper-v5 taught by a simulated person's ~70 labels (human-100, the preset the grid
-## recommends to a person), 50,000 env steps on two threads; ends with its report's path
+## demo: HalfCheetah-v5 taught to run by a simulated person's 60 labels (human-100, the preset
+## the grid recommends to a person), 30,000 env steps on two threads; ends with its report's path
 demo: $(RUNTIME)
-	MUJOCO_GL=egl $(VENV)/bin/gapref train --env Hopper-v5 --method human-100 \
-		--steps 50000 --threads 2 --out $(DEMO_OUT)
+	MUJOCO_GL=egl $(VENV)/bin/gapref train --env HalfCheetah-v5 --method human-100 \
+		--steps 30000 --threads 2 --out $(DEMO_OUT)
 
 ## test: the linters, then the fast test suite
 test: $(STAMP) lint
