@@ -199,6 +199,14 @@ class RunDir:
         """
         return read_config(self.config)
 
+    def saved_env(self) -> str | None:
+        """The env id the saved config names; None if it names none or cannot be read."""
+        try:
+            env = self.read_config().get("env")
+        except (OSError, ValueError):
+            return None
+        return env if isinstance(env, str) else None
+
     # --- metrics.jsonl ---
 
     def read_metrics(self) -> list[dict[str, Any]]:

@@ -39,7 +39,7 @@ from gapref.metrics import (
     run_seconds,
 )
 from gapref.presets import METHODS
-from gapref.rundir import RunDir, env_dir_name, read_config
+from gapref.rundir import RunDir, env_dir_name
 from gapref.types import HUMAN_SOURCES
 
 #: Evaluations averaged into a run's final true return: one evaluation of 5 episodes is
@@ -151,14 +151,6 @@ def _order(names: Sequence[str], known: Sequence[str]) -> list[str]:
     return [n for n in known if n in names] + sorted(n for n in names if n not in known)
 
 
-def _saved_env(cell: Path) -> object:
-    """The env id a cell's ``config.json`` names (None if it has none or cannot be read)."""
-    try:
-        return read_config(cell / "config.json").get("env")
-    except (OSError, ValueError):
-        return None
-
-
 def find_cells(grid_dir: Path) -> dict[str, dict[str, dict[int, Path]]]:
     """The run directories of a grid: ``{env: {method: {seed: path}}}``.
 
@@ -171,8 +163,7 @@ def find_cells(grid_dir: Path) -> dict[str, dict[str, dict[int, Path]]]:
         if match is None:
             continue
         # The env's id, as the cell's config says it (its directory's name has no slash).
-        env = str(_saved_env(cell) or cell.parent.parent.name)
-        method = cell.parent.name
+        env, method = RunDir(cell).saved_env() or cell.parent.parent.name, cell.parent.name
         found.setdefault(env, {}).setdefault(method, {})[int(match.group(1))] = cell
     return {
         env: {
