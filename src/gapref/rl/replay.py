@@ -91,12 +91,11 @@ def labeled_states(data: LabeledPairs, most_labels: int | None = None) -> Labele
     def steps(a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, a.shape[-1])
 
-    preferred = steps(np.concatenate([data.obs1[first], data.obs2[second]]))
     capacity = None
     if most_labels is not None and most_labels >= len(data.p):
         capacity = 1 << (most_labels * data.obs1.shape[1] - 1).bit_length()
     return LabeledStates.from_arrays(
-        preferred,
+        steps(np.concatenate([data.obs1[first], data.obs2[second]])),
         steps(np.concatenate([data.obs2[first], data.obs1[second]])),
         steps(np.concatenate([data.act2[first], data.act1[second]])),
         capacity,
