@@ -110,10 +110,12 @@ def vec_sim_states(envs: SyncVectorEnv) -> np.ndarray:
 
 def set_sim_state(env: gym.Env, state: np.ndarray) -> None:
     """Put an env copy into a saved MuJoCo state (for re-rendering a segment)."""
-    model, data = model_and_data(env)
-    if dmc.model_and_data(env) is None:
-        env.unwrapped.set_state(state[: model.nq], state[model.nq :])  # type: ignore[attr-defined]
+    found = dmc.model_and_data(env)
+    if found is None:
+        nq = env.unwrapped.model.nq  # type: ignore[attr-defined]
+        env.unwrapped.set_state(state[:nq], state[nq:])  # type: ignore[attr-defined]
         return
+    model, data = found
     data.qpos[:] = state[: model.nq]
     data.qvel[:] = state[model.nq :]
     mujoco.mj_forward(model, data)

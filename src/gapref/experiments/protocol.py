@@ -31,6 +31,7 @@ from gapref.errors import ConfigError
 from gapref.experiments.markdown import markdown_table
 from gapref.presets import PERSON_METHOD
 from gapref.rundir import RunDir
+from gapref.versions import PACKAGES
 
 BOOTSTRAP_REPS = 2000
 """Bootstrap resamples of each interval (rliable's examples use 2000 to 50000)."""
@@ -41,18 +42,9 @@ BOOTSTRAP_SEED = 0
 MIN_SEEDS = 5
 """Seeds a row needs before a table decides anything by it."""
 
-#: The entries of ``versions.json`` that must agree across a table's cells.
-COMPARED_VERSIONS = (
-    "gapref_commit",
-    "python",
-    "mujoco",
-    "gymnasium",
-    "jax",
-    "jaxlib",
-    "flax",
-    "optax",
-    "numpy",
-)
+#: The entries of ``versions.json`` that must agree across a table's cells: the commit,
+#: Python and every recorded library (gapref's own version is its commit here).
+COMPARED_VERSIONS = ("gapref_commit", "python", *(p for p in PACKAGES if p != "gapref"))
 NOT_RECORDED = "not recorded"
 
 
