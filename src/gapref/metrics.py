@@ -41,6 +41,7 @@ EVAL_LEARNED_MEAN = "eval/learned_return_mean"  # r̂'s return of the evaluated 
 ABSORBING_REWARD = "reward/absorbing"
 EXPLORATION_BONUS = "reward/exploration_bonus"  # disagreement weight: RUNE beta - pessimism
 WARM_START_LOSS = "reward/warm_start_loss"  # r̂'s error to the intrinsic reward (RIME)
+DYNAMICS_LOSS = "reward/dynamics_loss"  # REED's next-state loss before the fit, in [-1, 1]
 # GAN-assisted runs (the discriminator, the paper's C2, labels in the person's place).
 DENOISE_DROPPED = "denoise/dropped"  # labels a fit left out (--reward-denoise)
 DENOISE_FLIPPED = "denoise/flipped"  # labels a fit trained on flipped

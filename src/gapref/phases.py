@@ -131,11 +131,7 @@ def warm_start(parts: Parts, logger: MetricsLogger, step: int) -> None:
     the intrinsic reward of every stored transition, so the critics that learned its value
     can stay."""
     assert parts.reward_model is not None
-    buffer = parts.buffer
-    rows = slice(0, len(buffer))
-    loss = parts.reward_model.warm_start(
-        buffer.obs[rows], buffer.act[rows], buffer.next_obs[rows], parts.rng
-    )
+    loss = parts.reward_model.warm_start(*parts.buffer.transitions(), parts.rng)
     logger.log(step, {WARM_START_LOSS: loss})
 
 

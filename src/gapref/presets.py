@@ -152,6 +152,10 @@ METHODS: dict[str, Preset] = {
         "temporal_crop": 0.9,
         "reward_augmentations": 20,
     },
+    # REED (Metcalf et al. 2023) on human-100: before every fit the reward members' layers
+    # learn from every stored transition to predict the next state's embedding (1000 steps
+    # of 128 per member), so the labels pick among features the dynamics already tell apart.
+    "reed": _PERSON_100 | {"actor_objective": "preference", "reward_dynamics_steps": 1_000},
     # The paper's GAN-assisted methods: the person labels 50 (175) pairs to train the
     # discriminator, which then labels up to 200 (175) pairs a round, those it is confident
     # of; sparse audits and fine-tunes after that, within a human budget of 100 (250) labels.

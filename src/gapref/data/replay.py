@@ -61,6 +61,12 @@ class ReplayBuffer:
         """Env steps ever added (every env copy's)."""
         return self.steps_added * self.n_envs
 
+    def transitions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every held transition's (obs ``[N, O]``, act ``[N, A]``, next obs ``[N, O]``),
+        views of the buffer's rows: what RIME's warm start and REED's steps learn from."""
+        rows = slice(0, len(self))
+        return self.obs[rows], self.act[rows], self.next_obs[rows]
+
     def add(
         self,
         obs: np.ndarray,

@@ -9,7 +9,7 @@ from typing import Annotated, ClassVar
 import tyro
 
 from gapref.checks import AT_LEAST_ZERO, POSITIVE, Range
-from gapref.metrics import DENOISE_DROPPED, DENOISE_FLIPPED, VAL_ACCURACY
+from gapref.metrics import DENOISE_DROPPED, DENOISE_FLIPPED, DYNAMICS_LOSS, VAL_ACCURACY
 from gapref.preference.denoise import Selection
 
 
@@ -82,6 +82,13 @@ class RewardModelConfig:
     vector its reward reads (std ~0.15) left 175 clean labels ordering 0.76 of fresh pairs
     (docs/experiments/reward-inputs.md). --no-reward-input-norm: raw inputs, as before."""
 
+    dynamics_steps: Annotated[int, tyro.conf.arg(name="reward_dynamics_steps")] = 0
+    """REED (Metcalf et al. 2023): before every fit, each member's hidden layers take this
+    many Adam steps (128 stored transitions per member each, labeled or not) toward
+    predicting their own embedding of the next state from (s, a), so the preference fit
+    starts from layers that encode the dynamics (gapref.preference.dynamics). 0: off; reed:
+    1000."""
+
     exploration_bonus: float = 0.0
     """RUNE's exploration (Liang et al. 2022), its beta_0: the learner's reward adds beta times
     the ensemble's disagreement (the std of its members, each standardised over the buffer,
@@ -113,6 +120,7 @@ class RewardModelConfig:
         "patience": POSITIVE,
         "min_updates": AT_LEAST_ZERO,
         "warm_start": AT_LEAST_ZERO,
+        "dynamics_steps": AT_LEAST_ZERO,
         "ensemble_size": POSITIVE,
         "unlabeled_ratio": POSITIVE,
         "augmentations": POSITIVE,
@@ -145,6 +153,8 @@ class FitResult:
     selection: Selection | None = None
     """Which labels the fit trusted, flipped and left out (``--reward-denoise``), by index into
     the data it was given; None when every label was trained on as given."""
+    dynamics_loss: float | None = None
+    """REED's loss at the end of the steps before this fit (None: off)."""
 
     def metrics(self) -> dict[str, float]:
         out = {
@@ -154,6 +164,8 @@ class FitResult:
             "reward/epochs": float(self.epochs),
             "reward/num_labels": float(self.num_labels),
         }
+        if self.dynamics_loss is not None:
+            out[DYNAMICS_LOSS] = self.dynamics_loss
         if self.selection is not None:
             out |= {
                 DENOISE_DROPPED: float(len(self.selection.dropped)),

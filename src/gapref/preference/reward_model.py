@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gapref.preference.denoise import DENOISERS, Judge
+from gapref.preference.dynamics import SelfPredictive
 from gapref.preference.fit import (
     PairData,
     Params,
@@ -50,12 +51,9 @@ from gapref.preference.reward_fns import (
     segment_returns_chunk,
     semi_supervised,
 )
-from gapref.preference.scaling import input_scale, rows_scale
-from gapref.preference.warm_start import intrinsic_targets, regress_steps
+from gapref.preference.scaling import input_scale
+from gapref.preference.warm_start import warm_start
 from gapref.types import LabeledPairs, Segment, oracle_agreement
-
-WARM_START_BATCH = 256
-"""Transitions per member in each minibatch of the warm start (``--reward-warm-start``)."""
 
 SEGMENT_CHUNK = 256
 """Segments per chunk when predicting segment returns (padding below it goes by buckets)."""
@@ -104,6 +102,10 @@ class RewardModel:
             input_norm=config.input_norm,
         )
         self.params, self.opt_state = init_params(self._spec, jax.random.key(seed))
+        self.dynamics = None  # REED's head, kept across fits
+        if config.dynamics_steps:
+            head_key = jax.random.fold_in(jax.random.key(seed), 1)
+            self.dynamics = SelfPredictive(self.params, config.dynamics_steps, config.lr, head_key)
         self.mean, self.std = 0.0, 1.0
         # RUNE's scale of the members' spread, on the device and with beta left at 0: each
         # member's mean and std over the buffer, then the spread's mean (set by
@@ -217,6 +219,7 @@ class RewardModel:
         patience: int | None = None,
         weights: np.ndarray | None = None,
         unlabeled: tuple[np.ndarray, np.ndarray] | None = None,
+        transitions: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> FitResult:
         """Fit eq. 5 on labeled pairs, early-stopped on a held-out share of them.
 
@@ -224,7 +227,9 @@ class RewardModel:
         the discriminator's labels the weight of L_g (eq. 6) beside the person's L_a (eq. 5).
         ``unlabeled``: SURF's pool of unlabeled pairs, both segments' observations and
         actions side by side ``[U, H, O + A]`` each, used when the config's
-        ``pseudo_threshold`` is set. Arguments left ``None`` take the config's values.
+        ``pseudo_threshold`` is set. ``transitions``: the stored (obs, act, next obs) that
+        REED's steps learn from first (``dynamics_steps``). Arguments left ``None`` take the
+        config's values.
 
         Warm-starts from the previous fit (labels accumulate over rounds). Keeps the
         parameters of the epoch with the lowest held-out loss.
@@ -244,6 +249,9 @@ class RewardModel:
         val_idx, train_idx = order[:n_val], order[n_val:]
         if cfg.input_norm:
             self.params = {**self.params, **input_scale(data)}
+        dynamics_loss = None
+        if self.dynamics is not None and transitions is not None:
+            self.params, dynamics_loss = self.dynamics.train(self.params, transitions, rng)
         labeled = PairData.from_labeled(data, weights)
         pairs: PairData | SemiSupervisedPairs = labeled
         key = jax.random.key(0)  # unused without SURF: the members have no dropout
@@ -286,33 +294,20 @@ class RewardModel:
             epochs=outcome.epochs,
             num_labels=n,
             selection=selection,
+            dynamics_loss=dynamics_loss,
         )
 
     def warm_start(
         self, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray, rng: np.random.Generator
     ) -> float:
-        """RIME's warm start (``--reward-warm-start`` steps): regress every member's r̂ on
-        the stored transitions ``obs`` ``[N, O]``, ``act`` ``[N, A]`` toward the intrinsic
-        reward of their ``next_obs`` (:func:`~gapref.preference.warm_start.intrinsic_targets`); with
-        input standardisation, the inputs are first standardised over these rows. Leaves the
-        model unfitted (its reward stays 0 until the first preference fit, which starts from
-        these parameters). Returns the mean squared error of the last of these steps (per
-        member, averaged)."""
-        x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
-        target = intrinsic_targets(next_obs, rng)
-        if self.config.input_norm:
-            self.params = {**self.params, **rows_scale(x)}
-        shape = (self.config.warm_start, self.ensemble_size, WARM_START_BATCH)
-        idx = rng.integers(0, len(x), size=shape, dtype=np.int32)
-        self.params, self.opt_state, losses = regress_steps(
-            self._spec,
-            self.params,
-            self.opt_state,
-            jnp.asarray(x),
-            jnp.asarray(target),
-            jnp.asarray(idx),
+        """RIME's warm start (``--reward-warm-start`` steps) on the stored transitions, as
+        :func:`~gapref.preference.warm_start.warm_start` says; leaves the model unfitted (its
+        reward stays 0 until the first preference fit, which starts from these parameters).
+        The last step's mean squared error per member."""
+        self.params, self.opt_state, loss = warm_start(
+            self._spec, self.params, self.opt_state, self.config, (obs, act, next_obs), rng
         )
-        return float(losses[-1]) / self.ensemble_size
+        return loss
 
     def update_normalisation(
         self, obs: np.ndarray | jax.Array, act: np.ndarray | jax.Array
@@ -360,6 +355,7 @@ class RewardModel:
             "config": asdict(self.config),
             "rime": self.denoiser.state_dict(),  # the key of when RIME was the one denoiser
             "spread": None if self.spread is None else [np.asarray(x) for x in self.spread[1:]],
+            "dynamics": None if self.dynamics is None else self.dynamics.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -374,6 +370,8 @@ class RewardModel:
         self.mean, self.std = float(state["mean"]), float(state["std"])
         self.fitted = bool(state["fitted"])
         self.denoiser.load_state_dict(state.get("rime"))  # absent from older checkpoints
+        if self.dynamics is not None and state.get("dynamics") is not None:
+            self.dynamics.load_state_dict(state["dynamics"])
         spread = state.get("spread")  # likewise
         self.spread = (
             None if spread is None else Exploration(jnp.float32(0.0), *map(jnp.asarray, spread))

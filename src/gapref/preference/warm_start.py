@@ -11,8 +11,13 @@ import numpy as np
 import optax
 
 from gapref.preference.fit import Params
+from gapref.preference.reward_config import RewardModelConfig
 from gapref.preference.reward_fns import RewardSpec, member_rewards_fn
+from gapref.preference.scaling import rows_scale
 from gapref.rl.exploration import KNN_K, kth_distance
+
+WARM_START_BATCH = 256
+"""Transitions per member in each minibatch of the warm start (``--reward-warm-start``)."""
 
 WARM_START_REFERENCE = 8192
 """Most stored states the warm start's k-NN distances are measured against (a uniform draw)."""
@@ -72,3 +77,29 @@ def regress_steps(
 
     (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
     return params, opt_state, losses
+
+
+def warm_start(
+    spec: RewardSpec,
+    params: Params,
+    opt_state: optax.OptState,
+    config: RewardModelConfig,
+    transitions: tuple[np.ndarray, np.ndarray, np.ndarray],
+    rng: np.random.Generator,
+) -> tuple[Params, optax.OptState, float]:
+    """``config.warm_start`` steps of :func:`regress_steps`: every member's r̂ on the stored
+    transitions (obs ``[N, O]``, act ``[N, A]``, next obs ``[N, O]``) toward the intrinsic
+    reward of their next states (:func:`intrinsic_targets`); with input standardisation, the
+    inputs are first standardised over these rows. The parameters, the optimiser state and
+    the last step's mean squared error per member."""
+    obs, act, next_obs = transitions
+    x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).astype(np.float32)
+    target = intrinsic_targets(next_obs, rng)
+    if config.input_norm:
+        params = {**params, **rows_scale(x)}
+    shape = (config.warm_start, config.ensemble_size, WARM_START_BATCH)
+    idx = rng.integers(0, len(x), size=shape, dtype=np.int32)
+    params, opt_state, losses = regress_steps(
+        spec, params, opt_state, jnp.asarray(x), jnp.asarray(target), jnp.asarray(idx)
+    )
+    return params, opt_state, float(losses[-1]) / config.ensemble_size
