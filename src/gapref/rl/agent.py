@@ -13,6 +13,7 @@ from typing import Any
 
 import flax.serialization
 import jax
+import jax.extend.core as jax_core
 import jax.numpy as jnp
 import numpy as np
 
@@ -72,13 +73,19 @@ def _update_many(
         return _update_parts(state, batch, update_key, pref)
 
     Carry = tuple[SACState, Metrics, Metrics]
+    # One trace of the step gives both the metrics' shapes (the loop's carry) and the loop's
+    # body, which replays the traced primitives: tracing the update through flax costs
+    # seconds at every compilation, and eval_shape would have traced it a second time.
+    traced, shapes = jax.make_jaxpr(step, return_shape=True)(jnp.int32(0), state)
+    replay_step = jax_core.jaxpr_as_fun(traced)
+    out_tree = jax.tree.structure(shapes)
 
     def one_step(i: jax.Array, carry: Carry) -> Carry:
-        state, critic_metrics, actor_metrics = step(i, carry[0])
+        out = replay_step(i, *jax.tree.leaves(carry[0]))
+        state, critic_metrics, actor_metrics = jax.tree.unflatten(out_tree, out)
         add = partial(jax.tree.map, jnp.add)
         return state, add(carry[1], critic_metrics), add(carry[2], actor_metrics)
 
-    shapes = jax.eval_shape(step, 0, state)
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1:])
     # A Python-int count becomes a scan (unrolled by XLA when it is 1); a traced one a while.
     state, critic_sum, actor_sum = jax.lax.fori_loop(0, num_updates, one_step, (state, *zeros))
