@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -186,3 +188,40 @@ def test_a_runs_labeled_states_keep_one_shape_from_its_first_labels_to_its_budge
     assert over is not None and over.preferred_obs.shape[0] == 2048  # 1800 states
     plain = labeled_states(_pairs(30))
     assert plain is not None and plain.preferred_obs.shape[0] == 512  # 450 states or fewer
+
+
+def test_no_labeled_states_leave_the_update_as_without_the_term_in_the_labels_shapes() -> None:
+    """Before its first decided label a preference run's updates take LabeledStates.none: the
+    eq. 8 term is off, every number as with no term at all (to float rounding: XLA fuses the
+    two graphs apart), and the shapes are the labels' own, so one compilation of the fused
+    update serves the run from its first step."""
+    from gapref.rl.agent import SAC, _add_update_act_split
+    from gapref.rl.buffers import LabeledStates, replay_init
+
+    obs_dim, act_dim, n = 5, 2, 2  # sizes no other test compiles the update for
+    config = SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=16)
+    rng = np.random.default_rng(0)
+    rows = [rng.normal(size=(n, obs_dim)).astype(np.float32) for _ in range(6)]
+
+    def run(labeled: Sequence[LabeledStates | None]) -> tuple[SAC, list[np.ndarray]]:
+        sac = SAC(obs_dim, -np.ones(act_dim), np.ones(act_dim), config, jax.random.key(0))
+        replay, acts = replay_init(64, obs_dim, act_dim), []
+        for obs, given in zip(rows, labeled, strict=True):
+            act = np.tanh(obs[:, :act_dim])
+            r = obs[:, 0]
+            replay, a, _ = sac.add_update_act(replay, obs, act, r, 0 * r, obs, obs, n, given)
+            acts.append(a)
+        return sac, acts
+
+    none = LabeledStates.none(128, obs_dim, act_dim)
+    without, acts_without = run([None] * 6)
+    before = _add_update_act_split._cache_size()  # type: ignore[attr-defined]
+    off, acts_off = run([none] * 6)
+    for a, b in zip(jax.tree.leaves(without.state), jax.tree.leaves(off.state), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(np.stack(acts_without), np.stack(acts_off), rtol=1e-5, atol=1e-7)
+    states = rng.normal(size=(100, obs_dim))
+    labeled = LabeledStates.from_arrays(states, states, rng.uniform(-1, 1, (100, act_dim)), 128)
+    run([none] * 3 + [labeled] * 3)
+    after = _add_update_act_split._cache_size()  # type: ignore[attr-defined]
+    assert after == before + 1  # none, then labels: one compilation

@@ -43,7 +43,7 @@ from gapref.metrics import (
 from gapref.phases import EnvStream, PreTraining, Throughput, evaluation, learner_reward, warm_start
 from gapref.resume import LoopState, restore, training_state
 from gapref.rl.buffers import LabeledStates
-from gapref.rl.replay import labeled_states
+from gapref.rl.replay import label_rows, labeled_states
 from gapref.rundir import RunDir
 
 POLICY_EPISODE_SEED = 12_345
@@ -163,17 +163,30 @@ def _train(cfg: TrainConfig, console: Console | None, resume: bool) -> RunSummar
         parts.rundir.tensorboard,
         purge_step=loop.counters["vstep"] * cfg.num_envs if resume else None,
     )
-    labeled: LabeledStates | None = None  # the eq. 8 term's states, once there are labels
     if resume and parts.feedback is not None:
         # Answer the queries left pending; refit if the store got ahead of the checkpoint.
         caught_up = parts.feedback.catch_up()
         if caught_up:
             logger.log(loop.counters["vstep"] * cfg.num_envs, caught_up)
-        if parts.cfg.sac.actor_objective == "preference":
-            labeled = labeled_states(parts.store.labeled_pairs(), cfg.feedback.label_budget)
+    labeled = eq8_states(parts)
     with stop:
         step = train_loop(parts, loop, logger, labeled, stop, console, started)
     return finish(parts, loop, logger, step, started)
+
+
+def eq8_states(parts: Parts) -> LabeledStates | None:
+    """The eq. 8 term's states with the preference objective (None with SAC's own): every
+    labeled state, padded to what the label budget fills; before the first decided label,
+    none in those shapes (the term off), so that the updates compile once a run."""
+    cfg, feedback = parts.cfg, parts.feedback
+    if cfg.sac.actor_objective != "preference" or feedback is None:
+        return None
+    budget = cfg.feedback.label_budget
+    states = labeled_states(parts.store.labeled_pairs(), budget)
+    if states is None:
+        rows = label_rows(budget, feedback.segment_length)
+        states = LabeledStates.none(rows, parts.buffer.obs_dim, parts.buffer.act_dim)
+    return states
 
 
 def train_loop(
@@ -256,8 +269,7 @@ def train_loop(
                 progress.update(task, phase="feedback round")
                 logger.log(step, feedback.run_round())
                 held = reward_model.absorbing_reward() if reward_model is not None else 0.0
-                if cfg.sac.actor_objective == "preference":
-                    labeled = labeled_states(parts.store.labeled_pairs(), cfg.feedback.label_budget)
+                labeled = eq8_states(parts)
                 progress.update(task, labels=feedback.labels_used, phase="")
 
             # ---- Evaluate the deterministic policy on the true reward ----

@@ -50,12 +50,15 @@ class PreferenceBatch(struct.PyTreeNode):
     """States of labeled segments for the preference-shaped actor term (paper eq. 8).
 
     preferred_obs ``[B, O]``: states of preferred segments; nonpreferred_obs ``[B, O]`` and
-    nonpreferred_act ``[B, A]``: states and the actions taken in non-preferred segments.
+    nonpreferred_act ``[B, A]``: states and the actions taken in non-preferred segments;
+    ``active`` (0-d float32): 1.0, or 0.0 when drawn from no labeled state at all (the term
+    is then off: its rows are padding).
     """
 
     preferred_obs: jax.Array
     nonpreferred_obs: jax.Array
     nonpreferred_act: jax.Array
+    active: jax.Array = struct.field(default_factory=lambda: jnp.float32(1.0))
 
 
 class LabeledStates(struct.PyTreeNode):
@@ -73,6 +76,16 @@ class LabeledStates(struct.PyTreeNode):
     nonpreferred_act: jax.Array
     preferred_count: jax.Array
     nonpreferred_count: jax.Array
+
+    @classmethod
+    def none(cls, rows: int, obs_dim: int, act_dim: int) -> LabeledStates:
+        """No labeled state yet, padded to ``rows``: the eq. 8 term is off (its batches are
+        drawn inactive) but the shapes are those the labels will fill, so the jitted updates
+        compile once for the run."""
+        zeros = jnp.zeros((rows, obs_dim), jnp.float32)
+        count = jnp.asarray(0, jnp.int32)
+        act = jnp.zeros((rows, act_dim), jnp.float32)
+        return cls(zeros, zeros, act, count, count)
 
     @classmethod
     def from_arrays(
@@ -238,12 +251,15 @@ def sample_preference_batch(
     labeled: LabeledStates, key: jax.Array, batch_size: int
 ) -> PreferenceBatch:
     """``batch_size`` preferred states and, independently, ``batch_size`` non-preferred
-    state-action pairs, uniform with replacement from the real (unpadded) rows."""
+    state-action pairs, uniform with replacement from the real (unpadded) rows; inactive
+    (padding rows) when there are none (:meth:`LabeledStates.none`)."""
     i_key, j_key = jax.random.split(key)
-    i = jax.random.randint(i_key, (batch_size,), 0, labeled.preferred_count)
-    j = jax.random.randint(j_key, (batch_size,), 0, labeled.nonpreferred_count)
+    p, q = labeled.preferred_count, labeled.nonpreferred_count
+    i = jax.random.randint(i_key, (batch_size,), 0, jnp.maximum(p, 1))
+    j = jax.random.randint(j_key, (batch_size,), 0, jnp.maximum(q, 1))
     return PreferenceBatch(
         preferred_obs=labeled.preferred_obs[i],
         nonpreferred_obs=labeled.nonpreferred_obs[j],
         nonpreferred_act=labeled.nonpreferred_act[j],
+        active=((p > 0) & (q > 0)).astype(jnp.float32),
     )

@@ -73,6 +73,12 @@ class LearnerReplayBuffer(ReplayBuffer):
         )
 
 
+def label_rows(most_labels: int, segment_length: int) -> int:
+    """The rows the eq. 8 term's states are padded to: what ``most_labels`` pairs of
+    ``segment_length``-step segments fill, to the next power of two."""
+    return 1 << (most_labels * segment_length - 1).bit_length()
+
+
 def labeled_states(data: LabeledPairs, most_labels: int | None = None) -> LabeledStates | None:
     """States of labeled segments, split by preference, for the eq. 8 actor term.
 
@@ -93,7 +99,7 @@ def labeled_states(data: LabeledPairs, most_labels: int | None = None) -> Labele
 
     capacity = None
     if most_labels is not None and most_labels >= len(data.p):
-        capacity = 1 << (most_labels * data.obs1.shape[1] - 1).bit_length()
+        capacity = label_rows(most_labels, data.obs1.shape[1])
     return LabeledStates.from_arrays(
         steps(np.concatenate([data.obs1[first], data.obs2[second]])),
         steps(np.concatenate([data.obs2[first], data.obs1[second]])),

@@ -148,8 +148,9 @@ def _update_parts(
             pref_loss, pref_m = preference_actor_loss(
                 actor_params, critics, state.log_alpha, pref, pref_key, spec
             )
-            loss = loss + spec.config.preference_weight * pref_loss
-            m = m | pref_m
+            # Off (active 0) before the first decided label: one compilation serves the run.
+            loss = loss + spec.config.preference_weight * pref.active * pref_loss
+            m = m | {k: v * pref.active for k, v in pref_m.items()}
         return loss, m
 
     def actor_step(_: None) -> tuple[Params, optax.OptState, jax.Array, optax.OptState, Metrics]:
