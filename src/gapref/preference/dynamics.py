@@ -121,7 +121,7 @@ def self_predictive_loss(
 @partial(jax.jit, static_argnums=(0,), donate_argnums=(2, 3))
 def dynamics_steps(
     lr: float,
-    params: Params,
+    fixed: Params,
     trained: tuple[Params, Head],
     opt_state: optax.OptState,
     x: jax.Array,
@@ -129,13 +129,14 @@ def dynamics_steps(
     idx: jax.Array,
 ) -> tuple[tuple[Params, Head], optax.OptState, jax.Array]:
     """Adam steps of :func:`self_predictive_loss`, step t on rows ``idx[t]`` ``[n, B]`` of
-    ``x`` ``[N, O + A]`` and ``next_obs`` ``[N, O]``. ``trained`` is (the members' layers
-    ``params["params"]``, the head); the rest of ``params`` (the standardisation) is read,
-    never moved. Returns them, the optimiser state and each step's loss per member ``[T]``."""
+    ``x`` ``[N, O + A]`` and ``next_obs`` ``[N, O]``. ``trained`` is (the members' layers, a
+    reward model's ``params["params"]``, the head), donated; ``fixed`` is the rest of its
+    parameters (the standardisation), read, never moved. Returns the two trained, the
+    optimiser state and each step's loss per member ``[T]``."""
     optimizer = optax.adam(lr)
 
     def loss(t: tuple[Params, Head], rows: jax.Array) -> jax.Array:
-        return self_predictive_loss({**params, "params": t[0]}, t[1], x[rows], next_obs[rows])
+        return self_predictive_loss({**fixed, "params": t[0]}, t[1], x[rows], next_obs[rows])
 
     def step(
         carry: tuple[tuple[Params, Head], optax.OptState], rows: jax.Array
@@ -170,13 +171,14 @@ class SelfPredictive:
         exactly)."""
         obs, act, next_obs = (np.asarray(a, np.float32) for a in transitions)
         if len(obs) == 0:
-            return params, 0.0
+            raise ValueError("REED's steps need at least one stored transition")
         n = params["params"]["members"]["Dense_0"]["kernel"].shape[0]
         idx = rng.integers(0, len(obs), size=(self.steps, n, BATCH), dtype=np.int32)
         x = np.concatenate([obs, act], -1)
+        fixed = {k: v for k, v in params.items() if k != "params"}
         (members, self.head), self.opt_state, losses = dynamics_steps(
             self.lr,
-            params,
+            fixed,
             (params["params"], self.head),
             self.opt_state,
             jnp.asarray(x),

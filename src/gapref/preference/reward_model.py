@@ -250,7 +250,7 @@ class RewardModel:
         if cfg.input_norm:
             self.params = {**self.params, **input_scale(data)}
         dynamics_loss = None
-        if self.dynamics is not None and transitions is not None:
+        if self.dynamics is not None and transitions is not None and len(transitions[0]):
             self.params, dynamics_loss = self.dynamics.train(self.params, transitions, rng)
         labeled = PairData.from_labeled(data, weights)
         pairs: PairData | SemiSupervisedPairs = labeled
