@@ -102,13 +102,12 @@ class AnswerLearner:
         weights[machine] = self.config.gan_loss_weight * (2.0 if literal else 1.0)
         flagged = self.gan.flagged if self.gan is not None else ()
         weights[np.isin(data.query_ids, flagged)] = self.config.flagged_weight
-        reed = self.reward_model.config.dynamics_steps > 0
         fit = self.reward_model.fit(
             data,
             self.rng,
             weights=weights,
             unlabeled=self.unlabeled_pool(len(data)),
-            transitions=self.buffer.transitions() if reed else None,
+            transitions=self.buffer.transitions(),  # views; REED's steps read them if on
         )
         if fit.selection is not None:  # what the fit did with each label, beside the label
             verdicts = np.full(len(data), "trained", dtype=object)

@@ -31,6 +31,8 @@ import numpy as np
 import optax
 
 from gapref.preference.fit import Params, from_numpy, to_numpy
+from gapref.preference.reward_fns import standardised
+from gapref.rl.nets import torch_uniform_init
 
 PROJECTION = 128
 """Width of the space the predicted and the actual next-state embeddings are compared in."""
@@ -47,19 +49,11 @@ def _dense(layer: dict[str, jax.Array], x: jax.Array) -> jax.Array:
     return jnp.einsum("nbi,nio->nbo", x, layer["kernel"]) + layer["bias"][:, None]
 
 
-def _standardised(params: Params, x: jax.Array) -> jax.Array:
-    """The inputs as the members read them (the fit's standardisation, never learned)."""
-    if "input_shift" not in params:
-        return x
-    shift = jax.lax.stop_gradient(params["input_shift"])
-    return (x - shift) * jax.lax.stop_gradient(params["input_inv_scale"])
-
-
 def hidden_layers(params: Params, x: jax.Array) -> jax.Array:
     """Each member's last hidden layer ``z(s, a)`` ``[n, B, h]`` of state-actions ``x``
     ``[n, B, O + A]`` (a batch per member)."""
     layers = params["params"]["members"]
-    h = _standardised(params, x)
+    h = standardised(params, x)
     for i in range(len(layers) - 1):
         h = jax.nn.relu(_dense(layers[f"Dense_{i}"], h))
     return h
@@ -69,12 +63,8 @@ def state_embedding(params: Params, obs: jax.Array) -> jax.Array:
     """Each member's embedding of states ``obs`` ``[n, B, O]``: its first hidden layer with
     the action's standardised inputs at 0 (their mean), ``[n, B, h_1]``."""
     first = params["params"]["members"]["Dense_0"]
-    o = obs.shape[-1]
-    x = obs
-    if "input_shift" in params:
-        x = (obs - params["input_shift"][:o]) * params["input_inv_scale"][:o]
-    kernel = {"kernel": first["kernel"][:, :o], "bias": first["bias"]}
-    return jax.nn.relu(_dense(kernel, x))
+    state_half = {"kernel": first["kernel"][:, : obs.shape[-1]], "bias": first["bias"]}
+    return jax.nn.relu(_dense(state_half, standardised(params, obs)))
 
 
 def init_head(params: Params, key: jax.Array) -> Head:
@@ -92,11 +82,8 @@ def init_head(params: Params, key: jax.Array) -> Head:
     head: Head = {}
     for name, (fan_in, out) in sizes.items():
         key, k_key, b_key = jax.random.split(key, 3)
-        bound = 1.0 / fan_in**0.5
-        head[name] = {
-            "kernel": jax.random.uniform(k_key, (n, fan_in, out), jnp.float32, -bound, bound),
-            "bias": jax.random.uniform(b_key, (n, out), jnp.float32, -bound, bound),
-        }
+        init = torch_uniform_init(fan_in)
+        head[name] = {"kernel": init(k_key, (n, fan_in, out)), "bias": init(b_key, (n, out))}
     return head
 
 

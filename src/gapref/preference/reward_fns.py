@@ -102,13 +102,21 @@ def ensemble_of(params: Params) -> EnsembleMLP:
     )
 
 
+def standardised(params: Params, x: jax.Array) -> jax.Array:
+    """Inputs ``x`` ``[..., D]`` as the members read them: standardised by the fit's
+    (reward_model.input_scale) shift and scale of the first D input columns, constants of
+    the fit, never learned; unchanged without input standardisation."""
+    if "input_shift" not in params:
+        return x
+    d = x.shape[-1]
+    shift = jax.lax.stop_gradient(params["input_shift"][:d])
+    return (x - shift) * jax.lax.stop_gradient(params["input_inv_scale"][:d])
+
+
 def member_rewards_fn(params: Params, x: jax.Array) -> jax.Array:
     """Raw per-member rewards ``[n, B]`` for state-actions ``x`` ``[B, O + A]`` (one batch
     for all members) or ``[n, B, O + A]`` (a batch per member)."""
-    if "input_shift" in params:
-        # Standardised inputs (reward_model.input_scale): constants of the fit, never learned.
-        shift = jax.lax.stop_gradient(params["input_shift"])
-        x = (x - shift) * jax.lax.stop_gradient(params["input_inv_scale"])
+    x = standardised(params, x)
     out = cast(jax.Array, ensemble_of(params).apply({"params": params["params"]}, x))
     return out[..., 0]
 
