@@ -8,6 +8,12 @@ ranking correlates well with the final one; where it does not, it must run them 
 
     python benchmarks/short_run_ranking.py benchmarks/results/grid100k [--at 30000,50000] \\
         [--name grid100k/short_run_ranking]
+
+Several grids pool their methods, each named <method>@<grid folder> (e.g. the one-variant
+grids of a search: ``benchmarks/results/robust100k benchmarks/results/robust100k-*``); the
+methods' seeds then may differ, and each method's mean is over its own. Beside the methods'
+order, the cells' own: Spearman's ρ between every run's return at the step and its final
+return (how well a short run predicts its own end, whatever the method).
 """
 
 from __future__ import annotations
@@ -46,9 +52,23 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
 
 
+def pooled(grids: list[Path]) -> dict[str, dict[str, list[list[tuple[int, float]]]]]:
+    """Every env's methods' curves (one a finished or running cell), over ``grids``."""
+    out: dict[str, dict[str, list[list[tuple[int, float]]]]] = {}
+    for grid in (g for g in grids if g.is_dir()):  # a shell glob may name files beside them
+        for env_dir in sorted(p for p in grid.iterdir() if p.is_dir()):
+            for method_dir in sorted(p for p in env_dir.iterdir() if p.is_dir()):
+                cells = sorted(c for c in method_dir.glob("s*") if (c / "metrics.jsonl").is_file())
+                if not cells:
+                    continue
+                name = method_dir.name if len(grids) == 1 else f"{method_dir.name}@{grid.name}"
+                out.setdefault(env_dir.name, {})[name] = [evals(c) for c in cells]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("grid", type=Path)
+    parser.add_argument("grid", type=Path, nargs="+")
     parser.add_argument("--at", default="30000,50000")
     parser.add_argument("--name", default=None)
     args = parser.parse_args()
@@ -56,37 +76,35 @@ def main() -> None:
         steps = [int(s) for s in args.at.split(",")]
     except ValueError:
         parser.error(f"--at {args.at!r} is not accepted; give steps as integers, e.g. 30000,50000")
-    results: dict[str, object] = {"grid": str(args.grid), "at": steps}
-    for env_dir in sorted(p for p in args.grid.iterdir() if p.is_dir()):
-        methods = sorted(
-            p.name for p in env_dir.iterdir() if p.is_dir() and any(p.glob("s*/metrics.jsonl"))
-        )
-        curves = {
-            m: [
-                evals(c)
-                for c in sorted((env_dir / m).glob("s*"))
-                if (c / "metrics.jsonl").is_file()
-            ]
-            for m in methods
-        }
+    results: dict[str, object] = {"grids": [str(g) for g in args.grid], "at": steps}
+    for env, curves in pooled(args.grid).items():
+        methods = sorted(curves)
         final = np.array(
             [np.mean([np.mean([v for _, v in c[-WINDOW:]]) for c in curves[m]]) for m in methods]
         )
         row: dict[str, object] = {"methods": methods, "final": final.round(1).tolist()}
+        all_cells = [c for m in methods for c in curves[m]]
         print(
-            f"{env_dir.name}: final "
+            f"{env}: final "
             + ", ".join(f"{m} {f:.0f}" for m, f in zip(methods, final, strict=True))
         )
         for step in steps:
             short = np.array([np.mean([at_step(c, step) for c in curves[m]]) for m in methods])
             rho = spearman(short, final)
-            row[str(step)] = {"returns": short.round(1).tolist(), "spearman": round(rho, 3)}
+            cells = [(at_step(c, step), np.mean([v for _, v in c[-WINDOW:]])) for c in all_cells]
+            own = spearman(*map(np.array, zip(*cells, strict=True)))
+            row[str(step)] = {
+                "returns": short.round(1).tolist(),
+                "spearman": round(rho, 3),
+                "cells_spearman": round(own, 3),
+            }
             print(
-                f"  at {step}: Spearman {rho:.2f} with the final order; "
+                f"  at {step}: Spearman {rho:.2f} with the final order, {own:.2f} over its "
+                f"{len(cells)} runs; "
                 + ", ".join(f"{m} {s:.0f}" for m, s in zip(methods, short, strict=True))
             )
-        results[env_dir.name] = row
-    name = args.name or f"{args.grid.name}/short_run_ranking"
+        results[env] = row
+    name = args.name or f"{args.grid[0].name}/short_run_ranking"
     print(f"written: {save(name, results)}")
 
 
