@@ -33,9 +33,7 @@ TINY = dict(
     eval_every=600,
     eval_episodes=1,
     log_every=200,
-    actor_hidden=(64, 64),
-    critic_hidden=(64, 64),
-    reward_hidden=(32, 32),
+    nets="tiny",  # every network 32 32
     progress=False,
 )
 

@@ -194,7 +194,7 @@ def test_a_run_taught_a_users_behaviour_labels_and_evaluates_by_its_score(
     argv += ["--steps", "600", "--num-envs", "1", "--learning-starts", "200"]
     argv += ["--labels-initial", "20", "--labels-per-round", "10", "--feedback-every", "200"]
     argv += ["--segment-length", "10", "--eval-every", "600", "--eval-episodes", "2"]
-    argv += ["--log-every", "200", "--nets", "paper", "--learner", "crossq"]
+    argv += ["--log-every", "200", "--nets", "tiny"]
     argv += ["--no-progress", "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     assert json.loads((out / "config.json").read_text())["behaviour_fn"] == f"{path}:cart_left"

@@ -32,7 +32,7 @@ from gapref.cli import main
         (["--policy-window", "0"], "--policy-window 0 is not accepted"),
         (["--policy-window", "5000"], "--policy-window 5000 needs --policy-vs-best"),
         (["--gamma", "1.5"], "--gamma 1.5"),
-        (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper"),
+        (["--nets", "huge"], "--nets 'huge' is unknown; accepted: default, paper, tiny"),
         (["--critic-hidden", "64", "0"], "--critic-hidden [64, 0]"),
         (["--threads", "0"], "--threads 0"),
         (["--feedback-episodes", "0"], "--feedback-episodes 0 is not accepted"),

@@ -178,7 +178,7 @@ def test_a_denoised_run_marks_each_label_with_its_verdict_and_asks_the_doubted_a
 
     out = tmp_path / "run"
     argv = ["train", "--env", "Hopper-v5", "--method", "human-100", "--reward-denoise", "rime"]
-    argv += ["--nets", "paper", "--steps", "1000", "--num-envs", "1", "--learning-starts", "200"]
+    argv += ["--nets", "tiny", "--steps", "1000", "--num-envs", "1", "--learning-starts", "200"]
     argv += ["--labels-initial", "40", "--labels-per-round", "20", "--feedback-every", "250"]
     argv += ["--segment-length", "15", "--eval-every", "1000", "--eval-episodes", "1"]
     argv += ["--reward-ensemble", "2", "--log-every", "300", "--no-progress", "--reask", "5"]

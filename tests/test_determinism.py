@@ -45,6 +45,8 @@ RUN = [
     "1",
     "--log-every",
     "300",
+    "--nets",
+    "tiny",
     "--no-progress",
 ]
 

@@ -87,7 +87,7 @@ def test_a_short_run_on_a_suite_task_goes_through_every_phase(tmp_path: Path) ->
         "--env", WALK, "--method", "human-100", "--steps", "900", "--num-envs", "1",
         "--learning-starts", "300", "--labels-initial", "20", "--labels-per-round", "10",
         "--feedback-every", "300", "--eval-every", "900", "--eval-episodes", "1",
-        "--segment-length", "20", "--no-progress", "--out", str(out),
+        "--segment-length", "20", "--nets", "tiny", "--no-progress", "--out", str(out),
     ]  # fmt: skip
     assert main(["train", *flags]) == 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]

@@ -144,7 +144,8 @@ def test_a_reed_run_logs_its_loss_at_every_fit(tmp_path: Path) -> None:
     flags = ["--env", "Hopper-v5", "--method", "reed", "--steps", "1200", "--num-envs", "2"]
     flags += ["--learning-starts", "400", "--labels-initial", "20", "--labels-per-round", "10"]
     flags += ["--feedback-every", "400", "--eval-every", "1200", "--eval-episodes", "1"]
-    flags += ["--segment-length", "20", "--reward-dynamics-steps", "50", "--no-progress"]
+    flags += ["--segment-length", "20", "--reward-dynamics-steps", "50", "--nets", "tiny"]
+    flags += ["--no-progress"]
     assert main(["train", *flags, "--out", str(out)]) == 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     fits = [r for r in rows if "reward/num_labels" in r]

@@ -58,6 +58,8 @@ WEB_FLAGS = [
     "1",
     "--checkpoint-every",
     "200",
+    "--nets",
+    "tiny",
     "--no-progress",
 ]
 

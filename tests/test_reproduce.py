@@ -305,6 +305,7 @@ TINY = (
     "eval_episodes=1",
     "log_every=100",
     "checkpoint_every=300",
+    "nets=tiny",
 )
 
 
@@ -375,7 +376,7 @@ def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path
     args = ["--envs", "InvertedPendulum-v5", "--methods", "real-reward", "--seeds", "1"]
     args += ["--steps", "3000", "--workers", "1", "--out", str(tmp_path / "grid")]
     extra = ("num_envs=1", "learning_starts=100", "log_every=100", "eval_every=3000")
-    extra += ("eval_episodes=1", "checkpoint_every=100000", "nets=paper", "learner=crossq")
+    extra += ("eval_episodes=1", "checkpoint_every=100000", "nets=tiny")
     grid = subprocess.Popen(
         [sys.executable, "-m", "gapref.cli", "reproduce", *args, "--extra", *extra],
         stdout=subprocess.DEVNULL,
@@ -397,7 +398,10 @@ def test_a_killed_grid_stops_its_workers_and_a_restart_resumes_the_cell(tmp_path
         except FileNotFoundError:
             return False
 
-    deadline = time.monotonic() + 30
+    # The worker's Ctrl-C lands between two of its Python steps: after a compilation, which on
+    # a loaded machine takes tens of seconds. A worker that trained on would finish its cell,
+    # which the "partial" below refuses.
+    deadline = time.monotonic() + 90
     while time.monotonic() < deadline and any(alive(pid) for pid in workers):
         time.sleep(0.1)
     assert not any(alive(pid) for pid in workers), "the workers outlived their grid"

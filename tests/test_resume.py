@@ -51,11 +51,9 @@ FLAGS = [
     "20",
     "--checkpoint-every",
     "400",
-    # The default learner on small networks: what these tests check does not need 256 units.
+    # The default learner on tiny networks: what these tests check does not need 256 units.
     "--nets",
-    "paper",
-    "--learner",
-    "crossq",
+    "tiny",
     "--no-progress",
 ]
 

@@ -44,6 +44,8 @@ SMOKE = [
     "20",
     "--candidates-per-query",
     "4",
+    "--nets",
+    "tiny",
     "--no-progress",
 ]
 
@@ -134,6 +136,8 @@ def test_real_reward_run_asks_no_labels(tmp_path: Path) -> None:
         "600",
         "--eval-episodes",
         "1",
+        "--nets",
+        "tiny",
         "--no-progress",
         "--out",
         str(out),
@@ -155,8 +159,7 @@ def test_eval_writes_a_video_of_the_policy(smoke_run: Path, tmp_path: Path) -> N
 
 def pre_trained_run(out: Path, method: str, *flags: str) -> Path:
     """A smoke run of ``method`` with 400 steps of PEBBLE's pre-training after the warm-up."""
-    small = ["--reward-hidden", "32", "32", "--nets", "paper"]
-    run = [*SMOKE, "--method", method, "--steps", "1200", "--pretrain-steps", "400", *small]
+    run = [*SMOKE, "--method", method, "--steps", "1200", "--pretrain-steps", "400"]
     assert main(["train", *run, *flags, "--out", str(out)]) == 0
     return out
 
@@ -199,7 +202,7 @@ def test_a_warm_start_fits_r_hat_to_the_pre_training_reward_and_keeps_the_critic
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     resets = count_critic_resets(monkeypatch)
-    warm = ["--reward-denoise", "rime", "--reward-warm-start", "300"]
+    warm = ["--reward-denoise", "rime", "--reward-warm-start", "300", "--learner", "sac"]
     out = pre_trained_run(tmp_path / "warm", "pebble", *warm)
     assert resets == []
     metrics = rows(out)
@@ -216,7 +219,6 @@ def test_runes_bonus_is_logged_at_each_fit_and_decays_with_the_env_steps(
 ) -> None:
     out = tmp_path / "rune"
     flags = [*SMOKE, "--exploration-bonus", "0.5", "--exploration-decay", "1e-3"]
-    flags += ["--reward-hidden", "32", "32", "--nets", "paper", "--learner", "crossq"]
     assert main(["train", *flags, "--out", str(out)]) == 0
     fits = [r for r in rows(out) if "reward/exploration_bonus" in r]
     assert [r["step"] for r in fits] == [400, 800, 1200]

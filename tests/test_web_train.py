@@ -52,6 +52,8 @@ def test_a_person_on_the_page_teaches_a_short_run(tmp_path: Path) -> None:
         str(port),
         "--out",
         str(run),
+        "--nets",
+        "tiny",
         "--no-progress",
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

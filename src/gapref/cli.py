@@ -17,7 +17,7 @@ import numpy as np
 import tyro
 
 from gapref.checkpoint import CheckpointError, check_not_torch_era, torch_era_error
-from gapref.commands import EvalConfig, LabelConfig, PlotConfig
+from gapref.commands import EvalConfig, LabelConfig, PlotConfig, ReproduceConfig
 from gapref.errors import ConfigError
 from gapref.export import ExportConfig
 from gapref.jaxsetup import configure_jax
@@ -25,7 +25,6 @@ from gapref.rundir import PREFS, RunDir
 
 if TYPE_CHECKING:
     from gapref.config import TrainConfig
-    from gapref.experiments.reproduce import ReproduceConfig
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -297,7 +296,6 @@ def _dispatch(command: Any, cfg: Any) -> int:
 def _main(argv: list[str]) -> int:
     """Every command but the light ones, parsed as one tyro union of subcommands."""
     from gapref.config import TrainConfig
-    from gapref.experiments.reproduce import ReproduceConfig
 
     try:
         defaults = _train_defaults(argv)

@@ -1,5 +1,6 @@
 """The settings of the commands that need no learner: ``gapref label``, ``eval`` and
-``plot`` (``export``'s live in :mod:`gapref.export`).
+``plot`` (``export``'s live in :mod:`gapref.export`), and ``reproduce``'s grid (which
+:mod:`gapref.experiments.reproduce` runs).
 
 Importing this module loads neither JAX nor MuJoCo, so that serving the page of an existing
 run, asking ``eval --help`` or tabulating a finished grid starts at once; the commands import
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -54,3 +55,33 @@ class PlotConfig:
     allow_mixed_versions: bool = False
     """Tabulate cells that ran on different gapref commits or library versions (each cell's
     versions.json) in one table, which then says so; by default such a table is refused."""
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Train the grid of the paper's Table 1 (envs x methods x seeds), then tabulate and plot it."""
+
+    envs: str = "Swimmer-v5,Hopper-v5,HalfCheetah-v5,Ant-v5"
+    """Gymnasium MuJoCo env ids, comma-separated (the table's columns)."""
+    methods: str = "real-reward,synthetic-175,human-175,human-345,gan-50,gan-175"
+    """Methods, comma-separated (the table's rows); see gapref train --help for the list."""
+    seeds: int = 3
+    """Seeds per (env, method): 0, 1, ... seeds-1."""
+    steps: int = 300_000
+    """Env steps each cell trains for."""
+    out: Path = Path("results/table1")
+    """Grid directory: cells go to OUT/<env>/<method>/s<seed>, the table and plots to OUT."""
+    backend: Literal["local", "ray"] = "local"
+    """Where cells run: local (worker processes on this machine) or ray (tasks on a cluster)."""
+    workers: int | None = None
+    """Cells run at once (default: local, this machine's CPU count; ray, the cluster's CPUs)."""
+    address: str | None = None
+    """Address of the Ray cluster to join (default: start a local Ray)."""
+    extra: tuple[str, ...] = ()
+    """gapref train settings for every cell, as flag=value (e.g. eval_every=5000 num_envs=1)."""
+    allow_mixed_versions: bool = False
+    """Tabulate cells that ran on different gapref commits or library versions (each cell's
+    versions.json) in one table, which then says so; by default such a table is refused."""
+    status: bool = False
+    """Print where each cell stands (done with its final return, at step N, or not started)
+    and exit: nothing trains and nothing is written. Safe beside a running grid."""

@@ -76,7 +76,8 @@ class TrainConfig:
     gapref.behaviours.Behaviour; it runs on --env, and --task is its sentence on the page."""
     nets: str = "default"
     """Network sizes: default (actor and critics 256 256, reward model 256 256, discriminator
-    64 64) or paper (actor 64 64, critics 64, reward model and discriminator 64 64). The
+    64 64), paper (actor 64 64, critics 64, reward model and discriminator 64 64) or tiny
+    (every network 32 32: checks a set-up end to end quickly, and learns little). The
     --*-hidden flags override single networks."""
     learner: str = DEFAULT_LEARNER
     """The actor-critic: crossq (batch-renormalised critics, no targets, an actor step every

@@ -198,6 +198,15 @@ NETS: dict[str, Preset] = {
         "reward_hidden": (64, 64),
         "discriminator_hidden": (64, 64),
     },
+    # Every network 32 32: a run that checks an env, a behaviour or a set-up end to end in a
+    # fraction of the default's time, not one that learns the task well. The test suite's
+    # runs use it.
+    "tiny": {
+        "actor_hidden": (32, 32),
+        "critic_hidden": (32, 32),
+        "reward_hidden": (32, 32),
+        "discriminator_hidden": (32, 32),
+    },
 }
 
 

@@ -12,9 +12,8 @@ import time
 import types
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Any, Union, get_args, get_origin
 
 from rich.console import Console, Group
 from rich.live import Live
@@ -22,6 +21,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from gapref.commands import ReproduceConfig
 from gapref.config import (
     ConfigError,
     TrainConfig,
@@ -36,37 +36,6 @@ from gapref.experiments.backends import BACKENDS, cell_state
 from gapref.rundir import RunDir, env_dir_name, read_config
 from gapref.validate import validate_train
 from gapref.versions import source_commit
-
-
-@dataclass(frozen=True)
-class ReproduceConfig:
-    """Train the grid of the paper's Table 1 (envs x methods x seeds), then tabulate and plot it."""
-
-    envs: str = "Swimmer-v5,Hopper-v5,HalfCheetah-v5,Ant-v5"
-    """Gymnasium MuJoCo env ids, comma-separated (the table's columns)."""
-    methods: str = "real-reward,synthetic-175,human-175,human-345,gan-50,gan-175"
-    """Methods, comma-separated (the table's rows); see gapref train --help for the list."""
-    seeds: int = 3
-    """Seeds per (env, method): 0, 1, ... seeds-1."""
-    steps: int = 300_000
-    """Env steps each cell trains for."""
-    out: Path = Path("results/table1")
-    """Grid directory: cells go to OUT/<env>/<method>/s<seed>, the table and plots to OUT."""
-    backend: Literal["local", "ray"] = "local"
-    """Where cells run: local (worker processes on this machine) or ray (tasks on a cluster)."""
-    workers: int | None = None
-    """Cells run at once (default: local, this machine's CPU count; ray, the cluster's CPUs)."""
-    address: str | None = None
-    """Address of the Ray cluster to join (default: start a local Ray)."""
-    extra: tuple[str, ...] = ()
-    """gapref train settings for every cell, as flag=value (e.g. eval_every=5000 num_envs=1)."""
-    allow_mixed_versions: bool = False
-    """Tabulate cells that ran on different gapref commits or library versions (each cell's
-    versions.json) in one table, which then says so; by default such a table is refused."""
-    status: bool = False
-    """Print where each cell stands (done with its final return, at step N, or not started)
-    and exit: nothing trains and nothing is written. Safe beside a running grid."""
-
 
 # --------------------------------------------------------------------------------------
 # The cells
