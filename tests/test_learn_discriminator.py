@@ -21,9 +21,13 @@ import pytest  # noqa: E402
 
 import toy  # noqa: E402
 from gapref.preference.discriminator import Discriminator, DiscriminatorConfig  # noqa: E402
-from gapref.preference.discriminator_fns import discriminator_loss, dropout_noise  # noqa: E402
+from gapref.preference.discriminator_fns import (  # noqa: E402
+    discriminator_loss,
+    dropout_noise,
+    gan_loss_literal,
+)
 from gapref.preference.fit import PairData  # noqa: E402
-from gapref.preference.reward_fns import bradley_terry_loss, gan_loss_literal  # noqa: E402
+from gapref.preference.reward_fns import bradley_terry_loss  # noqa: E402
 from gapref.preference.reward_model import RewardModel, RewardModelConfig  # noqa: E402
 from gapref.types import LabeledPairs, Segment  # noqa: E402
 

@@ -145,3 +145,18 @@ def init_params(spec: DiscriminatorSpec, key: jax.Array) -> tuple[Params, optax.
 def eval_logits(spec: DiscriminatorSpec, params: Params, x: jax.Array) -> jax.Array:
     """ℓ(τ) ``[N]`` of segments ``[N, H, D]``, dropout off."""
     return spec.logits(params, x)
+
+
+def gan_loss_literal(
+    returns1: jax.Array, returns2: jax.Array, y1: jax.Array, y2: jax.Array
+) -> jax.Array:
+    """Eq. 6 exactly as printed, with the discriminator's independent Y(τ1), Y(τ2), per pair.
+
+    −[Y1 log P̂(τ1≻τ2) + (1−Y1) log P̂(τ2≻τ1)] − [Y2 log P̂(τ2≻τ1) + (1−Y2) log P̂(τ1≻τ2)].
+    Collecting terms, this is exactly 2·CE(P̂, (1 + Y1 − Y2)/2): the trainer stores that soft
+    label and doubles its weight (docs/method.md); this function is kept to test that reading.
+    All arguments ``[N]``; returns ``[N]``.
+    """
+    log_p12 = jax.nn.log_sigmoid(returns1 - returns2)
+    log_p21 = jax.nn.log_sigmoid(returns2 - returns1)
+    return -(y1 * log_p12 + (1 - y1) * log_p21) - (y2 * log_p21 + (1 - y2) * log_p12)

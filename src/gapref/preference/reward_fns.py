@@ -72,21 +72,6 @@ def bradley_terry_loss(
     return (ce * mask).sum() / jnp.maximum(mask.sum(), 1.0)
 
 
-def gan_loss_literal(
-    returns1: jax.Array, returns2: jax.Array, y1: jax.Array, y2: jax.Array
-) -> jax.Array:
-    """Eq. 6 exactly as printed, with the discriminator's independent Y(τ1), Y(τ2), per pair.
-
-    −[Y1 log P̂(τ1≻τ2) + (1−Y1) log P̂(τ2≻τ1)] − [Y2 log P̂(τ2≻τ1) + (1−Y2) log P̂(τ1≻τ2)].
-    Collecting terms, this is exactly 2·CE(P̂, (1 + Y1 − Y2)/2): the trainer stores that soft
-    label and doubles its weight (docs/method.md); this function is kept to test that reading.
-    All arguments ``[N]``; returns ``[N]``.
-    """
-    log_p12 = jax.nn.log_sigmoid(returns1 - returns2)
-    log_p21 = jax.nn.log_sigmoid(returns2 - returns1)
-    return -(y1 * log_p12 + (1 - y1) * log_p21) - (y2 * log_p21 + (1 - y2) * log_p12)
-
-
 def ensemble_of(params: Params) -> EnsembleMLP:
     """The :class:`EnsembleMLP` whose parameters ``params`` are (sizes read off their shapes).
 
