@@ -41,6 +41,11 @@ def at_step(curve: list[tuple[int, float]], step: int) -> float:
     return float(np.mean(before)) if before else float("nan")
 
 
+def final_return(curve: list[tuple[int, float]]) -> float:
+    """The mean of the last :data:`WINDOW` evaluations: the run's final return."""
+    return float(np.mean([value for _, value in curve[-WINDOW:]]))
+
+
 def ranks(x: np.ndarray) -> np.ndarray:
     order = np.argsort(x)
     out = np.empty(len(x))
@@ -79,11 +84,10 @@ def main() -> None:
     results: dict[str, object] = {"grids": [str(g) for g in args.grid], "at": steps}
     for env, curves in pooled(args.grid).items():
         methods = sorted(curves)
-        final = np.array(
-            [np.mean([np.mean([v for _, v in c[-WINDOW:]]) for c in curves[m]]) for m in methods]
-        )
+        final = np.array([np.mean([final_return(c) for c in curves[m]]) for m in methods])
         row: dict[str, object] = {"methods": methods, "final": final.round(1).tolist()}
-        all_cells = [c for m in methods for c in curves[m]]
+        runs = [c for m in methods for c in curves[m]]
+        runs_final = np.array([final_return(c) for c in runs])
         print(
             f"{env}: final "
             + ", ".join(f"{m} {f:.0f}" for m, f in zip(methods, final, strict=True))
@@ -91,8 +95,7 @@ def main() -> None:
         for step in steps:
             short = np.array([np.mean([at_step(c, step) for c in curves[m]]) for m in methods])
             rho = spearman(short, final)
-            cells = [(at_step(c, step), np.mean([v for _, v in c[-WINDOW:]])) for c in all_cells]
-            own = spearman(*map(np.array, zip(*cells, strict=True)))
+            own = spearman(np.array([at_step(c, step) for c in runs]), runs_final)
             row[str(step)] = {
                 "returns": short.round(1).tolist(),
                 "spearman": round(rho, 3),
@@ -100,7 +103,7 @@ def main() -> None:
             }
             print(
                 f"  at {step}: Spearman {rho:.2f} with the final order, {own:.2f} over its "
-                f"{len(cells)} runs; "
+                f"{len(runs)} runs; "
                 + ", ".join(f"{m} {s:.0f}" for m, s in zip(methods, short, strict=True))
             )
         results[env] = row

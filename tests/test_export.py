@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import csv
 import json
 import sqlite3
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -254,17 +256,39 @@ def test_the_light_commands_import_no_learner(code: str) -> None:
     """Exporting labels, serving the page of a run, tabulating a finished grid and asking a
     command's help need neither JAX nor MuJoCo, and nor does the data layer: a fresh
     interpreter that runs only them has loaded none of those packages."""
+    assert _loaded(code, HEAVY) == []
+
+
+#: What only a run's report and a grid's tables need.
+TABLES = (
+    "matplotlib",
+    "scipy.stats",
+    "gapref.experiments.aggregate",
+    "gapref.experiments.reproduce",
+)
+
+
+def test_train_parses_its_flags_without_the_grids_tables_and_plots() -> None:
+    """``gapref train --help`` (and so every run's start) loads no matplotlib, no scipy.stats
+    and none of gapref.experiments' tables: a run imports them only to write its report."""
+    assert _loaded(_help("train"), TABLES) == []
+
+
+def _loaded(code: str, names: tuple[str, ...]) -> list[str]:
+    """Those of ``names`` (packages or modules) that a fresh interpreter running ``code``
+    has loaded, themselves or a submodule of theirs."""
     probe = textwrap.dedent(
         f"""
         import sys
         {textwrap.indent(code, "        ").strip()}
-        print(sorted({{m.split(".")[0] for m in sys.modules}} & {set(HEAVY)!r}))
+        names = {names!r}
+        print(sorted(n for n in names if any(m == n or m.startswith(n + ".") for m in sys.modules)))
         """
     )
     out = subprocess.run(
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     ).stdout
-    assert out.strip().splitlines()[-1] == "[]", out
+    return cast(list[str], ast.literal_eval(out.strip().splitlines()[-1]))
 
 
 def test_a_fits_verdict_sits_beside_the_label_which_it_never_changes(tmp_path: Path) -> None:
